@@ -1,0 +1,515 @@
+//! Evaluation: the engine's beliefs over a run, compared with the truth, summed up as the report
+//! of `shared/scenarios/SCHEMA.md`.
+//!
+//! The evaluator is fed, at each step, the engine's [`Snapshot`] and a [`TruthFrame`] for the
+//! same host time, and knows the run's set-up ([`EvalSetup`]). It never looks inside a stage, so
+//! any engine (or an oracle in tests) can be scored the same way. Definitions follow SCHEMA.md:
+//!
+//! - A link counts once it is *committed* ([`LinkState::Linked`]); candidates never count.
+//!   `wrong_links` counts sensors ever committed to a device other than the true one, except,
+//!   for [`REATTACH_GRACE_S`] after a reattach event of the sensor, to the device it was on just
+//!   before (the old link is allowed that long to be dropped).
+//! - Calibration error: `E = truth⁻¹ · estimate` (both `stage_from_ext`); its translation is
+//!   measured at the working-volume centroid, `|E·c − c|` with `c` the centroid in ext
+//!   coordinates, and its rotation is the angle of `E`.
+//! - `converged_s`, `recovered_s`: the first time after which the error stays under the bounds
+//!   until the next base move or the end.
+//! - Fusion errors: every fused joint against the true pose of its segment, over the frames after
+//!   every calibrated system converged (all frames if no system converges).
+
+mod report;
+
+pub use report::*;
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::motion::Segment;
+use crate::pipeline::{CalibrationState, LinkState, Snapshot};
+use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
+use crate::time::Timestamp;
+
+/// How long after a reattach the old link may linger without counting as wrong.
+pub const REATTACH_GRACE_S: f64 = 3.0;
+
+#[derive(Clone, Debug)]
+pub struct EvalDevice {
+    pub stream: StreamId,
+    pub name: String,
+}
+
+#[derive(Clone, Debug)]
+pub struct EvalSystem {
+    pub id: SystemId,
+    pub name: String,
+    pub kind: StreamKind,
+    pub true_latency_ms: f64,
+    /// Times of base moves (seconds), ascending.
+    pub move_events_s: Vec<f64>,
+    /// Times of sensor reattachments in this system (seconds).
+    pub reattach_events_s: Vec<f64>,
+}
+
+#[derive(Clone, Debug)]
+pub struct EvalSensor {
+    pub stream: StreamId,
+    pub system: SystemId,
+    pub name: String,
+    pub decoy: bool,
+}
+
+/// What the evaluator knows before the run.
+#[derive(Clone, Debug)]
+pub struct EvalSetup {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub devices: Vec<EvalDevice>,
+    pub systems: Vec<EvalSystem>,
+    pub sensors: Vec<EvalSensor>,
+    /// Centroid of the user's working volume in stage space.
+    pub working_centroid: Vector3<f64>,
+    pub translation_bound_m: f64,
+    pub rotation_bound_rad: f64,
+}
+
+/// The newest sample the engine has of one external sensor, and where that sensor really was.
+#[derive(Clone, Copy, Debug)]
+pub struct SensorObservation {
+    pub measured: Measurement,
+    /// The sensor's true position in stage space at the time the sample was true.
+    pub true_point_in_stage: Vector3<f64>,
+    /// The segment the sensor sits on, if it is one of the canonical segments.
+    pub segment: Option<Segment>,
+}
+
+/// The truth at one host time.
+#[derive(Clone, Debug)]
+pub struct TruthFrame {
+    pub time: Timestamp,
+    /// `stage_from_segment` of every canonical segment.
+    pub segments: Vec<(Segment, Isometry3<f64>)>,
+    /// `stage_from_ext` per system (indexed like [`EvalSetup::systems`]).
+    pub stage_from_ext: Vec<Isometry3<f64>>,
+    /// The true device of each sensor (indexed like [`EvalSetup::sensors`]).
+    pub sensor_device: Vec<Option<StreamId>>,
+    /// The newest sample of each sensor (indexed like [`EvalSetup::sensors`]).
+    pub sensor_latest: Vec<Option<SensorObservation>>,
+}
+
+#[derive(Clone, Debug, Default)]
+struct SensorTrack {
+    ever_expected: bool,
+    first_correct: Option<f64>,
+    time_after_first: f64,
+    correct_after_first: f64,
+    wrong: bool,
+    decoy_linked: bool,
+    last_truth: Option<StreamId>,
+    /// The truth before the most recent change, and when it changed.
+    previous_truth: Option<(Option<StreamId>, f64)>,
+    final_device: Option<StreamId>,
+    final_truth: Option<StreamId>,
+}
+
+/// Tracks "first time after which the error stays under the bounds" over one interval.
+#[derive(Clone, Copy, Debug, Default)]
+struct Settling {
+    since: Option<f64>,
+}
+
+impl Settling {
+    fn observe(&mut self, t: f64, within: bool) {
+        match (within, self.since) {
+            (true, None) => self.since = Some(t),
+            (false, _) => self.since = None,
+            _ => {}
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default)]
+struct SystemTrack {
+    seen_calibration: bool,
+    /// Settling per interval between base moves: index 0 before the first move.
+    settling: Vec<Settling>,
+    detected: Vec<Option<f64>>,
+    final_error: Option<(f64, f64)>,
+    final_sigma: Option<(f64, f64)>,
+    final_state: Option<CalibrationState>,
+    final_degenerate: Option<String>,
+    final_latency: Option<(f64, f64)>,
+    /// Max fused-joint jump per interval after a move.
+    max_jump: Vec<Option<f64>>,
+}
+
+#[derive(Clone, Debug)]
+struct FusionFrame {
+    t: f64,
+    position_errors: Vec<f64>,
+    rotation_errors: Vec<f64>,
+    external_errors: Vec<f64>,
+}
+
+type JointPositions = Vec<(Segment, Vector3<f64>)>;
+
+/// Scores a run.
+#[derive(Debug)]
+pub struct Evaluator {
+    setup: EvalSetup,
+    sensors: Vec<SensorTrack>,
+    systems: Vec<SystemTrack>,
+    fusion_frames: Vec<FusionFrame>,
+    /// The previous frame's fused and true joint positions.
+    previous_joints: Option<(JointPositions, JointPositions)>,
+    last_t: Option<f64>,
+    any_link_stage: bool,
+    any_latency_stage: bool,
+    any_calibration_stage: bool,
+    any_fusion: bool,
+    joint_count: Option<usize>,
+}
+
+/// Calibration error of `estimate` against `truth` (both `stage_from_ext`), as (metres at the
+/// centroid, radians).
+pub fn calibration_error(
+    truth: &Isometry3<f64>,
+    estimate: &Isometry3<f64>,
+    centroid_in_stage: &Vector3<f64>,
+) -> (f64, f64) {
+    let e = truth.inverse() * estimate;
+    let c = truth.inverse_transform_point(&(*centroid_in_stage).into());
+    let moved = e.transform_point(&c);
+    ((moved - c).norm(), e.rotation.angle())
+}
+
+impl Evaluator {
+    pub fn new(setup: EvalSetup) -> Self {
+        let moves: Vec<usize> = setup.systems.iter().map(|s| s.move_events_s.len()).collect();
+        Evaluator {
+            sensors: vec![SensorTrack::default(); setup.sensors.len()],
+            systems: moves
+                .iter()
+                .map(|&m| SystemTrack {
+                    settling: vec![Settling::default(); m + 1],
+                    detected: vec![None; m],
+                    max_jump: vec![None; m],
+                    ..Default::default()
+                })
+                .collect(),
+            setup,
+            fusion_frames: Vec::new(),
+            previous_joints: None,
+            last_t: None,
+            any_link_stage: false,
+            any_latency_stage: false,
+            any_calibration_stage: false,
+            any_fusion: false,
+            joint_count: None,
+        }
+    }
+
+    fn device_name(&self, id: Option<StreamId>) -> Option<String> {
+        let id = id?;
+        self.setup.devices.iter().find(|d| d.stream == id).map(|d| d.name.clone())
+    }
+
+    /// Feeds one step: the engine's snapshot and the truth at the same host time.
+    pub fn observe(&mut self, snap: &Snapshot, truth: &TruthFrame) {
+        let t = truth.time.as_secs_f64();
+        let dt = self.last_t.map_or(0.0, |l| (t - l).max(0.0));
+        self.last_t = Some(t);
+        self.any_link_stage |= snap.stages.identification;
+        self.any_latency_stage |= snap.stages.latency;
+        self.any_calibration_stage |= snap.stages.calibration;
+        self.observe_links(snap, truth, t, dt);
+        self.observe_systems(snap, truth, t);
+        self.observe_fusion(snap, truth, t);
+    }
+
+    fn observe_links(&mut self, snap: &Snapshot, truth: &TruthFrame, t: f64, dt: f64) {
+        for (i, s) in self.setup.sensors.iter().enumerate() {
+            let tr = &mut self.sensors[i];
+            let true_dev = truth.sensor_device.get(i).copied().flatten();
+            if true_dev != tr.last_truth {
+                if tr.ever_expected || tr.last_truth.is_some() {
+                    tr.previous_truth = Some((tr.last_truth, t));
+                }
+                tr.last_truth = true_dev;
+            }
+            tr.ever_expected |= true_dev.is_some();
+            let linked = snap
+                .link_of(s.stream)
+                .filter(|l| l.state == LinkState::Linked)
+                .and_then(|l| l.device);
+            if let Some(dev) = linked {
+                if s.decoy {
+                    tr.decoy_linked = true;
+                } else if Some(dev) != true_dev {
+                    let grace = tr
+                        .previous_truth
+                        .is_some_and(|(prev, at)| prev == Some(dev) && t - at <= REATTACH_GRACE_S);
+                    if !grace {
+                        tr.wrong = true;
+                    }
+                }
+            }
+            if tr.first_correct.is_none() && true_dev.is_some() && linked == true_dev {
+                tr.first_correct = Some(t);
+            } else if tr.first_correct.is_some() {
+                tr.time_after_first += dt;
+                if linked == true_dev {
+                    tr.correct_after_first += dt;
+                }
+            }
+            tr.final_device = linked;
+            tr.final_truth = true_dev;
+        }
+    }
+
+    fn observe_systems(&mut self, snap: &Snapshot, truth: &TruthFrame, t: f64) {
+        for (i, sys) in self.setup.systems.iter().enumerate() {
+            let tr = &mut self.systems[i];
+            if let Some(l) = snap.latency_of(sys.id) {
+                tr.final_latency = Some((l.latency.as_millis_f64(), l.sigma.as_millis_f64()));
+            }
+            let interval = sys.move_events_s.iter().filter(|&&m| m <= t).count();
+            let cal = snap.calibration_of(sys.id);
+            let error = cal.filter(|c| c.state != CalibrationState::Uncalibrated).map(|c| {
+                calibration_error(
+                    &truth.stage_from_ext[i],
+                    &c.stage_from_ext,
+                    &self.setup.working_centroid,
+                )
+            });
+            if let Some(c) = cal {
+                tr.seen_calibration = true;
+                tr.final_state = Some(c.state);
+                tr.final_degenerate = c.degenerate.clone();
+                let cov = &c.covariance;
+                let ts = (cov[(0, 0)] + cov[(1, 1)] + cov[(2, 2)]).max(0.0).sqrt();
+                let rs = (cov[(3, 3)] + cov[(4, 4)] + cov[(5, 5)]).max(0.0).sqrt();
+                tr.final_sigma = Some((ts, rs));
+                if interval > 0 && c.fault && tr.detected[interval - 1].is_none() {
+                    tr.detected[interval - 1] = Some(t);
+                }
+            }
+            tr.final_error = error;
+            let within = error.is_some_and(|(et, er)| {
+                et <= self.setup.translation_bound_m && er <= self.setup.rotation_bound_rad
+            });
+            tr.settling[interval].observe(t, within);
+        }
+    }
+
+    fn observe_fusion(&mut self, snap: &Snapshot, truth: &TruthFrame, t: f64) {
+        let Some(sk) = &snap.skeleton else {
+            self.previous_joints = None;
+            return;
+        };
+        self.any_fusion = true;
+        self.joint_count = Some(sk.joints.iter().filter(|j| j.valid).count());
+        let truth_of = |seg: Segment| truth.segments.iter().find(|(s, _)| *s == seg).map(|x| x.1);
+        let mut frame = FusionFrame {
+            t,
+            position_errors: Vec::new(),
+            rotation_errors: Vec::new(),
+            external_errors: Vec::new(),
+        };
+        let mut fused = Vec::new();
+        let mut real = Vec::new();
+        for j in sk.joints.iter().filter(|j| j.valid) {
+            let Some(tp) = truth_of(j.segment) else { continue };
+            frame
+                .position_errors
+                .push((j.stage_from_joint.translation.vector - tp.translation.vector).norm());
+            frame
+                .rotation_errors
+                .push((tp.rotation.inverse() * j.stage_from_joint.rotation).angle());
+            fused.push((j.segment, j.stage_from_joint.translation.vector));
+            real.push((j.segment, tp.translation.vector));
+        }
+        // The external-only baseline: each calibrated sensor's newest sample mapped to stage.
+        for (i, s) in self.setup.sensors.iter().enumerate() {
+            let Some(obs) = truth.sensor_latest.get(i).copied().flatten() else { continue };
+            if obs.segment.is_none() {
+                continue;
+            }
+            let Some(cal) = snap.calibration_of(s.system) else { continue };
+            if cal.state == CalibrationState::Uncalibrated {
+                continue;
+            }
+            let p = match obs.measured {
+                Measurement::Pose { pose, .. } => pose.translation.vector,
+                Measurement::Position { position, .. } => position,
+                Measurement::Orientation { .. } => continue,
+            };
+            let in_stage = cal.stage_from_ext.transform_point(&p.into()).coords;
+            frame.external_errors.push((in_stage - obs.true_point_in_stage).norm());
+        }
+        // Jumps: the fused step minus the true step, per joint, charged to the interval after
+        // the latest base move of any system.
+        if let Some((pf, pr)) = &self.previous_joints {
+            let mut jump: f64 = 0.0;
+            for ((seg, f), (_, r)) in fused.iter().zip(real.iter()) {
+                let prev = pf.iter().zip(pr.iter()).find(|((s, _), _)| s == seg);
+                if let Some(((_, f0), (_, r0))) = prev {
+                    jump = jump.max(((f - f0) - (r - r0)).norm());
+                }
+            }
+            for (i, sys) in self.setup.systems.iter().enumerate() {
+                let interval = sys.move_events_s.iter().filter(|&&m| m <= t).count();
+                if interval > 0 {
+                    let slot = &mut self.systems[i].max_jump[interval - 1];
+                    *slot = Some(slot.map_or(jump, |m: f64| m.max(jump)));
+                }
+            }
+        }
+        self.previous_joints = Some((fused, real));
+        self.fusion_frames.push(frame);
+    }
+
+    /// The report; `timing` is the caller's (the engine never reads the wall clock).
+    pub fn finish(self, timing: TimingReport) -> Report {
+        let setup = &self.setup;
+        let links = setup
+            .sensors
+            .iter()
+            .zip(self.sensors.iter())
+            .filter(|(_, tr)| tr.ever_expected || tr.wrong || tr.decoy_linked)
+            .map(|(s, tr)| LinkReport {
+                system: setup
+                    .systems
+                    .iter()
+                    .find(|x| x.id == s.system)
+                    .map_or(String::new(), |x| x.name.clone()),
+                sensor: s.name.clone(),
+                device: self.device_name(tr.final_device),
+                truth: self.device_name(tr.final_truth),
+                first_correct_s: tr.first_correct,
+                correct_fraction: tr.first_correct.map(|_| {
+                    if tr.time_after_first > 0.0 {
+                        tr.correct_after_first / tr.time_after_first
+                    } else {
+                        1.0
+                    }
+                }),
+            })
+            .collect();
+        let has_links = self.any_link_stage;
+        let identification = IdentificationReport {
+            expected_links: self.sensors.iter().filter(|t| t.ever_expected).count(),
+            correct_links: has_links.then(|| {
+                self.sensors
+                    .iter()
+                    .filter(|t| t.final_truth.is_some() && t.final_device == t.final_truth)
+                    .count()
+            }),
+            wrong_links: has_links.then(|| self.sensors.iter().filter(|t| t.wrong).count()),
+            decoys_linked: has_links
+                .then(|| self.sensors.iter().filter(|t| t.decoy_linked).count()),
+            links,
+        };
+
+        let latency = setup
+            .systems
+            .iter()
+            .zip(self.systems.iter())
+            .map(|(s, tr)| {
+                let est = tr.final_latency.filter(|_| self.any_latency_stage);
+                LatencyReport {
+                    system: s.name.clone(),
+                    true_ms: s.true_latency_ms,
+                    estimated_ms: est.map(|e| e.0),
+                    error_ms: est.map(|e| (e.0 - s.true_latency_ms).abs()),
+                    sigma_ms: est.map(|e| e.1),
+                }
+            })
+            .collect();
+
+        let calibration = setup
+            .systems
+            .iter()
+            .zip(self.systems.iter())
+            .map(|(s, tr)| {
+                let present = self.any_calibration_stage;
+                CalibrationReport {
+                    system: s.name.clone(),
+                    state: tr.final_state.filter(|_| present).map(|x| x.name().to_string()),
+                    converged_s: tr.settling[0].since.filter(|_| present),
+                    translation_error_mm: tr.final_error.map(|e| e.0 * 1e3),
+                    rotation_error_deg: tr.final_error.map(|e| e.1.to_degrees()),
+                    translation_sigma_mm: tr.final_sigma.map(|e| e.0 * 1e3),
+                    rotation_sigma_deg: tr.final_sigma.map(|e| e.1.to_degrees()),
+                    degenerate: tr.final_degenerate.clone(),
+                }
+            })
+            .collect();
+
+        let mut faults = Vec::new();
+        for (s, tr) in setup.systems.iter().zip(self.systems.iter()) {
+            for (k, &at) in s.move_events_s.iter().enumerate() {
+                let present = self.any_calibration_stage;
+                faults.push(FaultReport {
+                    system: s.name.clone(),
+                    at_s: at,
+                    detected_s: tr.detected[k].filter(|_| present),
+                    recovered_s: tr.settling[k + 1].since.filter(|_| present),
+                    max_jump_mm: tr.max_jump[k].map(|m| m * 1e3),
+                });
+            }
+        }
+
+        let fusion = if self.any_fusion {
+            // Frames after every system that converged had converged.
+            let start =
+                self.systems.iter().filter_map(|tr| tr.settling[0].since).fold(0.0_f64, f64::max);
+            let frames: Vec<&FusionFrame> =
+                self.fusion_frames.iter().filter(|f| f.t >= start).collect();
+            let mut pos: Vec<f64> =
+                frames.iter().flat_map(|f| f.position_errors.iter().copied()).collect();
+            let rot: Vec<f64> =
+                frames.iter().flat_map(|f| f.rotation_errors.iter().copied()).collect();
+            let ext: Vec<f64> =
+                frames.iter().flat_map(|f| f.external_errors.iter().copied()).collect();
+            pos.sort_by(f64::total_cmp);
+            FusionReport {
+                joints: self.joint_count,
+                mean_error_mm: mean(&pos).map(|m| m * 1e3),
+                p95_error_mm: percentile_sorted(&pos, 0.95).map(|m| m * 1e3),
+                external_only_mean_error_mm: mean(&ext).map(|m| m * 1e3),
+                runtime_only_mean_error_mm: None,
+                mean_rotation_error_deg: mean(&rot).map(f64::to_degrees),
+            }
+        } else {
+            FusionReport::default()
+        };
+
+        Report {
+            scenario: setup.scenario.clone(),
+            seed: setup.seed,
+            duration_s: setup.duration_s,
+            identification,
+            latency,
+            calibration,
+            faults,
+            fusion,
+            timing,
+        }
+    }
+}
+
+pub fn mean(v: &[f64]) -> Option<f64> {
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+}
+
+/// The `q` quantile of sorted values (nearest rank).
+pub fn percentile_sorted(v: &[f64], q: f64) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    let idx = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    Some(v[idx])
+}
+
+#[cfg(test)]
+mod tests;

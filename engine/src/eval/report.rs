@@ -1,0 +1,196 @@
+//! The report of `shared/scenarios/SCHEMA.md`: field names are fixed so reports compare across
+//! versions. A field whose stage is not built is `null` (never a made-up number); extra fields
+//! are allowed by the schema and marked as such here.
+
+use serde::{Deserialize, Serialize};
+use std::fmt::Write as _;
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct Report {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub identification: IdentificationReport,
+    pub latency: Vec<LatencyReport>,
+    pub calibration: Vec<CalibrationReport>,
+    pub faults: Vec<FaultReport>,
+    pub fusion: FusionReport,
+    pub timing: TimingReport,
+}
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct IdentificationReport {
+    pub expected_links: usize,
+    pub correct_links: Option<usize>,
+    pub wrong_links: Option<usize>,
+    pub decoys_linked: Option<usize>,
+    pub links: Vec<LinkReport>,
+}
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct LinkReport {
+    pub system: String,
+    pub sensor: String,
+    /// The engine's committed device at the end of the run.
+    pub device: Option<String>,
+    /// The true device at the end of the run.
+    pub truth: Option<String>,
+    pub first_correct_s: Option<f64>,
+    pub correct_fraction: Option<f64>,
+}
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct LatencyReport {
+    pub system: String,
+    pub true_ms: f64,
+    pub estimated_ms: Option<f64>,
+    pub error_ms: Option<f64>,
+    /// Extra: the engine's 1σ.
+    pub sigma_ms: Option<f64>,
+}
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct CalibrationReport {
+    pub system: String,
+    pub state: Option<String>,
+    pub converged_s: Option<f64>,
+    pub translation_error_mm: Option<f64>,
+    pub rotation_error_deg: Option<f64>,
+    /// Extra: the engine's own 1σ for the same two quantities.
+    pub translation_sigma_mm: Option<f64>,
+    pub rotation_sigma_deg: Option<f64>,
+    /// Extra: why the engine says the motion cannot calibrate it, if it does.
+    pub degenerate: Option<String>,
+}
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct FaultReport {
+    pub system: String,
+    pub at_s: f64,
+    pub detected_s: Option<f64>,
+    pub recovered_s: Option<f64>,
+    pub max_jump_mm: Option<f64>,
+}
+
+#[derive(Clone, PartialEq, Debug, Default, Serialize, Deserialize)]
+pub struct FusionReport {
+    pub joints: Option<usize>,
+    pub mean_error_mm: Option<f64>,
+    pub p95_error_mm: Option<f64>,
+    pub external_only_mean_error_mm: Option<f64>,
+    pub runtime_only_mean_error_mm: Option<f64>,
+    pub mean_rotation_error_deg: Option<f64>,
+}
+
+#[derive(Clone, PartialEq, Debug, Default, Serialize, Deserialize)]
+pub struct TimingReport {
+    pub engine_us_per_frame_mean: Option<f64>,
+    pub engine_us_per_frame_p99: Option<f64>,
+    pub wall_s: Option<f64>,
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    match v {
+        Some(x) => format!("{x:.digits$}"),
+        None => "-".into(),
+    }
+}
+
+impl Report {
+    /// The JSON of SCHEMA.md, pretty-printed.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("a report always serialises")
+    }
+
+    /// Human-readable text.
+    pub fn to_text(&self) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "scenario {} (seed {}, {:.1} s)",
+            self.scenario, self.seed, self.duration_s
+        );
+        let id = &self.identification;
+        let n = |v: Option<usize>| v.map_or("-".to_string(), |x| x.to_string());
+        let _ = writeln!(
+            s,
+            "identification: {} expected, {} correct, {} wrong, {} decoys linked",
+            id.expected_links,
+            n(id.correct_links),
+            n(id.wrong_links),
+            n(id.decoys_linked)
+        );
+        for l in &id.links {
+            let _ = writeln!(
+                s,
+                "  {}/{:<14} -> {:<11} (truth {:<11}) first correct {} s, correct {}",
+                l.system,
+                l.sensor,
+                l.device.as_deref().unwrap_or("-"),
+                l.truth.as_deref().unwrap_or("-"),
+                opt(l.first_correct_s, 2),
+                opt(l.correct_fraction, 3)
+            );
+        }
+        let _ = writeln!(s, "latency:");
+        for l in &self.latency {
+            let _ = writeln!(
+                s,
+                "  {:<16} true {:.1} ms, estimated {} ms (±{}), error {} ms",
+                l.system,
+                l.true_ms,
+                opt(l.estimated_ms, 2),
+                opt(l.sigma_ms, 2),
+                opt(l.error_ms, 2)
+            );
+        }
+        let _ = writeln!(s, "calibration:");
+        for c in &self.calibration {
+            let _ = writeln!(
+                s,
+                "  {:<16} {:<12} converged {} s, error {} mm / {} deg (1σ {} mm / {} deg){}",
+                c.system,
+                c.state.as_deref().unwrap_or("-"),
+                opt(c.converged_s, 2),
+                opt(c.translation_error_mm, 2),
+                opt(c.rotation_error_deg, 3),
+                opt(c.translation_sigma_mm, 2),
+                opt(c.rotation_sigma_deg, 3),
+                c.degenerate.as_ref().map(|d| format!(" [{d}]")).unwrap_or_default()
+            );
+        }
+        if !self.faults.is_empty() {
+            let _ = writeln!(s, "faults:");
+        }
+        for f in &self.faults {
+            let _ = writeln!(
+                s,
+                "  {:<16} at {:.1} s: detected {} s, recovered {} s, max jump {} mm",
+                f.system,
+                f.at_s,
+                opt(f.detected_s, 2),
+                opt(f.recovered_s, 2),
+                opt(f.max_jump_mm, 1)
+            );
+        }
+        let fu = &self.fusion;
+        let _ = writeln!(
+            s,
+            "fusion: {} joints, mean {} mm, p95 {} mm, rotation {} deg; external only {} mm",
+            n(fu.joints),
+            opt(fu.mean_error_mm, 1),
+            opt(fu.p95_error_mm, 1),
+            opt(fu.mean_rotation_error_deg, 2),
+            opt(fu.external_only_mean_error_mm, 1)
+        );
+        let t = &self.timing;
+        let _ = writeln!(
+            s,
+            "timing: engine {} us/frame mean, {} us p99, wall {} s",
+            opt(t.engine_us_per_frame_mean, 1),
+            opt(t.engine_us_per_frame_p99, 1),
+            opt(t.wall_s, 2)
+        );
+        s
+    }
+}

@@ -1,0 +1,175 @@
+//! The evaluator scores an oracle that reports the truth with zero error, and an oracle with a
+//! known error with exactly that error.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::scenario::Scenario;
+use crate::sim::{oracle_stages, NoHooks, OracleErrors, Simulation};
+use crate::time::Duration;
+
+const SCENARIO: &str = r#"
+name = "oracle-check"
+duration_s = 12.0
+seed = 7
+
+[motion]
+source = "procedural"
+procedural = "reach"
+
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 50.0, random_deg = 30.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+
+[[systems]]
+name = "cam"
+kind = "skeleton"
+rate_hz = 30.0
+latency_ms = 40.0
+position_noise_mm = 10.0
+rotation_noise_deg = 2.0
+base = { random = true }
+
+[[systems.sensors]]
+name = "HandLeft"
+segment = "left_hand"
+[[systems.sensors]]
+name = "Head"
+segment = "head"
+[[systems.sensors]]
+name = "SpineBase"
+segment = "hips"
+[[systems.sensors]]
+name = "Stranger"
+segment = "right_hand"
+attached = "none"
+
+[[systems.events]]
+at_s = 6.0
+move_base = { translation = [0.05, 0.0, 0.0], rotation_deg = [0.0, 8.0, 0.0] }
+"#;
+
+fn sim() -> Arc<Simulation> {
+    let sc = Scenario::parse(SCENARIO, Path::new("oracle-check.toml")).expect("valid scenario");
+    Arc::new(Simulation::new(&sc, 7).expect("simulation builds"))
+}
+
+#[test]
+fn perfect_oracle_scores_zero_error() {
+    let sim = sim();
+    let r = sim.run(oracle_stages(sim.clone(), OracleErrors::default()), &mut NoHooks);
+    let id = &r.identification;
+    assert_eq!(
+        id.expected_links, 2,
+        "HandLeft and Head have a device; SpineBase and the decoy not"
+    );
+    assert_eq!(id.correct_links, Some(2));
+    assert_eq!(id.wrong_links, Some(0));
+    assert_eq!(id.decoys_linked, Some(0));
+    for l in &id.links {
+        assert_eq!(l.device, l.truth);
+        assert_eq!(l.first_correct_s, Some(0.0));
+        assert_eq!(l.correct_fraction, Some(1.0));
+    }
+    assert_eq!(r.latency.len(), 1);
+    assert!(r.latency[0].error_ms.unwrap() < 1e-9);
+    let c = &r.calibration[0];
+    assert_eq!(c.state.as_deref(), Some("calibrated"));
+    assert!(c.translation_error_mm.unwrap() < 1e-6, "{c:?}");
+    assert!(c.rotation_error_deg.unwrap() < 1e-6);
+    assert_eq!(c.converged_s, Some(0.0));
+    assert_eq!(r.faults.len(), 1);
+    let f = &r.faults[0];
+    assert!((f.detected_s.unwrap() - 6.0).abs() < 0.02, "{f:?}");
+    assert!((f.recovered_s.unwrap() - 6.0).abs() < 0.02, "{f:?}");
+    assert!(f.max_jump_mm.unwrap() < 1e-6, "the truth never jumps beyond its motion: {f:?}");
+    let fu = &r.fusion;
+    assert_eq!(fu.joints, Some(crate::motion::Segment::ALL.len()));
+    assert!(fu.mean_error_mm.unwrap() < 1e-9);
+    assert!(fu.p95_error_mm.unwrap() < 1e-9);
+    assert!(fu.mean_rotation_error_deg.unwrap() < 1e-6);
+    // The external-only baseline sees the sensors' real noise (10 mm per axis).
+    let ext = fu.external_only_mean_error_mm.unwrap();
+    assert!(ext > 8.0 && ext < 30.0, "external-only error {ext} mm for 10 mm/axis noise");
+}
+
+#[test]
+fn wrong_oracle_scores_its_known_error() {
+    let sim = sim();
+    let hand_left = sim.systems[0].sensors[0].stream;
+    let spine = sim.systems[0].sensors[2].stream;
+    let decoy = sim.systems[0].sensors[3].stream;
+    let right_hand = sim.devices[2].stream;
+    let errors = OracleErrors {
+        latency: Duration::from_millis_f64(5.0),
+        calibration: Some(Isometry3::translation(0.010, 0.0, 0.0)),
+        wrong_links: vec![(hand_left, right_hand), (decoy, right_hand), (spine, right_hand)],
+        joint_offset: Vector3::new(0.0, 0.025, 0.0),
+    };
+    let r = sim.run(oracle_stages(sim.clone(), errors), &mut NoHooks);
+    assert!((r.latency[0].error_ms.unwrap() - 5.0).abs() < 1e-6);
+    let c = &r.calibration[0];
+    assert!((c.translation_error_mm.unwrap() - 10.0).abs() < 1e-6, "{c:?}");
+    assert!(c.rotation_error_deg.unwrap() < 1e-6);
+    let id = &r.identification;
+    assert_eq!(id.wrong_links, Some(2), "HandLeft and SpineBase were linked wrongly");
+    assert_eq!(id.decoys_linked, Some(1));
+    assert_eq!(id.correct_links, Some(1), "only Head");
+    let hl = id.links.iter().find(|l| l.sensor == "HandLeft").unwrap();
+    assert_eq!(hl.first_correct_s, None);
+    assert_eq!(hl.device.as_deref(), Some("right_hand"));
+    assert_eq!(hl.truth.as_deref(), Some("left_hand"));
+    let fu = &r.fusion;
+    assert!((fu.mean_error_mm.unwrap() - 25.0).abs() < 1e-6);
+    assert!((fu.p95_error_mm.unwrap() - 25.0).abs() < 1e-6);
+}
+
+#[test]
+fn calibration_error_is_measured_at_the_centroid() {
+    use super::calibration_error;
+    let truth = Isometry3::new(Vector3::new(1.0, 0.5, -2.0), Vector3::new(0.1, 2.0, 0.0));
+    let c = Vector3::new(0.3, 1.2, 0.4);
+    // A rotation of 2° about an axis through the centroid: no translation error there.
+    let c_ext = truth.inverse_transform_point(&c.into()).coords;
+    let rot = Isometry3::rotation(Vector3::new(0.0, 2f64.to_radians(), 0.0));
+    let about_c = Isometry3::translation(c_ext.x, c_ext.y, c_ext.z)
+        * rot
+        * Isometry3::translation(-c_ext.x, -c_ext.y, -c_ext.z);
+    let (t, r) = calibration_error(&truth, &(truth * about_c), &c);
+    assert!(t < 1e-12, "{t}");
+    assert!((r.to_degrees() - 2.0).abs() < 1e-9);
+    let (t, _) = calibration_error(&truth, &(truth * Isometry3::translation(0.0, 0.0, 0.02)), &c);
+    assert!((t - 0.02).abs() < 1e-12);
+}
+
+#[test]
+fn null_stages_report_null_fields() {
+    let sim = sim();
+    let r = sim.run(crate::pipeline::Stages::null(), &mut NoHooks);
+    assert_eq!(r.identification.expected_links, 2);
+    assert_eq!(r.identification.correct_links, None);
+    assert_eq!(r.latency[0].estimated_ms, None);
+    assert_eq!(r.calibration[0].state, None);
+    assert_eq!(r.calibration[0].converged_s, None);
+    assert_eq!(r.faults[0].detected_s, None);
+    assert_eq!(r.fusion.mean_error_mm, None);
+    let json: serde_json::Value = serde_json::from_str(&r.to_json()).unwrap();
+    for key in ["identification", "latency", "calibration", "faults", "fusion", "timing"] {
+        assert!(json.get(key).is_some(), "missing {key}");
+    }
+    assert!(json["fusion"]["mean_error_mm"].is_null());
+}

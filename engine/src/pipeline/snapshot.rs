@@ -1,0 +1,181 @@
+//! What the engine believes at one step: links, latencies, calibrations and the fused skeleton,
+//! each with its uncertainty and a state, so that the next stage, the user and the reports can
+//! trust or refuse it.
+//!
+//! Frames and units as everywhere: `stage_from_ext` maps an external system's coordinates into
+//! stage space; lengths in metres, angles in radians, times on the host clock.
+
+use nalgebra::{Isometry3, Matrix6, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::motion::Segment;
+use crate::stream::{StreamId, SystemId};
+use crate::time::{Duration, Timestamp};
+
+/// Which stages were built into the engine that made a snapshot.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Default, Serialize, Deserialize)]
+pub struct StagePresence {
+    pub latency: bool,
+    pub identification: bool,
+    pub calibration: bool,
+    pub fusion: bool,
+}
+
+/// How far a stage trusts one of its estimates.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimateState {
+    /// Not enough informative data yet.
+    Unknown,
+    /// An estimate exists but is not yet trusted.
+    Tentative,
+    /// Trusted.
+    Confident,
+}
+
+/// Latency of one external system: `host_time = source_time + latency`.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct LatencyEstimate {
+    pub system: SystemId,
+    pub latency: Duration,
+    /// 1σ uncertainty.
+    pub sigma: Duration,
+    pub state: EstimateState,
+}
+
+/// State of one external stream's link hypothesis.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkState {
+    /// The leading hypothesis, not yet committed; never counts as a link.
+    Candidate,
+    /// Committed: the stream is rigidly attached to `device`.
+    Linked,
+}
+
+/// One external stream's belief: rigidly attached to a runtime device, or to nothing.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct Link {
+    /// The external stream.
+    pub stream: StreamId,
+    /// The runtime device stream it is attached to; `None` means "attached to nothing".
+    pub device: Option<StreamId>,
+    pub state: LinkState,
+    /// The hypothesis's score (log-likelihood ratio against the runner-up; higher is surer).
+    pub score: f64,
+    /// The rigid offset `device_from_sensor`, when the stage has one.
+    pub device_from_sensor: Option<Isometry3<f64>>,
+}
+
+impl Link {
+    /// The device this stream is committed to, if any.
+    pub fn linked_device(&self) -> Option<StreamId> {
+        match self.state {
+            LinkState::Linked => self.device,
+            LinkState::Candidate => None,
+        }
+    }
+}
+
+/// Calibration state of one external system.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CalibrationState {
+    Uncalibrated,
+    Refining,
+    Calibrated,
+}
+
+impl CalibrationState {
+    pub fn name(self) -> &'static str {
+        match self {
+            CalibrationState::Uncalibrated => "uncalibrated",
+            CalibrationState::Refining => "refining",
+            CalibrationState::Calibrated => "calibrated",
+        }
+    }
+}
+
+/// One external system's calibration.
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct SystemCalibration {
+    pub system: SystemId,
+    pub state: CalibrationState,
+    /// The answer currently served (blended while a correction is applied).
+    pub stage_from_ext: Isometry3<f64>,
+    /// Covariance of `stage_from_ext` in its right tangent space `[ρ; θ]` (m², rad²).
+    pub covariance: Matrix6<f64>,
+    /// Set while the stage believes the system was moved and a new answer is being built.
+    pub fault: bool,
+    /// Why the motion so far cannot calibrate this system (single-axis rotation, ...), if so.
+    pub degenerate: Option<String>,
+}
+
+/// One fused joint, in stage space, at the snapshot's skeleton time.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct FusedJoint {
+    pub segment: Segment,
+    pub stage_from_joint: Isometry3<f64>,
+    pub linear_velocity: Vector3<f64>,
+    pub angular_velocity: Vector3<f64>,
+    /// 1σ position uncertainty (m) and rotation uncertainty (rad).
+    pub position_sigma: f64,
+    pub rotation_sigma: f64,
+    /// The pose is usable (OpenXR `VALID`).
+    pub valid: bool,
+    /// A sensor really observed it recently (OpenXR `TRACKED`).
+    pub tracked: bool,
+}
+
+/// The fused skeleton.
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct Skeleton {
+    pub time: Timestamp,
+    pub joints: Vec<FusedJoint>,
+}
+
+/// Counters of the engine's input.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Default, Serialize, Deserialize)]
+pub struct EngineStats {
+    pub accepted: u64,
+    pub rejected_unknown_stream: u64,
+    pub rejected_wrong_kind: u64,
+    pub rejected_non_finite: u64,
+    pub rejected_too_old: u64,
+}
+
+/// Everything the engine believes at one step.
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct Snapshot {
+    pub time: Timestamp,
+    pub stages: StagePresence,
+    pub latency: Vec<LatencyEstimate>,
+    pub links: Vec<Link>,
+    pub calibrations: Vec<SystemCalibration>,
+    pub skeleton: Option<Skeleton>,
+    pub stats: EngineStats,
+}
+
+impl Snapshot {
+    pub fn empty(stages: StagePresence) -> Self {
+        Snapshot {
+            time: Timestamp::ZERO,
+            stages,
+            latency: Vec::new(),
+            links: Vec::new(),
+            calibrations: Vec::new(),
+            skeleton: None,
+            stats: EngineStats::default(),
+        }
+    }
+
+    pub fn link_of(&self, stream: StreamId) -> Option<&Link> {
+        self.links.iter().find(|l| l.stream == stream)
+    }
+    pub fn latency_of(&self, system: SystemId) -> Option<&LatencyEstimate> {
+        self.latency.iter().find(|l| l.system == system)
+    }
+    pub fn calibration_of(&self, system: SystemId) -> Option<&SystemCalibration> {
+        self.calibrations.iter().find(|c| c.system == system)
+    }
+}
