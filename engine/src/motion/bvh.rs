@@ -792,6 +792,13 @@ impl<'a> Parser<'a> {
         if name.is_empty() {
             return Err(BvhError::at(ln, format!("expected a joint name after {keyword:?}")));
         }
+        // "JOINT A { {": a name may not itself end in a brace, or no writer could say it.
+        if name.split_whitespace().last() == Some("{") {
+            return Err(BvhError::at(
+                ln,
+                format!("expected one \"{{\" after the joint name, found {}", quote(line)),
+            ));
+        }
         if let Some(&i) = self.names.get(name) {
             return Err(BvhError::at(
                 ln,
@@ -1340,6 +1347,8 @@ mod tests {
             ("", 1, r#"expected "HIERARCHY", found end of file"#),
             ("HIERARCHY\nJOINT A\n", 2, r#"expected "ROOT", found "JOINT""#),
             ("HIERARCHY\nROOT\n", 2, "expected a joint name"),
+            ("HIERARCHY\nROOT A {\r{\n", 2, "expected one \"{\" after the joint name"),
+            ("HIERARCHY\nROOT A { {\n", 2, "expected one \"{\" after the joint name"),
             ("HIERARCHY\nROOT A\n{\nOFFSET 0 0\n", 4, "expected 3 numbers after \"OFFSET\", found 2"),
             ("HIERARCHY\nROOT A\n{\nOFFSET 0 0 0\nCHANNELS 7\n", 5, "from 0 to 6"),
             ("HIERARCHY\nROOT A\n{\nOFFSET 0 0 0\nCHANNELS 2 Xposition Xposition\n", 5, "duplicate position channel"),
@@ -1405,6 +1414,14 @@ mod tests {
         assert_eq!(a.frames, b.frames);
         assert_eq!(a.frame_count, b.frame_count);
         assert_eq!(a.frame_time, b.frame_time);
+    }
+
+    #[test]
+    fn fuzz_regression_brace_at_end_of_name() {
+        // Found by fuzz/bvh_parse: "JOINT Sp-ne {\r{" once parsed to a joint named "Sp-ne {",
+        // which the writer could not express.
+        let err = Clip::parse(fixture!("fuzz_brace_in_name.bvh")).unwrap_err();
+        assert!(err.message.contains("expected one \"{\" after the joint name"), "{err}");
     }
 
     #[test]
