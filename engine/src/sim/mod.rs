@@ -46,7 +46,7 @@ use crate::math::{
     rotation_from_euler_xyz_deg,
 };
 use crate::motion::bvh::Clip;
-use crate::motion::{default_units_to_m, procedural, Motion, Segment, SegmentMap};
+use crate::motion::{default_units_to_m, procedural, MapError, Motion, Segment, SegmentMap};
 use crate::scenario::{
     Attachment, BaseSpec, DeviceRole as ScenarioRole, Located, MotionSource, OffsetSpec, Scenario,
     ScenarioError, SystemKind,
@@ -239,8 +239,20 @@ impl Simulation {
         let overrides =
             sc.motion.segments.iter().map(|(k, v)| (k.clone(), v.value.clone())).collect();
         let map = SegmentMap::for_clip(&clip, &overrides).map_err(|e| {
-            let line = sc.motion.segments.values().next().map(|v| v.line).unwrap_or(0);
-            err(line, "motion.segments", e.to_string())
+            // Point at the override the error is about, else at the clip that lacks the joint.
+            let about = match &e {
+                MapError::UnknownSegment { name } => sc.motion.segments.get(name),
+                MapError::UnknownJoint { segment, .. } | MapError::Unmapped { segment, .. } => {
+                    sc.motion.segments.get(segment.name())
+                }
+            };
+            match (about, &sc.motion.source) {
+                (Some(loc), _) => sc.error_at(loc, e.to_string()),
+                (None, MotionSource::Bvh { path }) => sc.error_at(path, e.to_string()),
+                (None, MotionSource::Procedural { generator }) => {
+                    sc.error_at(generator, e.to_string())
+                }
+            }
         })?;
         let units = sc.motion.units_to_m.unwrap_or(units_guess);
         let motion = Motion::new(clip, map, units, sc.motion.start_s, sc.motion.looped)
