@@ -150,7 +150,13 @@ impl Stages {
 
     /// The engine's own stages, as far as they are built.
     pub fn standard() -> Self {
-        Self::null()
+        let (latency, identification) =
+            crate::correlate::correlation_stages(crate::correlate::CorrelationConfig::default());
+        Stages {
+            latency: Box::new(latency),
+            identification: Box::new(identification),
+            ..Self::null()
+        }
     }
 
     pub fn presence(&self) -> StagePresence {

@@ -1,0 +1,65 @@
+//! Runs the shared scenarios through the standard stages and prints the correlation numbers:
+//! `cargo run -p xrfusion-engine --release --example correlation_sweep [FIRST_SEED LAST_SEED [FILTER]]`.
+
+use std::path::Path;
+
+use xrfusion_engine::pipeline::Stages;
+use xrfusion_engine::scenario::Scenario;
+use xrfusion_engine::sim::{NoHooks, Simulation};
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let first: u64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(1);
+    let last: u64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(20);
+    let filter = args.get(3).cloned().unwrap_or_default();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenarios");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .expect("shared scenarios")
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .filter(|p| p.to_string_lossy().contains(&filter))
+        .collect();
+    files.sort();
+    for f in files {
+        let sc = Scenario::load(&f).expect("scenario loads");
+        for seed in first..=last {
+            let sim = Simulation::new(&sc, seed).expect("simulation");
+            let r = sim.run(Stages::standard(), &mut NoHooks);
+            let id = &r.identification;
+            let fc: Vec<String> = id
+                .links
+                .iter()
+                .map(|l| {
+                    format!(
+                        "{}:{}={}",
+                        l.sensor,
+                        l.device.as_deref().unwrap_or("-"),
+                        l.first_correct_s.map_or("never".into(), |v| format!("{v:.2}"))
+                    )
+                })
+                .collect();
+            let lat: Vec<String> = r
+                .latency
+                .iter()
+                .map(|l| {
+                    format!(
+                        "{:.2}±{:.2}",
+                        l.error_ms.unwrap_or(f64::NAN),
+                        l.sigma_ms.unwrap_or(f64::NAN)
+                    )
+                })
+                .collect();
+            println!(
+                "{:<34} seed {:>2}: exp {} ok {} wrong {} decoy {} | lat err {} | {}",
+                r.scenario,
+                seed,
+                id.expected_links,
+                id.correct_links.unwrap_or(0),
+                id.wrong_links.unwrap_or(0),
+                id.decoys_linked.unwrap_or(0),
+                lat.join(","),
+                fc.join(" ")
+            );
+        }
+    }
+}

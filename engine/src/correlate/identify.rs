@@ -1,0 +1,717 @@
+//! Identification: which external stream is rigidly attached to which runtime device.
+//!
+//! Every external stream is paired with every runtime device. For a rigid link
+//! `stage_from_device · X = stage_from_ext · ext_from_sensor` (A X = Y B) with constant X
+//! (`device_from_sensor`) and Y (`stage_from_ext`); its rotation part `R_A R_X = R_Y R_B` needs
+//! no calibration first. Per pair:
+//!
+//! - **Samples** are taken at each external sample (time `arrival − latency`, the device
+//!   interpolated there), but only when the device has turned by `min_rotation_step` since the
+//!   pair's previous sample (device-triggered) or the stream has (stream-triggered). Still
+//!   periods add nothing. A stream-triggered sample can only count *against* the pair, so sensor
+//!   noise on a still user can never build a link.
+//! - **Fit**: Shah's rotation-only AX = YB. `K = Σ γ^(n−i) R_B,i ⊗ R_A,i` (9×9, with forgetting
+//!   γ per sample) gives `vec(R_Y) ∝ K vec(R_X)`; the top singular pair of K, reshaped and
+//!   projected onto SO(3), then one alternating Procrustes step, is the fit. The fit is trusted
+//!   only when the relative gap `1 − σ₂/σ₁` shows rotation about several axes.
+//! - **Evidence**: each new sample's *predictive* residual `r = Log((R_A R_X)ᵀ R_Y R_B)` against
+//!   the fit of the previous samples, so a fit cannot explain away the sample it is tested on.
+//!   Linked: `r ~ N(0, s²/3·I)`, `s² = σ_A² + σ_B² + ‖ω_A‖²(σ_τ² + σ_jitter²) + floor²`
+//!   (mean squared angles, from the samples' covariances, the latency's sigma and the stream's
+//!   measured arrival jitter); "not attached": the same with `max(k·s, floor)`. The log-likelihood
+//!   ratio (nats) is added with forgetting γ, bounded below per sample.
+//! - **Position-only streams** use the point relation `p_A + R_A x = M b + t` (x the lever arm,
+//!   M ≈ R_Y, all linear), accumulated as whitened normal equations with the same forgetting;
+//!   the predictive residual's variance includes the fit's own uncertainty.
+//! - A pair whose evidence falls below `reset_llr` restarts its fit (a moved sensor is fitted
+//!   afresh instead of fighting its old data).
+//!
+//! Decisions per system every `decision_period`: the assignment of [`super::assignment`] over
+//! the evidence; a pair is committed ([`LinkState::Linked`]) when its margin over the best
+//! assignment without it reaches `commit_margin`; a committed link stays while the assignment
+//! still gives it and its evidence stays above `keep_llr`. The reported score is that margin.
+
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3};
+
+use crate::history::Lookup;
+use crate::pipeline::{
+    EstimateState, IdentificationStage, LatencyEstimate, Link, LinkState, StepContext, Streams,
+};
+use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
+use crate::time::{Duration, Timestamp};
+
+use super::assignment::{best_assignment, margins};
+use super::{CorrelationConfig, SharedLinks};
+
+type Matrix9 = SMatrix<f64, 9, 9>;
+type Matrix15 = SMatrix<f64, 15, 15>;
+type Vector15 = SVector<f64, 15>;
+
+/// The nearest rotation to a 3×3 matrix (polar decomposition, determinant +1).
+pub fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return Matrix3::identity() };
+    let mut d = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    u * d * vt
+}
+
+fn quat(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(project_to_so3(m)))
+}
+
+/// `B ⊗ A`, so that `(B ⊗ A) vec(X) = vec(A X Bᵀ)` with column-major `vec`.
+fn kron(b: &Matrix3<f64>, a: &Matrix3<f64>) -> Matrix9 {
+    let mut k = Matrix9::zeros();
+    for bj in 0..3 {
+        for bi in 0..3 {
+            let s = b[(bi, bj)];
+            for aj in 0..3 {
+                for ai in 0..3 {
+                    k[(3 * bi + ai, 3 * bj + aj)] = s * a[(ai, aj)];
+                }
+            }
+        }
+    }
+    k
+}
+
+/// Sequential rotation-only AX = YB fit (Shah's Kronecker method) with forgetting.
+#[derive(Clone, Debug)]
+pub struct RotationFit {
+    k: Matrix9,
+    w: f64,
+    n: u32,
+    /// `device_from_sensor` and `stage_from_ext` rotations of the current fit.
+    pub x: UnitQuaternion<f64>,
+    pub y: UnitQuaternion<f64>,
+    /// `1 − σ₂/σ₁` of K (diagnostic).
+    pub gap: f64,
+    /// Scatter of the device's rotations (rotation vectors relative to the first one, with the
+    /// same forgetting): `Σ v`, `Σ v vᵀ`.
+    reference: Option<UnitQuaternion<f64>>,
+    sum_v: Vector3<f64>,
+    sum_vv: Matrix3<f64>,
+}
+
+impl Default for RotationFit {
+    fn default() -> Self {
+        RotationFit {
+            k: Matrix9::zeros(),
+            w: 0.0,
+            n: 0,
+            x: UnitQuaternion::identity(),
+            y: UnitQuaternion::identity(),
+            gap: 0.0,
+            reference: None,
+            sum_v: Vector3::zeros(),
+            sum_vv: Matrix3::zeros(),
+        }
+    }
+}
+
+impl RotationFit {
+    /// Adds one pair `(R_A, R_B)` after forgetting the old ones by `gamma`, and refits.
+    pub fn add(&mut self, a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, gamma: f64) {
+        let (ra, rb) = (a.to_rotation_matrix().into_inner(), b.to_rotation_matrix().into_inner());
+        self.k = self.k * gamma + kron(&rb, &ra);
+        self.w = self.w * gamma + 1.0;
+        self.n += 1;
+        let v = self.device_vector(a);
+        self.sum_v = self.sum_v * gamma + v;
+        self.sum_vv = self.sum_vv * gamma + v * v.transpose();
+        self.refit();
+    }
+
+    fn device_vector(&mut self, a: &UnitQuaternion<f64>) -> Vector3<f64> {
+        let r = *self.reference.get_or_insert(*a);
+        (r.inverse() * a).scaled_axis()
+    }
+
+    /// The second-largest RMS spread (rad) of the device's rotations about their mean: rotation
+    /// about at least two axes is what makes the rig's X observable.
+    pub fn spread(&self) -> f64 {
+        if self.w <= 1.0 {
+            return 0.0;
+        }
+        let mean = self.sum_v / self.w;
+        let cov = self.sum_vv / self.w - mean * mean.transpose();
+        let mut e: Vec<f64> = cov.symmetric_eigenvalues().iter().copied().collect();
+        e.sort_by(|a, b| b.total_cmp(a));
+        e[1].max(0.0).sqrt()
+    }
+
+    /// Leverage factor of a new device rotation for the predictive variance of the fit:
+    /// `(1 + d²/spread²) / W`, with d its distance from the mean rotation.
+    pub fn leverage(&self, a: &UnitQuaternion<f64>) -> f64 {
+        let Some(r) = self.reference else { return f64::INFINITY };
+        if self.w <= 0.0 {
+            return f64::INFINITY;
+        }
+        let v = (r.inverse() * a).scaled_axis();
+        let d2 = (v - self.sum_v / self.w).norm_squared();
+        let sp = self.spread().max(1e-3);
+        (1.0 + d2 / (sp * sp)) / self.w
+    }
+
+    /// Samples added since the last reset.
+    pub fn count(&self) -> u32 {
+        self.n
+    }
+
+    fn refit(&mut self) {
+        // The full 9×9 SVD while the fit is young and every 16th sample (to leave a local
+        // optimum); in between, alternating Procrustes steps warm-started from the last fit
+        // (each the exact optimum of one rotation given the other), a tenth of the cost.
+        if self.n > 8 && !self.n.is_multiple_of(16) {
+            for _ in 0..2 {
+                let rx = self.x.to_rotation_matrix().into_inner();
+                let vy = self.k * SVector::<f64, 9>::from_column_slice(rx.as_slice());
+                let ry = project_to_so3(&Matrix3::from_column_slice(vy.as_slice()));
+                let vx = self.k.transpose() * SVector::<f64, 9>::from_column_slice(ry.as_slice());
+                self.x = quat(&Matrix3::from_column_slice(vx.as_slice()));
+                self.y = quat(&ry);
+            }
+            return;
+        }
+        let svd = self.k.svd(true, true);
+        let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return };
+        let sv = svd.singular_values;
+        let mut order: Vec<usize> = (0..9).collect();
+        order.sort_by(|&i, &j| sv[j].total_cmp(&sv[i]));
+        let (i1, i2) = (order[0], order[1]);
+        self.gap = if sv[i1] > 0.0 { 1.0 - sv[i2] / sv[i1] } else { 0.0 };
+        let mut x = Matrix3::from_column_slice(vt.row(i1).transpose().as_slice());
+        let mut y = Matrix3::from_column_slice(u.column(i1).as_slice());
+        if x.determinant() < 0.0 {
+            x = -x;
+            y = -y;
+        }
+        let _ = y;
+        // One alternating Procrustes step polishes the projection of the relaxed solution.
+        let rx = project_to_so3(&x);
+        let vy = self.k * SVector::<f64, 9>::from_column_slice(rx.as_slice());
+        let ry = project_to_so3(&Matrix3::from_column_slice(vy.as_slice()));
+        let vx = self.k.transpose() * SVector::<f64, 9>::from_column_slice(ry.as_slice());
+        self.x = quat(&Matrix3::from_column_slice(vx.as_slice()));
+        self.y = quat(&ry);
+    }
+
+    /// Squared angle (rad²) of `(R_A R_X)ᵀ R_Y R_B` for a new pair under the current fit.
+    pub fn residual_sq(&self, a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
+        let e = (a * self.x).inverse() * (self.y * b);
+        let ang = e.angle();
+        ang * ang
+    }
+
+    /// RMS residual angle (rad) of the accumulated pairs under the current fit:
+    /// `Σ w θ² ≈ ½ Σ w ‖R_A X − Y R_B‖²_F = 3W − vec(Y)ᵀ K vec(X)`.
+    pub fn rms(&self) -> f64 {
+        if self.w <= 0.0 {
+            return 0.0;
+        }
+        let rx = self.x.to_rotation_matrix().into_inner();
+        let ry = self.y.to_rotation_matrix().into_inner();
+        let vx = SVector::<f64, 9>::from_column_slice(rx.as_slice());
+        let vy = SVector::<f64, 9>::from_column_slice(ry.as_slice());
+        ((3.0 * self.w - vy.dot(&(self.k * vx))) / self.w).max(0.0).sqrt()
+    }
+}
+
+/// Sequential fit of the point relation `p_A + R_A x = M b + t` for a position-only stream
+/// (unknowns `[vec(M); t; x]`), whitened, with forgetting, positions relative to the first pair.
+#[derive(Clone, Debug, Default)]
+pub struct PositionFit {
+    n: Matrix15,
+    g: Vector15,
+    count: u32,
+    theta: Option<(Vector15, Matrix15)>,
+    origin: Option<(Vector3<f64>, Vector3<f64>)>,
+}
+
+impl PositionFit {
+    fn rows(&self, ra: &Matrix3<f64>, b: &Vector3<f64>) -> SMatrix<f64, 3, 15> {
+        let b = b - self.origin.map_or(Vector3::zeros(), |o| o.1);
+        let mut j = SMatrix::<f64, 3, 15>::zeros();
+        for r in 0..3 {
+            for c in 0..3 {
+                j[(r, 3 * c + r)] = b[c];
+            }
+            j[(r, 9 + r)] = 1.0;
+            for c in 0..3 {
+                j[(r, 12 + c)] = -ra[(r, c)];
+            }
+        }
+        j
+    }
+
+    /// Predictive residual `(|r|², predictive variance of the fit)` for a new pair.
+    fn predict(
+        &self,
+        ra: &Matrix3<f64>,
+        pa: &Vector3<f64>,
+        b: &Vector3<f64>,
+    ) -> Option<(f64, f64)> {
+        let (theta, cov) = self.theta.as_ref()?;
+        let j = self.rows(ra, b);
+        let p = pa - self.origin.map_or(Vector3::zeros(), |o| o.0);
+        let r = p - j * theta;
+        Some((r.norm_squared(), (j * cov * j.transpose()).trace()))
+    }
+
+    fn add(&mut self, ra: &Matrix3<f64>, pa: &Vector3<f64>, b: &Vector3<f64>, s2: f64, gamma: f64) {
+        if self.origin.is_none() {
+            self.origin = Some((*pa, *b));
+        }
+        let j = self.rows(ra, b);
+        let p = pa - self.origin.map_or(Vector3::zeros(), |o| o.0);
+        self.n = self.n * gamma + j.transpose() * j / s2;
+        self.g = self.g * gamma + j.transpose() * p / s2;
+        self.count += 1;
+        // Weak priors: M near any rotation is unknown (tiny ridge), the lever arm is ~0 ± 0.5 m.
+        let mut n = self.n;
+        for i in 0..12 {
+            n[(i, i)] += 1e-6;
+        }
+        for i in 12..15 {
+            n[(i, i)] += 4.0;
+        }
+        self.theta = n.cholesky().map(|c| (c.solve(&self.g), c.inverse()));
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Pair {
+    device: StreamId,
+    rot: RotationFit,
+    pos: PositionFit,
+    last_a: Option<Isometry3<f64>>,
+    last_b: Option<Isometry3<f64>>,
+    llr: f64,
+    /// Samples scored since the last reset.
+    scored: u32,
+    /// Forgotten sums of the normalised predictive residuals `|r|²/s²` and of their weights:
+    /// about 1 for a rigid link whatever the noise, more for a neighbour that only mostly
+    /// follows the device (a wrist).
+    chi: f64,
+    chi_w: f64,
+}
+
+impl Pair {
+    fn new(device: StreamId) -> Self {
+        Pair {
+            device,
+            rot: RotationFit::default(),
+            pos: PositionFit::default(),
+            last_a: None,
+            last_b: None,
+            llr: 0.0,
+            scored: 0,
+            chi: 0.0,
+            chi_w: 0.0,
+        }
+    }
+    fn reset(&mut self) {
+        *self = Pair::new(self.device);
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Pending {
+    time: Timestamp,
+    pose: Isometry3<f64>,
+    /// Mean squared rotation / position error of the sample (rad², m²).
+    var_rot: f64,
+    var_pos: f64,
+}
+
+#[derive(Clone, Debug)]
+struct ExtStream {
+    id: StreamId,
+    system: SystemId,
+    kind: StreamKind,
+    pairs: Vec<Pair>,
+    pending: VecDeque<Pending>,
+    linked: Option<StreamId>,
+    link: Link,
+    last_arrival: Option<Timestamp>,
+    interval_mean: f64,
+    interval_var: f64,
+}
+
+/// The identification stage.
+#[derive(Debug)]
+pub struct Identifier {
+    cfg: CorrelationConfig,
+    shared: SharedLinks,
+    ext: Vec<ExtStream>,
+    devices: Vec<(StreamId, StreamKind)>,
+    next_decision: Option<Timestamp>,
+}
+
+fn variances(m: &Measurement) -> (f64, f64) {
+    match m {
+        Measurement::Pose { cov, .. } => {
+            (cov[(3, 3)] + cov[(4, 4)] + cov[(5, 5)], cov[(0, 0)] + cov[(1, 1)] + cov[(2, 2)])
+        }
+        Measurement::Position { cov, .. } => (0.0, cov.trace()),
+        Measurement::Orientation { cov, .. } => (cov.trace(), 0.0),
+    }
+}
+
+/// The mean squared rotation and position error a runtime device's samples carry.
+fn device_variances(streams: &Streams, id: StreamId) -> (f64, f64) {
+    streams.get(id).and_then(|s| s.latest).map_or((0.0, 0.0), |s| variances(&s.value))
+}
+
+impl Identifier {
+    pub fn new(cfg: CorrelationConfig, shared: SharedLinks) -> Self {
+        Identifier { cfg, shared, ext: Vec::new(), devices: Vec::new(), next_decision: None }
+    }
+
+    fn sync_registry(&mut self, streams: &Streams) {
+        for (id, s) in streams.runtime() {
+            if !self.devices.iter().any(|d| d.0 == id) && s.info.kind == StreamKind::Pose {
+                self.devices.push((id, s.info.kind));
+                for e in &mut self.ext {
+                    e.pairs.push(Pair::new(id));
+                }
+            }
+        }
+        for (id, s) in streams.all() {
+            let Some(system) = s.info.system() else { continue };
+            if self.ext.iter().any(|e| e.id == id) {
+                continue;
+            }
+            self.ext.push(ExtStream {
+                id,
+                system,
+                kind: s.info.kind,
+                pairs: self.devices.iter().map(|d| Pair::new(d.0)).collect(),
+                pending: VecDeque::new(),
+                linked: None,
+                link: Link {
+                    stream: id,
+                    device: None,
+                    state: LinkState::Candidate,
+                    score: 0.0,
+                    device_from_sensor: None,
+                },
+                last_arrival: None,
+                interval_mean: 0.0,
+                interval_var: 0.0,
+            });
+        }
+    }
+
+    /// Feeds one external sample, already on the runtime's time base (`t_dev`), to all pairs.
+    fn process(
+        cfg: &CorrelationConfig,
+        streams: &Streams,
+        e: &mut ExtStream,
+        p: &Pending,
+        t_dev: Timestamp,
+        sigma_tau_s: f64,
+    ) {
+        let jitter_var = (e.interval_var / 2.0).max(0.0);
+        for pair in &mut e.pairs {
+            let Some(hist) = streams.get(pair.device).map(|s| &s.history) else { continue };
+            let Some(a) = hist.query(t_dev, Duration(-1)).into_value() else { continue };
+            let (var_a_rot, var_a_pos) = device_variances(streams, pair.device);
+            // Device angular and linear speed, for the timing part of the residual.
+            let dt = Duration::from_millis(10);
+            let (omega, speed) = match (
+                hist.query(t_dev - dt, Duration(-1)),
+                hist.query(t_dev + dt, Duration(-1)),
+            ) {
+                (x, y) if !matches!(x, Lookup::Empty) && !matches!(y, Lookup::Empty) => {
+                    let (x, y) = (x.into_value().unwrap_or(a), y.into_value().unwrap_or(a));
+                    (
+                        x.rotation.angle_to(&y.rotation) / 0.02,
+                        (y.translation.vector - x.translation.vector).norm() / 0.02,
+                    )
+                }
+                _ => (0.0, 0.0),
+            };
+            let timing = sigma_tau_s * sigma_tau_s + jitter_var;
+            if e.kind.has_rotation() {
+                let da = pair.last_a.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
+                let noise = (var_a_rot + p.var_rot).sqrt();
+                let step_a = cfg.min_rotation_step.max(cfg.step_noise_ratio * noise);
+                let step_b = step_a.max(4.0 * p.var_rot.sqrt());
+                let db =
+                    pair.last_b.map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
+                let device_triggered = da >= step_a;
+                if !device_triggered && db < step_b {
+                    continue;
+                }
+                let trusted = pair.rot.count() >= cfg.min_fit_samples
+                    && pair.rot.spread() >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
+                if trusted {
+                    let s2 = var_a_rot
+                        + p.var_rot
+                        + omega * omega * timing
+                        + cfg.model_floor_rot * cfg.model_floor_rot;
+                    // The fit's own error adds to the prediction's (regression leverage).
+                    let s2 = s2 * (1.0 + pair.rot.leverage(&a.rotation).min(4.0));
+                    let r2 = pair.rot.residual_sq(&a.rotation, &p.pose.rotation);
+                    let null2 = (cfg.null_scale * cfg.null_scale * s2)
+                        .max(cfg.null_floor_rot * cfg.null_floor_rot);
+                    let mut l = sample_llr(r2, s2, null2).max(cfg.min_sample_llr);
+                    if !device_triggered {
+                        l = l.min(0.0);
+                    }
+                    pair.llr = pair.llr * cfg.forgetting + l;
+                    pair.scored += 1;
+                    pair.chi = pair.chi * cfg.forgetting + r2 / s2;
+                    pair.chi_w = pair.chi_w * cfg.forgetting + 1.0;
+                }
+                pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
+            } else {
+                let da = pair.last_a.map_or(f64::INFINITY, |l| {
+                    (l.translation.vector - a.translation.vector).norm()
+                });
+                let step_b = cfg.min_translation_step.max(4.0 * p.var_pos.sqrt());
+                let db = pair.last_b.map_or(f64::INFINITY, |l| {
+                    (l.translation.vector - p.pose.translation.vector).norm()
+                });
+                let device_triggered = da >= cfg.min_translation_step;
+                if !device_triggered && db < step_b {
+                    continue;
+                }
+                let ra = a.rotation.to_rotation_matrix().into_inner();
+                let s2 = var_a_pos
+                    + p.var_pos
+                    + speed * speed * timing
+                    + cfg.model_floor_pos * cfg.model_floor_pos;
+                if let Some((r2, fit_var)) =
+                    pair.pos.predict(&ra, &a.translation.vector, &p.pose.translation.vector)
+                {
+                    if pair.pos.count >= 6 && fit_var <= s2 {
+                        let s2p = s2 + fit_var;
+                        let null2 = (cfg.null_scale * cfg.null_scale * s2p)
+                            .max(cfg.null_floor_pos * cfg.null_floor_pos);
+                        let mut l = sample_llr(r2, s2p, null2).max(cfg.min_sample_llr);
+                        if !device_triggered {
+                            l = l.min(0.0);
+                        }
+                        pair.llr = pair.llr * cfg.forgetting + l;
+                        pair.scored += 1;
+                        pair.chi = pair.chi * cfg.forgetting + r2 / s2p;
+                        pair.chi_w = pair.chi_w * cfg.forgetting + 1.0;
+                    }
+                }
+                pair.pos.add(
+                    &ra,
+                    &a.translation.vector,
+                    &p.pose.translation.vector,
+                    s2,
+                    cfg.forgetting,
+                );
+            }
+            pair.last_a = Some(a);
+            pair.last_b = Some(p.pose);
+            if pair.llr < cfg.reset_llr {
+                pair.reset();
+            }
+        }
+    }
+
+    fn decide(&mut self) {
+        let cfg = &self.cfg;
+        let mut systems: Vec<SystemId> = self.ext.iter().map(|e| e.system).collect();
+        systems.sort();
+        systems.dedup();
+        for sys in systems {
+            let idx: Vec<usize> =
+                (0..self.ext.len()).filter(|&i| self.ext[i].system == sys).collect();
+            let scores: Vec<Vec<f64>> =
+                idx.iter().map(|&i| self.ext[i].pairs.iter().map(|p| p.llr).collect()).collect();
+            let (assigned, total) = best_assignment(&scores);
+            let margin = margins(&scores, &assigned, total);
+            for (k, &i) in idx.iter().enumerate() {
+                let e = &mut self.ext[i];
+                let best = assigned[k].map(|j| (e.pairs[j].device, margin[k].unwrap_or(0.0), j));
+                let keep = e.linked.and_then(|d| {
+                    let j = e.pairs.iter().position(|p| p.device == d)?;
+                    (assigned[k] == Some(j) && e.pairs[j].llr >= cfg.keep_llr).then_some(d)
+                });
+                // Commit only a pair that has been tested on a few samples and whose residuals are
+                // as small as its noise model says (3σ bound of the mean of χ²₃/3 over them).
+                let committable = |p: &Pair| {
+                    let n = p.chi_w.max(1.0);
+                    p.scored >= cfg.min_scored
+                        && p.chi / n <= 1.0 + cfg.consistency_sigmas * (2.0 / (3.0 * n)).sqrt()
+                };
+                e.linked = match best {
+                    Some((d, m, j)) if m >= cfg.commit_margin && committable(&e.pairs[j]) => {
+                        Some(d)
+                    }
+                    _ => keep,
+                };
+                let (device, score) = match (e.linked, best) {
+                    (Some(d), Some((bd, m, _))) if bd == d => (Some(d), m),
+                    (Some(d), _) => (Some(d), 0.0),
+                    (None, Some((bd, m, _))) => (Some(bd), m),
+                    (None, None) => (None, 0.0),
+                };
+                e.link = Link {
+                    stream: e.id,
+                    device,
+                    state: if e.linked.is_some() {
+                        LinkState::Linked
+                    } else {
+                        LinkState::Candidate
+                    },
+                    score,
+                    device_from_sensor: None,
+                };
+            }
+        }
+    }
+
+    /// The rotation-only fit of a pair (`device_from_sensor`, `stage_from_ext` rotations and
+    /// RMS residual in rad), once it is trusted: a free starting point for calibration.
+    pub fn rotation_fit(
+        &self,
+        stream: StreamId,
+        device: StreamId,
+    ) -> Option<(UnitQuaternion<f64>, UnitQuaternion<f64>, f64)> {
+        let e = self.ext.iter().find(|e| e.id == stream)?;
+        let p = e.pairs.iter().find(|p| p.device == device)?;
+        (p.rot.count() >= self.cfg.min_fit_samples && p.rot.spread() >= self.cfg.min_fit_spread)
+            .then(|| (p.rot.x, p.rot.y, p.rot.rms()))
+    }
+
+    /// The evidence (nats) of every pair of a stream, by device.
+    /// With each: samples scored since the pair's last reset, and the mean normalised residual.
+    pub fn evidence(&self, stream: StreamId) -> Vec<(StreamId, f64, u32, f64)> {
+        self.ext
+            .iter()
+            .find(|e| e.id == stream)
+            .map(|e| {
+                e.pairs
+                    .iter()
+                    .map(|p| (p.device, p.llr, p.scored, p.chi / p.chi_w.max(1.0)))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+}
+
+/// Log-likelihood ratio (nats) of a residual with mean squared angle `r2` under an isotropic
+/// 3-D Gaussian of mean square `s2` (linked) against one of mean square `null2`.
+pub fn sample_llr(r2: f64, s2: f64, null2: f64) -> f64 {
+    1.5 * (null2 / s2).ln() - 1.5 * r2 * (1.0 / s2 - 1.0 / null2)
+}
+
+impl IdentificationStage for Identifier {
+    fn step(&mut self, ctx: &StepContext<'_>, latency: &[LatencyEstimate]) -> Vec<Link> {
+        self.sync_registry(ctx.streams);
+        for s in ctx.fresh {
+            let Some(e) = self.ext.iter_mut().find(|e| e.id == s.stream) else { continue };
+            if let Some(last) = e.last_arrival {
+                let d = (s.arrival - last).as_secs_f64();
+                // Arrival intervals tell the jitter (σ_interval² = 2 σ_jitter²); dropouts and
+                // bursts beyond 3× the mean interval are not jitter.
+                if e.interval_mean == 0.0 {
+                    e.interval_mean = d;
+                } else if d > 0.0 && d < 3.0 * e.interval_mean {
+                    let dm = d - e.interval_mean;
+                    e.interval_mean += 0.02 * dm;
+                    e.interval_var = 0.98 * (e.interval_var + 0.02 * dm * dm);
+                }
+            }
+            e.last_arrival = Some(s.arrival);
+            let (var_rot, var_pos) = variances(&s.value);
+            let mut pose = s.value.as_pose();
+            pose.rotation = UnitQuaternion::new_normalize(pose.rotation.into_inner());
+            e.pending.push_back(Pending { time: s.time(), pose, var_rot, var_pos });
+        }
+        let device_latest = self
+            .devices
+            .iter()
+            .filter_map(|d| ctx.streams.get(d.0)?.history.latest().map(|x| x.0))
+            .min();
+        let cfg = &self.cfg;
+        for e in &mut self.ext {
+            let lat = latency.iter().find(|l| l.system == e.system);
+            let usable = |l: &&LatencyEstimate| {
+                l.state != EstimateState::Unknown && l.sigma <= cfg.max_latency_sigma
+            };
+            let Some(lat) = lat.filter(usable) else {
+                e.pending.clear();
+                continue;
+            };
+            let Some(dev_t) = device_latest else {
+                e.pending.clear();
+                continue;
+            };
+            while let Some(p) = e.pending.front().copied() {
+                let t_dev = p.time - lat.latency;
+                if t_dev > dev_t {
+                    break;
+                }
+                e.pending.pop_front();
+                Self::process(cfg, ctx.streams, e, &p, t_dev, lat.sigma.as_secs_f64());
+            }
+            // Never hold more than a second of samples waiting for a device.
+            while e.pending.len() > 500 {
+                e.pending.pop_front();
+            }
+        }
+        if self.next_decision.is_none_or(|t| ctx.now >= t) {
+            self.next_decision = Some(ctx.now + self.cfg.decision_period);
+            self.decide();
+        }
+        let links: Vec<Link> = self.ext.iter().map(|e| e.link).collect();
+        if let Ok(mut s) = self.shared.lock() {
+            s.clone_from(&links);
+        }
+        links
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::math::random_rotation_up_to;
+    use rand::SeedableRng;
+
+    #[test]
+    fn kronecker_fit_recovers_x_and_y_and_scores_zero() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let x = random_rotation_up_to(&mut rng, 3.0);
+        let y = random_rotation_up_to(&mut rng, 3.0);
+        let mut fit = RotationFit::default();
+        for _ in 0..10 {
+            let a = random_rotation_up_to(&mut rng, 3.0);
+            // A X = Y B  =>  B = Y⁻¹ A X.
+            let b = y.inverse() * a * x;
+            fit.add(&a, &b, 1.0);
+        }
+        assert!(fit.x.angle_to(&x) < 1e-9, "{}", fit.x.angle_to(&x));
+        assert!(fit.y.angle_to(&y) < 1e-9);
+        assert!(fit.rms() < 1e-6 && fit.spread() > 0.3, "{} {}", fit.rms(), fit.spread());
+        let a = random_rotation_up_to(&mut rng, 3.0);
+        assert!(fit.residual_sq(&a, &(y.inverse() * a * x)) < 1e-16);
+        // A rotation about one axis only leaves X undetermined: the gap says so.
+        let mut single = RotationFit::default();
+        for k in 0..10 {
+            let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.3 * k as f64);
+            single.add(&a, &(y.inverse() * a * x), 1.0);
+        }
+        assert!(single.gap < 0.05 && single.spread() < 1e-6, "{} {}", single.gap, single.spread());
+    }
+
+    #[test]
+    fn llr_favours_small_residuals() {
+        let s2 = 1e-4;
+        assert!(sample_llr(s2, s2, 9.0 * s2) > 1.5);
+        assert!(sample_llr(25.0 * s2, s2, 9.0 * s2) < -10.0);
+    }
+}

@@ -1,0 +1,153 @@
+//! Correlation: which external stream is rigidly attached to which runtime device, and how late
+//! each external system is, from motion alone (no user input, no calibration first).
+//!
+//! Two pipeline stages share this module:
+//! - [`LatencyTracker`] ([`crate::pipeline::LatencyStage`]): per external system, the latency
+//!   `host = source + latency` from the normalised cross-correlation of angular speeds `‖ω‖`
+//!   (speeds `‖v‖` for position-only systems) against the runtime devices, on a 10 ms grid with
+//!   sub-millisecond peak refinement, accumulated over time with forgetting and a change test so
+//!   that a new latency is followed within seconds ([`latency`]).
+//! - [`Identifier`] ([`crate::pipeline::IdentificationStage`]): every external stream against
+//!   every runtime device, continuously: a sequential rotation-only AX = YB fit per pair
+//!   (Kronecker accumulation with forgetting, Shah's 9×9 SVD), scored by *predictive* residuals
+//!   against the pair's noise model as log-likelihood ratios against "not attached", only on
+//!   informative motion; a joint assignment per system with a null option and exclusivity;
+//!   commitment with a margin; reversible ([`identify`], [`assignment`]).
+//!
+//! Frames and time: runtime samples are `stage_from_device` on the host clock; external samples
+//! `ext_from_sensor`, keyed by arrival, i.e. `latency` late. Every comparison of an external
+//! sample with a device looks the device up at `arrival − latency`, so identification works on
+//! the runtime's time base. Units: seconds, radians, metres; log-likelihoods in nats.
+//!
+//! The identification stage publishes its links to the latency stage of the next step (through
+//! [`correlation_stages`]' shared cell), so latency is fused over the streams that are actually
+//! linked once there are any.
+
+pub mod assignment;
+pub mod identify;
+pub mod kinematics;
+pub mod latency;
+
+use std::sync::{Arc, Mutex};
+
+pub use identify::Identifier;
+pub use latency::LatencyTracker;
+
+use crate::pipeline::Link;
+use crate::time::Duration;
+
+/// Tunables of both stages. The defaults are physical choices (documented per field), not fits
+/// to particular scenarios.
+#[derive(Clone, Debug)]
+pub struct CorrelationConfig {
+    /// Half-span of the symmetric difference for `‖ω‖`, `‖v‖` (longer = less noise, less band).
+    pub speed_half_span: Duration,
+    /// A history gap longer than this is a dropout, not motion.
+    pub max_sample_gap: Duration,
+    /// Latencies searched: `[-max_latency, +max_latency]`.
+    pub max_latency: Duration,
+    /// Cross-correlation window length.
+    pub latency_window: Duration,
+    /// How often the latency is re-estimated.
+    pub latency_period: Duration,
+    /// Memory of the short (change-following) and long (precise) latency accumulators.
+    pub latency_short_memory_s: f64,
+    pub latency_long_memory_s: f64,
+    /// A device window is informative for latency when the std of its `‖ω‖` is at least this
+    /// (rad/s); of `‖v‖` (m/s) for position-only systems.
+    pub min_omega_std: f64,
+    pub min_speed_std: f64,
+    /// Before any link exists, a stream contributes to its system's latency only with a peak
+    /// correlation at least this high.
+    pub min_unlinked_correlation: f64,
+    /// A pair gets a new sample only when the device has turned by this much since the pair's
+    /// previous sample (rad); still periods add nothing.
+    pub min_rotation_step: f64,
+    /// ... and by at least this many times the pair's combined rotation noise.
+    pub step_noise_ratio: f64,
+    /// The fit's spread threshold is also at least this many times the pair's noise.
+    pub spread_noise_ratio: f64,
+    /// A pair is committed only if the mean of its normalised residuals is within this many
+    /// standard deviations of 1 (its noise model).
+    pub consistency_sigmas: f64,
+    /// The same for position-only pairs (m).
+    pub min_translation_step: f64,
+    /// The "not attached" hypothesis: residuals `null_scale` times the linked spread, at least
+    /// `null_floor_rot` (rad) / `null_floor_pos` (m).
+    pub null_scale: f64,
+    pub null_floor_rot: f64,
+    pub null_floor_pos: f64,
+    /// Modelling slack added (in quadrature) to every predicted residual (rad / m).
+    pub model_floor_rot: f64,
+    pub model_floor_pos: f64,
+    /// Forgetting of evidence and of the fit per informative sample.
+    pub forgetting: f64,
+    /// The most negative evidence one sample can add (robustness to a glitch).
+    pub min_sample_llr: f64,
+    /// Below this accumulated evidence a pair's fit is restarted from scratch.
+    pub reset_llr: f64,
+    /// A fit is trusted (scores samples) when the device's rotations spread by at least this
+    /// (rad, RMS, about the second axis: rotation about several axes) over at least
+    /// `min_fit_samples` samples.
+    pub min_fit_spread: f64,
+    pub min_fit_samples: u32,
+    /// Commit a link when its assignment margin (nats) reaches this; keep it while its evidence
+    /// stays above `keep_llr` and the assignment still gives it.
+    pub commit_margin: f64,
+    pub keep_llr: f64,
+    /// Positive evidence of a pair counts once it has scored this many samples.
+    pub min_scored: u32,
+    /// Identification waits until the system's latency is known at least this well.
+    pub max_latency_sigma: Duration,
+    /// How often the assignment is solved.
+    pub decision_period: Duration,
+}
+
+impl Default for CorrelationConfig {
+    fn default() -> Self {
+        CorrelationConfig {
+            speed_half_span: Duration::from_millis(50),
+            max_sample_gap: Duration::from_millis(120),
+            max_latency: Duration::from_millis(300),
+            latency_window: Duration::from_millis(4000),
+            latency_period: Duration::from_millis(500),
+            latency_short_memory_s: 2.5,
+            latency_long_memory_s: 20.0,
+            min_omega_std: 0.25,
+            min_speed_std: 0.05,
+            min_unlinked_correlation: 0.6,
+            min_rotation_step: 5f64.to_radians(),
+            step_noise_ratio: 2.0,
+            spread_noise_ratio: 2.0,
+            consistency_sigmas: 3.0,
+            min_translation_step: 0.05,
+            null_scale: 3.0,
+            null_floor_rot: 20f64.to_radians(),
+            null_floor_pos: 0.2,
+            model_floor_rot: 0.3f64.to_radians(),
+            model_floor_pos: 0.005,
+            forgetting: 0.97,
+            min_sample_llr: -15.0,
+            reset_llr: -20.0,
+            min_fit_spread: 5f64.to_radians(),
+            min_fit_samples: 4,
+            commit_margin: 10.0,
+            keep_llr: 3.0,
+            min_scored: 3,
+            max_latency_sigma: Duration::from_millis(15),
+            decision_period: Duration::from_millis(100),
+        }
+    }
+}
+
+/// The cell through which the identification stage tells the next latency step its links.
+pub type SharedLinks = Arc<Mutex<Vec<Link>>>;
+
+/// Both correlation stages, sharing their links.
+pub fn correlation_stages(config: CorrelationConfig) -> (LatencyTracker, Identifier) {
+    let shared: SharedLinks = Arc::new(Mutex::new(Vec::new()));
+    (LatencyTracker::new(config.clone(), shared.clone()), Identifier::new(config, shared))
+}
+
+#[cfg(test)]
+mod tests;

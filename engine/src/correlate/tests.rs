@@ -1,0 +1,253 @@
+//! Correlation on simulated users: the shared scenarios, a still user, a latency change.
+
+use std::path::Path;
+
+use crate::eval::Report;
+use crate::pipeline::{Engine, EngineConfig, LinkState, Stages};
+use crate::scenario::Scenario;
+use crate::sim::{NoHooks, Simulation};
+use crate::time::{Duration, Timestamp};
+
+const SHARED: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/scenarios");
+
+fn run_shared(name: &str, seed: u64) -> Report {
+    let sc = Scenario::load(&Path::new(SHARED).join(name)).expect("shared scenario loads");
+    let sim = Simulation::new(&sc, seed).expect("simulation");
+    sim.run(Stages::standard(), &mut NoHooks)
+}
+
+/// A scenario written here, as if it were a file among the shared scenarios (for clip paths).
+fn scenario(text: &str) -> Scenario {
+    Scenario::parse(text, &Path::new(SHARED).join("correlate-test.toml")).expect("valid scenario")
+}
+
+/// The shared scenarios on two seeds: nothing wrong is ever linked, every expected link of the
+/// tracker scenarios is found, and latency is sub-millisecond for the ≥ 90 Hz tracker systems
+/// and within 3 ms for the 30 Hz skeletons. (The full 20-seed sweep with every number is the
+/// `correlation_sweep` example; see the README's "Correlation" section.)
+#[test]
+fn shared_scenarios_link_nothing_wrong_and_estimate_latency() {
+    for seed in [1, 2] {
+        for name in [
+            "headset-and-lighthouse-trackers.toml",
+            "tracker-moved-and-decoys.toml",
+            "kinect-skeleton.toml",
+            "kinect-bumped.toml",
+            "imu-suit.toml",
+        ] {
+            let r = run_shared(name, seed);
+            let id = &r.identification;
+            assert_eq!(id.wrong_links, Some(0), "{name} seed {seed}: {id:?}");
+            assert_eq!(id.decoys_linked, Some(0), "{name} seed {seed}: {id:?}");
+            if name.contains("tracker") || name == "kinect-skeleton.toml" {
+                assert_eq!(id.correct_links, Some(id.expected_links), "{name} seed {seed}: {id:?}");
+            }
+            for l in &r.latency {
+                let bound = match name {
+                    n if n.contains("kinect") => 3.0,
+                    "imu-suit.toml" => 10.0,
+                    _ => 1.0,
+                };
+                let err = l.error_ms.expect("latency estimated");
+                assert!(err <= bound, "{name} seed {seed}: latency error {err} ms");
+            }
+        }
+    }
+}
+
+/// After the reattach of `tracker-moved-and-decoys.toml` (tracker 1 from the left hand to the
+/// right hand at 20 s) the old link is dropped and the new one made quickly.
+#[test]
+fn a_moved_tracker_is_dropped_and_found_again() {
+    let sc = Scenario::load(&Path::new(SHARED).join("tracker-moved-and-decoys.toml")).unwrap();
+    let sim = Simulation::new(&sc, 1).unwrap();
+    let mut engine = Engine::new(EngineConfig::default(), Stages::standard());
+    sim.register(&mut engine);
+    let tracker = sim.systems[0].sensors.iter().find(|s| s.name == "1").unwrap().stream;
+    let left = sim.devices.iter().find(|d| d.name == "left_hand").unwrap().stream;
+    let right = sim.devices.iter().find(|d| d.name == "right_hand").unwrap().stream;
+    let samples = sim.generate();
+    let (mut next, mut dropped, mut relinked) = (0, None, None);
+    for k in 0..=(30.0 * sim.runtime_rate_hz) as usize {
+        let now = Timestamp::from_secs_f64(k as f64 / sim.runtime_rate_hz);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        let t = now.as_secs_f64();
+        let link = engine.step(now).link_of(tracker).and_then(|l| l.linked_device());
+        if t > 20.0 && dropped.is_none() && link != Some(left) {
+            dropped = Some(t - 20.0);
+        }
+        if t > 20.0 && relinked.is_none() && link == Some(right) {
+            relinked = Some(t - 20.0);
+        }
+        if t > 15.0 && t < 20.0 {
+            assert_eq!(link, Some(left), "linked before the move at {t}");
+        }
+    }
+    assert!(dropped.is_some_and(|d| d <= 2.0), "old link dropped after {dropped:?} s");
+    assert!(relinked.is_some_and(|d| d <= 3.0), "new link after {relinked:?} s");
+}
+
+/// A still user (procedural idle: less than a centimetre and a degree) for ten minutes, with a
+/// noisy skeleton tracker and trackers on the body: no link at all, ever.
+#[test]
+fn a_still_user_for_ten_minutes_links_nothing() {
+    let sc = scenario(
+        r#"
+name = "idle-soak"
+duration_s = 600.0
+seed = 1
+[motion]
+source = "procedural"
+procedural = "idle"
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "kinect"
+kind = "skeleton"
+rate_hz = 30.0
+latency_ms = 60.0
+jitter_ms = 3.0
+position_noise_mm = 15.0
+rotation_noise_deg = 3.0
+base = { random = true }
+[[systems.sensors]]
+name = "HandLeft"
+segment = "left_hand"
+[[systems.sensors]]
+name = "Head"
+segment = "head"
+[[systems]]
+name = "trackers"
+kind = "trackers"
+rate_hz = 90.0
+latency_ms = 20.0
+jitter_ms = 1.0
+position_noise_mm = 1.0
+rotation_noise_deg = 0.3
+base = { random = true }
+[[systems.sensors]]
+name = "0"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 90.0 }
+[[systems.sensors]]
+name = "1"
+segment = "hips"
+"#,
+    );
+    let sim = Simulation::new(&sc, 1).unwrap();
+    let mut engine = Engine::new(EngineConfig::default(), Stages::standard());
+    sim.register(&mut engine);
+    let samples = sim.generate();
+    let mut next = 0;
+    for k in 0..=(sim.duration_s * sim.runtime_rate_hz) as usize {
+        let now = Timestamp::from_secs_f64(k as f64 / sim.runtime_rate_hz);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        let snap = engine.step(now);
+        for l in &snap.links {
+            assert_ne!(l.state, LinkState::Linked, "{now}: {l:?}");
+        }
+    }
+}
+
+/// A latency that changes mid-run (the source's pipeline got 30 ms slower at 20 s) is followed
+/// within 10 s, to within a millisecond.
+#[test]
+fn a_changed_latency_is_followed_within_ten_seconds() {
+    let sc = scenario(
+        r#"
+name = "latency-step"
+duration_s = 40.0
+seed = 5
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_01_01.bvh"
+units_to_m = 0.0564
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "trackers"
+kind = "trackers"
+rate_hz = 60.0
+latency_ms = 20.0
+jitter_ms = 1.0
+position_noise_mm = 1.0
+rotation_noise_deg = 0.3
+base = { random = true }
+[[systems.sensors]]
+name = "0"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 90.0 }
+[[systems.sensors]]
+name = "1"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 90.0 }
+"#,
+    );
+    let sim = Simulation::new(&sc, 5).unwrap();
+    let step_at = Timestamp::from_secs_f64(20.0);
+    let extra = Duration::from_millis(30);
+    let mut samples = sim.generate();
+    for s in &mut samples {
+        if s.sample.source_time.is_none() && s.true_time >= step_at {
+            s.sample.arrival += extra;
+        }
+    }
+    samples.sort_by_key(|s| (s.sample.arrival, s.sample.stream));
+    let mut engine = Engine::new(EngineConfig::default(), Stages::standard());
+    sim.register(&mut engine);
+    let mut next = 0;
+    let mut errors = Vec::new();
+    for k in 0..=(sim.duration_s * sim.runtime_rate_hz) as usize {
+        let now = Timestamp::from_secs_f64(k as f64 / sim.runtime_rate_hz);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        let snap = engine.step(now);
+        let t = now.as_secs_f64();
+        let truth = if now < step_at + Duration::from_millis(20) { 20.0 } else { 50.0 };
+        if let Some(l) = snap.latency.first() {
+            errors.push((t, (l.latency.as_millis_f64() - truth).abs()));
+        }
+    }
+    let worst = |a: f64, b: f64| {
+        errors.iter().filter(|e| e.0 >= a && e.0 <= b).map(|e| e.1).fold(0.0, f64::max)
+    };
+    let trace: Vec<String> =
+        errors.iter().step_by(45).map(|e| format!("{:.1}:{:.2}", e.0, e.1)).collect();
+    eprintln!("{}", trace.join(" "));
+    assert!(worst(12.0, 20.0) <= 1.0, "before the change: {}", worst(12.0, 20.0));
+    assert!(worst(30.0, 40.0) <= 1.0, "10 s after the change: {}", worst(30.0, 40.0));
+}
