@@ -77,6 +77,8 @@ fn full_step(c: &mut Criterion) {
     let cov = Measurement::pose_cov(0.001, 0.003);
     let latency = Duration::from_millis(30);
     let mut frame = 0u64;
+    // Wall time of the latency and identification stages, and steps, for the split printed below.
+    let mut split = (0.0, 0.0, 0u64);
     let mut step = |streams: &mut Streams| {
         let t = frame as f64 / 90.0;
         frame += 1;
@@ -107,8 +109,13 @@ fn full_step(c: &mut Criterion) {
             }
         }
         let ctx = StepContext { now, streams, fresh: &fresh };
+        let t0 = std::time::Instant::now();
         let l = lat.step(&ctx);
+        let t1 = std::time::Instant::now();
         black_box(id.step(&ctx, &l));
+        split.0 += (t1 - t0).as_secs_f64();
+        split.1 += t1.elapsed().as_secs_f64();
+        split.2 += 1;
     };
     for _ in 0..(90 * 10) {
         step(&mut streams);
@@ -116,6 +123,11 @@ fn full_step(c: &mut Criterion) {
     c.bench_function("full step: latency + identification, 3 devices x 25 streams", |b| {
         b.iter(|| step(&mut streams))
     });
+    println!(
+        "  of which latency {:.1} us, identification {:.1} us per step",
+        split.0 / split.2 as f64 * 1e6,
+        split.1 / split.2 as f64 * 1e6
+    );
 }
 
 criterion_group!(benches, pair_update, full_step);

@@ -30,8 +30,16 @@ fn main() {
                 .links
                 .iter()
                 .map(|l| {
+                    let moved = match (l.relinked_after_s, l.old_dropped_after_s) {
+                        (None, None) => String::new(),
+                        (a, b) => format!(
+                            "(moved: relinked {} dropped {})",
+                            a.map_or("never".into(), |v| format!("{v:.2}")),
+                            b.map_or("never".into(), |v| format!("{v:.2}"))
+                        ),
+                    };
                     format!(
-                        "{}:{}={}",
+                        "{}:{}={}{moved}",
                         l.sensor,
                         l.device.as_deref().unwrap_or("-"),
                         l.first_correct_s.map_or("never".into(), |v| format!("{v:.2}"))

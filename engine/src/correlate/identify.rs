@@ -49,8 +49,28 @@ type Matrix9 = SMatrix<f64, 9, 9>;
 type Matrix15 = SMatrix<f64, 15, 15>;
 type Vector15 = SVector<f64, 15>;
 
-/// The nearest rotation to a 3×3 matrix (polar decomposition, determinant +1).
+/// The nearest rotation to a 3×3 matrix (polar decomposition, determinant +1). Scaled Newton
+/// iterations `X ← ½(γX + γ⁻¹X⁻ᵀ)` (quadratic convergence, a few 3×3 inverses) when the
+/// determinant is positive; the SVD otherwise.
 pub fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let det = m.determinant();
+    if det > 1e-12 * m.norm_squared().powf(1.5) {
+        let mut x = *m;
+        for _ in 0..12 {
+            let Some(inv) = x.try_inverse() else { break };
+            let g = x.determinant().abs().powf(-1.0 / 3.0);
+            let next = (x * g + inv.transpose() / g) * 0.5;
+            let done = (next - x).norm_squared() < 1e-24;
+            x = next;
+            if done {
+                return x;
+            }
+        }
+    }
+    project_to_so3_svd(m)
+}
+
+fn project_to_so3_svd(m: &Matrix3<f64>) -> Matrix3<f64> {
     let svd = m.svd(true, true);
     let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return Matrix3::identity() };
     let mut d = Matrix3::identity();
@@ -96,6 +116,7 @@ pub struct RotationFit {
     reference: Option<UnitQuaternion<f64>>,
     sum_v: Vector3<f64>,
     sum_vv: Matrix3<f64>,
+    spread: f64,
 }
 
 impl Default for RotationFit {
@@ -110,6 +131,7 @@ impl Default for RotationFit {
             reference: None,
             sum_v: Vector3::zeros(),
             sum_vv: Matrix3::zeros(),
+            spread: 0.0,
         }
     }
 }
@@ -124,6 +146,7 @@ impl RotationFit {
         let v = self.device_vector(a);
         self.sum_v = self.sum_v * gamma + v;
         self.sum_vv = self.sum_vv * gamma + v * v.transpose();
+        self.spread = self.compute_spread();
         self.refit();
     }
 
@@ -135,6 +158,10 @@ impl RotationFit {
     /// The second-largest RMS spread (rad) of the device's rotations about their mean: rotation
     /// about at least two axes is what makes the rig's X observable.
     pub fn spread(&self) -> f64 {
+        self.spread
+    }
+
+    fn compute_spread(&self) -> f64 {
         if self.w <= 1.0 {
             return 0.0;
         }
@@ -164,10 +191,13 @@ impl RotationFit {
     }
 
     fn refit(&mut self) {
-        // The full 9×9 SVD while the fit is young and every 16th sample (to leave a local
+        // The full 9×9 SVD while the fit is young (to leave a local
         // optimum); in between, alternating Procrustes steps warm-started from the last fit
         // (each the exact optimum of one rotation given the other), a tenth of the cost.
-        if self.n > 8 && !self.n.is_multiple_of(16) {
+        if self.n < 3 {
+            return; // never trusted this young; nothing to fit yet
+        }
+        if self.n > 4 && self.n != 8 && !self.n.is_multiple_of(64) {
             for _ in 0..2 {
                 let rx = self.x.to_rotation_matrix().into_inner();
                 let vy = self.k * SVector::<f64, 9>::from_column_slice(rx.as_slice());
@@ -416,9 +446,19 @@ impl Identifier {
         p: &Pending,
         t_dev: Timestamp,
         sigma_tau_s: f64,
+        gates: &[(StreamId, StreamId, f64)],
     ) {
         let jitter_var = (e.interval_var / 2.0).max(0.0);
         for pair in &mut e.pairs {
+            // Stage A: angular speeds that do not even correlate cannot be one rigid body.
+            let gated = gates
+                .iter()
+                .any(|g| g.0 == e.id && g.1 == pair.device && g.2 < cfg.gate_min_correlation);
+            if gated && e.linked != Some(pair.device) {
+                // Stage A vetoes: no positive evidence survives it.
+                pair.llr = pair.llr.min(0.0);
+                continue;
+            }
             let Some(hist) = streams.get(pair.device).map(|s| &s.history) else { continue };
             let Some(a) = hist.query(t_dev, Duration(-1)).into_value() else { continue };
             let (var_a_rot, var_a_pos) = device_variances(streams, pair.device);
@@ -638,6 +678,7 @@ impl IdentificationStage for Identifier {
             .filter_map(|d| ctx.streams.get(d.0)?.history.latest().map(|x| x.0))
             .min();
         let cfg = &self.cfg;
+        let gates = self.shared.lock().map(|s| s.gates.clone()).unwrap_or_default();
         for e in &mut self.ext {
             let lat = latency.iter().find(|l| l.system == e.system);
             let usable = |l: &&LatencyEstimate| {
@@ -657,7 +698,7 @@ impl IdentificationStage for Identifier {
                     break;
                 }
                 e.pending.pop_front();
-                Self::process(cfg, ctx.streams, e, &p, t_dev, lat.sigma.as_secs_f64());
+                Self::process(cfg, ctx.streams, e, &p, t_dev, lat.sigma.as_secs_f64(), &gates);
             }
             // Never hold more than a second of samples waiting for a device.
             while e.pending.len() > 500 {
@@ -670,7 +711,7 @@ impl IdentificationStage for Identifier {
         }
         let links: Vec<Link> = self.ext.iter().map(|e| e.link).collect();
         if let Ok(mut s) = self.shared.lock() {
-            s.clone_from(&links);
+            s.links.clone_from(&links);
         }
         links
     }

@@ -175,6 +175,8 @@ struct SystemLatency {
     short: Accumulator,
     long: Accumulator,
     disagree: u32,
+    /// Whether an update has ever used linked pairs (the first one restarts the curves).
+    linked_mode: bool,
     /// Single-period peaks since the long accumulator (re)started: (time s, lag ns).
     peaks: Vec<(f64, f64)>,
     estimate: Option<LatencyEstimate>,
@@ -217,6 +219,7 @@ impl LatencyTracker {
                     short: Accumulator::new(n_coarse, n_fine),
                     long: Accumulator::new(n_coarse, n_fine),
                     disagree: 0,
+                    linked_mode: false,
                     peaks: Vec::new(),
                     estimate: None,
                 });
@@ -273,7 +276,7 @@ impl LatencyTracker {
             .collect();
         let mut pairs: Vec<PairCurve> = Vec::new();
         if !linked.is_empty() {
-            for (s, d, w) in linked {
+            for &(s, d, w) in &linked {
                 let (dev, ext) = (&self.series[d.0 as usize], &self.series[s.0 as usize]);
                 let Some((g0, g1)) = window(dev, ext) else { continue };
                 if field_std(dev, g0, g1, rotation) < min_std {
@@ -334,6 +337,17 @@ impl LatencyTracker {
         }
         let period_s = cfg.latency_period.as_secs_f64();
         let sys = &mut self.systems[si];
+        // The first update ever over linked streams: the curves so far came from pairs chosen by
+        // correlation alone (neighbours, whose ‖ω‖ peaks need not sit at the latency); start
+        // afresh from the linked ones.
+        let linked_mode = !linked.is_empty();
+        if linked_mode && !sys.linked_mode {
+            sys.linked_mode = true;
+            let (nc, nf) = (sys.short.coarse.len(), sys.short.fine.len());
+            sys.short = Accumulator::new(nc, nf);
+            sys.long = Accumulator::new(nc, nf);
+            sys.peaks.clear();
+        }
         let mut coarse = vec![0.0; sys.short.coarse.len()];
         let mut wsum = 0.0;
         for (_, _, w, c, _) in &pairs {
@@ -440,6 +454,33 @@ impl LatencyTracker {
     }
 }
 
+impl LatencyTracker {
+    /// Stage A for the identification: every pair's `‖ω‖` correlation at the current estimate.
+    fn gates(&self, ctx: &StepContext<'_>, si: usize, out: &mut Vec<(StreamId, StreamId, f64)>) {
+        let sys = &self.systems[si];
+        let Some(est) = sys.estimate else { return };
+        let rotation = sys.kind.has_rotation();
+        let win = self.cfg.latency_window.0 / GRID_NS;
+        let lag = est.latency.0;
+        let lag_cells = lag.div_euclid(GRID_NS);
+        for (s, _) in ctx.streams.of_system(sys.id) {
+            let ext = &self.series[s.0 as usize];
+            for (d, _) in ctx.streams.runtime() {
+                let dev = &self.series[d.0 as usize];
+                let (Some((d0, d1)), Some((e0, e1))) = (dev.span(), ext.span()) else { continue };
+                let g1 = d1.min(e1 - lag_cells - 2);
+                let g0 = (g1 - win).max(d0).max(e0 - lag_cells);
+                if g1 - g0 < 60 {
+                    continue;
+                }
+                if let Some((r, _)) = ncc(dev, ext, g0, g1, lag, rotation) {
+                    out.push((s, d, r));
+                }
+            }
+        }
+    }
+}
+
 fn std_of(v: &[f64]) -> f64 {
     if v.len() < 2 {
         return 0.0;
@@ -458,9 +499,14 @@ impl LatencyStage for LatencyTracker {
         let due = self.next_update.is_none_or(|t| ctx.now >= t);
         if due {
             self.next_update = Some(ctx.now + self.cfg.latency_period);
-            let links = self.links.lock().map(|l| l.clone()).unwrap_or_default();
+            let links = self.links.lock().map(|l| l.links.clone()).unwrap_or_default();
+            let mut gates = Vec::new();
             for si in 0..self.systems.len() {
                 self.update_system(ctx, si, &links);
+                self.gates(ctx, si, &mut gates);
+            }
+            if let Ok(mut s) = self.links.lock() {
+                s.gates = gates;
             }
         }
         self.systems

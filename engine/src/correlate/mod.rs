@@ -34,6 +34,7 @@ pub use identify::Identifier;
 pub use latency::LatencyTracker;
 
 use crate::pipeline::Link;
+use crate::stream::StreamId;
 use crate::time::Duration;
 
 /// Tunables of both stages. The defaults are physical choices (documented per field), not fits
@@ -99,6 +100,9 @@ pub struct CorrelationConfig {
     pub min_scored: u32,
     /// Identification waits until the system's latency is known at least this well.
     pub max_latency_sigma: Duration,
+    /// Stage A: a pair whose `‖ω‖` correlation at the system's latency is below this skips the
+    /// rotation fit (it cannot be rigid; the fit would only cost), unless it is linked.
+    pub gate_min_correlation: f64,
     /// How often the assignment is solved.
     pub decision_period: Duration,
 }
@@ -135,17 +139,27 @@ impl Default for CorrelationConfig {
             keep_llr: 3.0,
             min_scored: 3,
             max_latency_sigma: Duration::from_millis(15),
+            gate_min_correlation: 0.2,
             decision_period: Duration::from_millis(100),
         }
     }
 }
 
-/// The cell through which the identification stage tells the next latency step its links.
-pub type SharedLinks = Arc<Mutex<Vec<Link>>>;
+/// What the two stages tell each other: the identification's links (for the next latency step)
+/// and the latency stage's stage-A gate, the `‖ω‖` correlation of every (stream, device) pair at
+/// the system's current latency over the last window.
+#[derive(Clone, Debug, Default)]
+pub struct Shared {
+    pub links: Vec<Link>,
+    pub gates: Vec<(StreamId, StreamId, f64)>,
+}
+
+/// The cell shared by both stages.
+pub type SharedLinks = Arc<Mutex<Shared>>;
 
 /// Both correlation stages, sharing their links.
 pub fn correlation_stages(config: CorrelationConfig) -> (LatencyTracker, Identifier) {
-    let shared: SharedLinks = Arc::new(Mutex::new(Vec::new()));
+    let shared: SharedLinks = Arc::new(Mutex::new(Shared::default()));
     (LatencyTracker::new(config.clone(), shared.clone()), Identifier::new(config, shared))
 }
 

@@ -109,6 +109,10 @@ struct SensorTrack {
     previous_truth: Option<(Option<StreamId>, f64)>,
     final_device: Option<StreamId>,
     final_truth: Option<StreamId>,
+    /// The latest move of the sensor from one device to another: (time, old, new).
+    moved: Option<(f64, StreamId, StreamId)>,
+    relinked_after: Option<f64>,
+    old_dropped_after: Option<f64>,
 }
 
 /// Tracks "first time after which the error stays under the bounds" over one interval.
@@ -234,6 +238,11 @@ impl Evaluator {
                 if tr.ever_expected || tr.last_truth.is_some() {
                     tr.previous_truth = Some((tr.last_truth, t));
                 }
+                if let (Some(old), Some(new)) = (tr.last_truth, true_dev) {
+                    tr.moved = Some((t, old, new));
+                    tr.relinked_after = None;
+                    tr.old_dropped_after = None;
+                }
                 tr.last_truth = true_dev;
             }
             tr.ever_expected |= true_dev.is_some();
@@ -251,6 +260,14 @@ impl Evaluator {
                     if !grace {
                         tr.wrong = true;
                     }
+                }
+            }
+            if let Some((at, old, new)) = tr.moved {
+                if tr.old_dropped_after.is_none() && linked != Some(old) {
+                    tr.old_dropped_after = Some(t - at);
+                }
+                if tr.relinked_after.is_none() && linked == Some(new) {
+                    tr.relinked_after = Some(t - at);
                 }
             }
             if tr.first_correct.is_none() && true_dev.is_some() && linked == true_dev {
@@ -386,6 +403,8 @@ impl Evaluator {
                 device: self.device_name(tr.final_device),
                 truth: self.device_name(tr.final_truth),
                 first_correct_s: tr.first_correct,
+                relinked_after_s: tr.relinked_after,
+                old_dropped_after_s: tr.old_dropped_after,
                 correct_fraction: tr.first_correct.map(|_| {
                     if tr.time_after_first > 0.0 {
                         tr.correct_after_first / tr.time_after_first

@@ -37,6 +37,12 @@ pub struct LinkReport {
     pub truth: Option<String>,
     pub first_correct_s: Option<f64>,
     pub correct_fraction: Option<f64>,
+    /// Extra: after the sensor was moved to another device, how long until the engine linked it
+    /// to the new one, and until it stopped linking it to the old one (seconds; the last move).
+    #[serde(default)]
+    pub relinked_after_s: Option<f64>,
+    #[serde(default)]
+    pub old_dropped_after_s: Option<f64>,
 }
 
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
