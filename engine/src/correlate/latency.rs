@@ -279,9 +279,13 @@ impl LatencyTracker {
             for &(s, d, w) in &linked {
                 let (dev, ext) = (&self.series[d.0 as usize], &self.series[s.0 as usize]);
                 let Some((g0, g1)) = window(dev, ext) else { continue };
-                if field_std(dev, g0, g1, rotation) < min_std {
+                let sd = field_std(dev, g0, g1, rotation);
+                if sd < min_std {
                     continue;
                 }
+                // A pair whose motion varies more has a sharper, less noisy peak: weight it by
+                // its variation (relative to the informativeness threshold, capped).
+                let w = w * (sd / (4.0 * min_std)).min(1.0);
                 pairs.push((s, d, w, coarse_curve(dev, ext, g0, g1), (g0, g1)));
             }
         } else {

@@ -137,7 +137,7 @@ impl Default for CorrelationConfig {
             min_fit_samples: 4,
             commit_margin: 10.0,
             keep_llr: 3.0,
-            min_scored: 3,
+            min_scored: 8,
             max_latency_sigma: Duration::from_millis(15),
             gate_min_correlation: 0.2,
             decision_period: Duration::from_millis(100),
