@@ -6,6 +6,7 @@
 //! - Units are metres, radians and seconds.
 #![forbid(unsafe_code)]
 
+pub mod calibrate;
 pub mod eval;
 pub mod history;
 pub mod math;

@@ -24,9 +24,13 @@ pub use report::*;
 use nalgebra::{Isometry3, Vector3};
 
 use crate::motion::Segment;
-use crate::pipeline::{CalibrationState, LinkState, Snapshot};
+use crate::pipeline::{CalibrationState, LinkState, Snapshot, StoreUse};
 use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
 use crate::time::Timestamp;
+
+/// Radius around the working centroid over which a calibration's frame-to-frame step is
+/// measured (a body's joints are within about a metre of its centre).
+pub const CALIBRATION_STEP_RADIUS_M: f64 = 1.0;
 
 /// How long after a reattach the old link may linger without counting as wrong.
 pub const REATTACH_GRACE_S: f64 = 3.0;
@@ -140,6 +144,11 @@ struct SystemTrack {
     final_latency: Option<(f64, f64)>,
     /// Max fused-joint jump per interval after a move.
     max_jump: Vec<Option<f64>>,
+    /// Max frame-to-frame step of the served calibration per interval after a move.
+    max_step: Vec<Option<f64>>,
+    previous_served: Option<Isometry3<f64>>,
+    store: Option<String>,
+    store_discarded: Option<f64>,
 }
 
 #[derive(Clone, Debug)]
@@ -193,6 +202,7 @@ impl Evaluator {
                     settling: vec![Settling::default(); m + 1],
                     detected: vec![None; m],
                     max_jump: vec![None; m],
+                    max_step: vec![None; m],
                     ..Default::default()
                 })
                 .collect(),
@@ -285,10 +295,34 @@ impl Evaluator {
                 tr.seen_calibration = true;
                 tr.final_state = Some(c.state);
                 tr.final_degenerate = c.degenerate.clone();
-                let cov = &c.covariance;
-                let ts = (cov[(0, 0)] + cov[(1, 1)] + cov[(2, 2)]).max(0.0).sqrt();
-                let rs = (cov[(3, 3)] + cov[(4, 4)] + cov[(5, 5)]).max(0.0).sqrt();
+                // The 1σ of the same two quantities as the error: translation at the centroid.
+                let (ts, rs) = crate::calibrate::sigmas_at(
+                    &c.stage_from_ext,
+                    &c.covariance,
+                    &self.setup.working_centroid,
+                );
                 tr.final_sigma = Some((ts, rs));
+                tr.store = c.store.map(|u| match u {
+                    StoreUse::Validating => "validating".to_string(),
+                    StoreUse::Validated { .. } => "validated".to_string(),
+                    StoreUse::Discarded { .. } => "discarded".to_string(),
+                });
+                if let Some(StoreUse::Discarded { at }) = c.store {
+                    tr.store_discarded = Some(at.as_secs_f64());
+                }
+                // How far the served answer moved points of the working volume (within
+                // CALIBRATION_STEP_RADIUS_M of its centroid) since the previous frame.
+                if c.state != CalibrationState::Uncalibrated {
+                    if let (Some(prev), true) = (tr.previous_served, interval > 0) {
+                        let ce = prev.inverse_transform_point(&self.setup.working_centroid.into());
+                        let d = (c.stage_from_ext * ce - prev * ce).norm()
+                            + (prev.rotation.inverse() * c.stage_from_ext.rotation).angle()
+                                * CALIBRATION_STEP_RADIUS_M;
+                        let slot = &mut tr.max_step[interval - 1];
+                        *slot = Some(slot.map_or(d, |m: f64| m.max(d)));
+                    }
+                    tr.previous_served = Some(c.stage_from_ext);
+                }
                 if interval > 0 && c.fault && tr.detected[interval - 1].is_none() {
                     tr.detected[interval - 1] = Some(t);
                 }
@@ -441,6 +475,8 @@ impl Evaluator {
                     translation_sigma_mm: tr.final_sigma.map(|e| e.0 * 1e3),
                     rotation_sigma_deg: tr.final_sigma.map(|e| e.1.to_degrees()),
                     degenerate: tr.final_degenerate.clone(),
+                    store: tr.store.clone(),
+                    store_discarded_s: tr.store_discarded,
                 }
             })
             .collect();
@@ -455,6 +491,7 @@ impl Evaluator {
                     detected_s: tr.detected[k].filter(|_| present),
                     recovered_s: tr.settling[k + 1].since.filter(|_| present),
                     max_jump_mm: tr.max_jump[k].map(|m| m * 1e3),
+                    max_calibration_step_mm: tr.max_step[k].filter(|_| present).map(|m| m * 1e3),
                 });
             }
         }

@@ -61,6 +61,12 @@ pub struct CalibrationReport {
     pub rotation_sigma_deg: Option<f64>,
     /// Extra: why the engine says the motion cannot calibrate it, if it does.
     pub degenerate: Option<String>,
+    /// Extra: what became of a stored calibration: `validating`, `validated` or `discarded`.
+    #[serde(default)]
+    pub store: Option<String>,
+    /// Extra: when a stored calibration was discarded (s).
+    #[serde(default)]
+    pub store_discarded_s: Option<f64>,
 }
 
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
@@ -70,6 +76,10 @@ pub struct FaultReport {
     pub detected_s: Option<f64>,
     pub recovered_s: Option<f64>,
     pub max_jump_mm: Option<f64>,
+    /// Extra: the largest frame-to-frame step of the served calibration, as the displacement of
+    /// points within 1 m of the working centroid (what calibrated joints would jump).
+    #[serde(default)]
+    pub max_calibration_step_mm: Option<f64>,
 }
 
 #[derive(Clone, PartialEq, Debug, Default, Serialize, Deserialize)]
@@ -158,6 +168,14 @@ impl Report {
                 opt(c.rotation_sigma_deg, 3),
                 c.degenerate.as_ref().map(|d| format!(" [{d}]")).unwrap_or_default()
             );
+            if let Some(st) = &c.store {
+                let _ = writeln!(
+                    s,
+                    "  {:<16} stored calibration {st}{}",
+                    "",
+                    c.store_discarded_s.map(|t| format!(" at {t:.2} s")).unwrap_or_default()
+                );
+            }
         }
         if !self.faults.is_empty() {
             let _ = writeln!(s, "faults:");
@@ -165,12 +183,13 @@ impl Report {
         for f in &self.faults {
             let _ = writeln!(
                 s,
-                "  {:<16} at {:.1} s: detected {} s, recovered {} s, max jump {} mm",
+                "  {:<16} at {:.1} s: detected {} s, recovered {} s, max jump {} mm, max calibration step {} mm",
                 f.system,
                 f.at_s,
                 opt(f.detected_s, 2),
                 opt(f.recovered_s, 2),
-                opt(f.max_jump_mm, 1)
+                opt(f.max_jump_mm, 1),
+                opt(f.max_calibration_step_mm, 1)
             );
         }
         let fu = &self.fusion;

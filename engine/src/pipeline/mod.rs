@@ -150,7 +150,7 @@ impl Stages {
 
     /// The engine's own stages, as far as they are built.
     pub fn standard() -> Self {
-        Self::null()
+        Stages { calibration: Box::new(crate::calibrate::Calibrator::default()), ..Self::null() }
     }
 
     pub fn presence(&self) -> StagePresence {

@@ -109,6 +109,46 @@ pub struct SystemCalibration {
     pub fault: bool,
     /// Why the motion so far cannot calibrate this system (single-axis rotation, ...), if so.
     pub degenerate: Option<String>,
+    /// Per committed link: the rigid offset X and the residuals of recent samples against the
+    /// current answer (empty when the stage has no per-link estimates).
+    #[serde(default)]
+    pub links: Vec<LinkCalibration>,
+    /// Whether this answer came from a calibration store, and what validation made of it.
+    #[serde(default)]
+    pub store: Option<StoreUse>,
+}
+
+/// One link's part of a system calibration.
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct LinkCalibration {
+    /// The external stream.
+    pub stream: StreamId,
+    /// What it is attached to: a runtime device, or (chained) another system's stream.
+    pub reference: StreamId,
+    /// `reference_from_sensor`; for a position-only stream its translation is the lever arm and
+    /// its rotation identity; for an orientation-only stream its translation is zero.
+    pub reference_from_sensor: Isometry3<f64>,
+    /// Covariance of X in its right tangent space `[ρ; θ]` (unused blocks zero).
+    pub covariance: Matrix6<f64>,
+    /// RMS residual of the samples used, translation (m) and rotation (rad).
+    pub rms_position: f64,
+    pub rms_rotation: f64,
+    /// Samples in the solve.
+    pub samples: usize,
+    /// The solve's posterior variance factor (χ²/dof against the noise model; ≈ 1 is right).
+    pub noise_scale: f64,
+}
+
+/// What became of a calibration loaded from a store.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "status")]
+pub enum StoreUse {
+    /// Served since start, being checked against fresh data.
+    Validating,
+    /// Fresh data agreed with it.
+    Validated { at: Timestamp },
+    /// Fresh data contradicted it (the system moved between runs); it was dropped.
+    Discarded { at: Timestamp },
 }
 
 /// One fused joint, in stage space, at the snapshot's skeleton time.

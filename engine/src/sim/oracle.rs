@@ -106,6 +106,8 @@ impl CalibrationStage for Oracle {
                     covariance: Matrix6::identity() * 1e-8,
                     fault: s.moves.iter().any(|m| m.at_s <= t),
                     degenerate: None,
+                    links: Vec::new(),
+                    store: None,
                 }
             })
             .collect()

@@ -1,0 +1,1 @@
+//! Baselines, implemented from their published descriptions (see `shared/reference`).

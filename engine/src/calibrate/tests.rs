@@ -1,0 +1,461 @@
+//! Calibration tests: solvers against synthetic truth (analytic Jacobians checked numerically),
+//! and the stage on the shared scenarios with the oracle latency and identification stages.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::solve::{self, Pair};
+use super::*;
+use crate::eval::Report;
+use crate::math::{random_rotation_up_to, random_unit_vector, se3, so3};
+use crate::pipeline::NullStage;
+use crate::scenario::Scenario;
+use crate::sim::{oracle_stages, NoHooks, OracleErrors, Simulation};
+
+pub(crate) fn shared() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenarios")
+}
+
+pub(crate) fn run_with(sim: Arc<Simulation>, cal: Calibrator) -> Report {
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.calibration = Box::new(cal);
+    st.fusion = Box::new(NullStage);
+    sim.run(st, &mut NoHooks)
+}
+
+pub(crate) fn load(name: &str, seed: u64) -> Arc<Simulation> {
+    let sc = Scenario::load(&shared().join(name)).expect("scenario");
+    Arc::new(Simulation::new(&sc, seed).expect("sim"))
+}
+
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+fn random_pose(r: &mut ChaCha8Rng, t: f64, deg: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::from(random_unit_vector(r) * t * r.gen::<f64>()),
+        random_rotation_up_to(r, deg.to_radians()),
+    )
+}
+
+fn noisy(p: &Isometry3<f64>, r: &mut ChaCha8Rng, sp: f64, sr: f64) -> Isometry3<f64> {
+    let n = rand_distr::Normal::new(0.0, 1.0).unwrap();
+    let mut d = Vector6::zeros();
+    for i in 0..3 {
+        d[i] = sp * r.sample::<f64, _>(n);
+        d[3 + i] = sr * r.sample::<f64, _>(n);
+    }
+    // Noise as the measurement covariance says: right perturbation, translation in the parent.
+    let mut q = *p;
+    q.translation.vector += Vector3::new(d[0], d[1], d[2]);
+    q.rotation *= so3::exp(&Vector3::new(d[3], d[4], d[5]));
+    q
+}
+
+fn cov(sp: f64, sr: f64) -> Matrix6<f64> {
+    crate::stream::Measurement::pose_cov(sp, sr)
+}
+
+/// Synthetic AX=YB pairs: `links` links, device poses spread over ±90° about every axis and a
+/// 1 m volume. Returns (pairs, true Y, true Xs).
+fn synthetic(
+    seed: u64,
+    kinds: &[StreamKind],
+    n: usize,
+    noise_a: (f64, f64),
+    noise_b: (f64, f64),
+) -> (Vec<Pair>, Isometry3<f64>, Vec<Isometry3<f64>>) {
+    let mut r = rng(seed);
+    let y = random_pose(&mut r, 3.0, 180.0);
+    let xs: Vec<Isometry3<f64>> = kinds
+        .iter()
+        .map(|k| {
+            let x = random_pose(&mut r, 0.1, 60.0);
+            match k {
+                StreamKind::Pose => x,
+                StreamKind::Position => {
+                    Isometry3::from_parts(x.translation, UnitQuaternion::identity())
+                }
+                StreamKind::Orientation => {
+                    Isometry3::from_parts(Translation3::identity(), x.rotation)
+                }
+            }
+        })
+        .collect();
+    let mut pairs = Vec::new();
+    for i in 0..n {
+        let l = i % kinds.len();
+        let a = Isometry3::from_parts(
+            Translation3::new(
+                r.gen_range(-0.5..0.5),
+                1.0 + r.gen_range(-0.5..0.5),
+                r.gen_range(-0.5..0.5),
+            ),
+            random_rotation_up_to(&mut r, 1.6),
+        );
+        let b = y.inverse() * a * xs[l];
+        let an = noisy(&a, &mut r, noise_a.0, noise_a.1);
+        let mut bn = noisy(&b, &mut r, noise_b.0, noise_b.1);
+        let mut bc = cov(noise_b.0, noise_b.1);
+        match kinds[l] {
+            StreamKind::Position => {
+                bn.rotation = UnitQuaternion::identity();
+                for k in 3..6 {
+                    bc[(k, k)] = 0.0;
+                }
+            }
+            StreamKind::Orientation => {
+                bn.translation = Translation3::identity();
+                for k in 0..3 {
+                    bc[(k, k)] = 0.0;
+                }
+            }
+            StreamKind::Pose => {}
+        }
+        pairs.push(Pair {
+            link: l,
+            a: an,
+            a_cov: cov(noise_a.0, noise_a.1),
+            b: bn,
+            b_cov: bc,
+            weight: 1.0,
+        });
+    }
+    (pairs, y, xs)
+}
+
+#[test]
+fn jacobians_match_numeric_differences() {
+    let mut r = rng(7);
+    for kind in [StreamKind::Pose, StreamKind::Position, StreamKind::Orientation] {
+        let (pairs, y, xs) = synthetic(3, &[kind], 5, (0.01, 0.05), (0.01, 0.05));
+        // Evaluate away from the solution so residuals are not zero.
+        let y = se3::plus(&y, &Vector6::from_fn(|_, _| r.gen_range(-0.1..0.1)));
+        let x = xs[0];
+        for p in &pairs {
+            let lin = solve::linearize(kind, &y, &x, p);
+            let h = 1e-6;
+            for j in 0..6 {
+                let mut d = Vector6::zeros();
+                d[j] = h;
+                let lp = solve::linearize(kind, &se3::plus(&y, &d), &x, p);
+                let lm = solve::linearize(kind, &se3::plus(&y, &(-d)), &x, p);
+                for i in 0..lin.r.len() {
+                    let num = (lp.r[i] - lm.r[i]) / (2.0 * h);
+                    assert!(
+                        (num - lin.jy[(i, j)]).abs() < 1e-5,
+                        "{kind:?} dY[{i},{j}]: {num} vs {}",
+                        lin.jy[(i, j)]
+                    );
+                }
+            }
+            let dl = solve::link_dims(kind);
+            for j in 0..dl {
+                let perturb = |s: f64| -> Isometry3<f64> {
+                    match kind {
+                        StreamKind::Pose => {
+                            let mut d = Vector6::zeros();
+                            d[j] = s;
+                            se3::plus(&x, &d)
+                        }
+                        StreamKind::Position => {
+                            let mut v = x;
+                            v.translation.vector[j] += s;
+                            v
+                        }
+                        StreamKind::Orientation => {
+                            let mut d = Vector3::zeros();
+                            d[j] = s;
+                            Isometry3::from_parts(x.translation, so3::plus(&x.rotation, &d))
+                        }
+                    }
+                };
+                let lp = solve::linearize(kind, &y, &perturb(h), p);
+                let lm = solve::linearize(kind, &y, &perturb(-h), p);
+                for i in 0..lin.r.len() {
+                    let num = (lp.r[i] - lm.r[i]) / (2.0 * h);
+                    assert!(
+                        (num - lin.jx[(i, j)]).abs() < 1e-5,
+                        "{kind:?} dX[{i},{j}]: {num} vs {}",
+                        lin.jx[(i, j)]
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn shah_and_kabsch_are_exact_without_noise() {
+    let (pairs, y, xs) = synthetic(11, &[StreamKind::Pose], 20, (0.0, 0.0), (0.0, 0.0));
+    let v: Vec<_> = pairs.iter().map(|p| (p.a, p.b)).collect();
+    let (ys, xsol, ratio) = solve::shah(&v).unwrap();
+    assert!(se3::minus(&ys, &y).norm() < 1e-9, "{ys:?} vs {y:?}");
+    assert!(se3::minus(&xsol, &xs[0]).norm() < 1e-9);
+    assert!(ratio < 0.9);
+    let a: Vec<_> = pairs.iter().map(|p| p.a.translation.vector).collect();
+    let b: Vec<_> = a.iter().map(|p| y.inverse_transform_point(&(*p).into()).coords).collect();
+    let k = solve::kabsch(&a, &b).unwrap();
+    assert!(se3::minus(&k, &y).norm() < 1e-9);
+}
+
+#[test]
+fn joint_refinement_is_accurate_and_its_sigma_is_honest() {
+    // 40 trials of 3 pose links with Kinect-class noise on B; the true Y error must be within
+    // 2σ (translation at a point 1.5 m out, and rotation) in at least 90% of trials.
+    let mut inside = 0;
+    let trials = 40;
+    for seed in 0..trials {
+        let kinds = [StreamKind::Pose; 3];
+        let (pairs, y, xs) = synthetic(100 + seed, &kinds, 240, (0.0005, 0.002), (0.015, 0.03));
+        let (y0, x0) = solve::initial_guess(&kinds, &pairs).unwrap();
+        let sol = solve::refine(&kinds, &pairs, &y0, &x0, &[None; 3], &Default::default()).unwrap();
+        let c = y * nalgebra::Point3::new(0.0, 1.0, 1.5);
+        let (et, er) = crate::eval::calibration_error(&y, &sol.y, &c.coords);
+        let (st, sr) = sigmas_at(&sol.y, &sol.y_cov, &c.coords);
+        assert!(et < 0.02 && er < 1f64.to_radians(), "seed {seed}: {et} m {er} rad");
+        for (x, t) in sol.x.iter().zip(&xs) {
+            assert!(x.translation.vector.metric_distance(&t.translation.vector) < 0.02);
+        }
+        if et <= 2.0 * st && er <= 2.0 * sr {
+            inside += 1;
+        }
+        assert!(sol.s2 > 0.5 && sol.s2 < 2.0, "noise model matches: s² = {}", sol.s2);
+    }
+    assert!(inside * 10 >= trials * 9, "{inside}/{trials} within 2σ");
+}
+
+#[test]
+fn gross_outliers_are_downweighted() {
+    let kinds = [StreamKind::Pose; 2];
+    let (mut pairs, y, _) = synthetic(5, &kinds, 200, (0.0005, 0.002), (0.002, 0.005));
+    let mut r = rng(9);
+    for p in pairs.iter_mut().step_by(10) {
+        p.b.translation.vector += random_unit_vector(&mut r) * 0.3;
+    }
+    let (y0, x0) = solve::initial_guess(&kinds, &pairs).unwrap();
+    let sol = solve::refine(&kinds, &pairs, &y0, &x0, &[None; 2], &Default::default()).unwrap();
+    let (et, er) = crate::eval::calibration_error(&y, &sol.y, &(y * Vector3::new(0.0, 1.0, 0.0)));
+    assert!(et < 0.01 && er < 0.3f64.to_radians(), "{et} {er}");
+    assert!(sol.outlier_fraction > 0.08);
+}
+
+#[test]
+fn position_streams_estimate_the_lever_arm() {
+    let kinds = [StreamKind::Position; 3];
+    let (pairs, y, xs) = synthetic(21, &kinds, 300, (0.0005, 0.002), (0.01, 0.0));
+    let (y0, x0) = solve::initial_guess(&kinds, &pairs).unwrap();
+    // The closed-form start ignores the lever arms; the refinement must recover them.
+    let c = y * Vector3::new(0.0, 1.0, 0.0);
+    let start = crate::eval::calibration_error(&y, &y0, &c);
+    let sol = solve::refine(&kinds, &pairs, &y0, &x0, &[None; 3], &Default::default()).unwrap();
+    let (et, er) = crate::eval::calibration_error(&y, &sol.y, &c);
+    assert!(et < 0.005 && er < 0.3f64.to_radians(), "{et} {er} (start {start:?})");
+    for (x, t) in sol.x.iter().zip(&xs) {
+        assert!(x.translation.vector.metric_distance(&t.translation.vector) < 0.01, "{x:?} {t:?}");
+    }
+}
+
+#[test]
+fn orientation_streams_calibrate_rotation_and_gravity_prior_pins_tilt() {
+    let kinds = [StreamKind::Orientation; 2];
+    let (pairs, y, _) = synthetic(31, &kinds, 200, (0.0, 0.002), (0.0, 0.02));
+    let (y0, x0) = solve::initial_guess(&kinds, &pairs).unwrap();
+    let sol = solve::refine(&kinds, &pairs, &y0, &x0, &[None; 2], &Default::default()).unwrap();
+    let er = so3::angle_between(&sol.y.rotation, &y.rotation);
+    assert!(er < 0.3f64.to_radians(), "{er}");
+    assert!(sol.y_cov[(0, 0)] > 1.0, "translation is reported unknown");
+
+    // Barely rotating devices against a level external system: the tilt of Y is poorly
+    // determined from the data alone; the soft gravity prior pins it to about its σ.
+    let mut r = rng(3);
+    let y = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 2.0),
+    );
+    let x = Isometry3::from_parts(Translation3::identity(), random_rotation_up_to(&mut r, 0.5));
+    let mut pairs = Vec::new();
+    for _ in 0..60 {
+        let a =
+            Isometry3::from_parts(Translation3::identity(), random_rotation_up_to(&mut r, 0.08));
+        let b = noisy(&(y.inverse() * a * x), &mut r, 0.0, 0.02);
+        pairs.push(Pair {
+            link: 0,
+            a,
+            a_cov: cov(0.0, 0.001),
+            b,
+            b_cov: cov(0.0, 0.02),
+            weight: 1.0,
+        });
+    }
+    let k = [StreamKind::Orientation];
+    let (y0, x0) = solve::initial_guess(&k, &pairs).unwrap();
+    let free = solve::refine(&k, &pairs, &y0, &x0, &[None], &Default::default()).unwrap();
+    let opts =
+        solve::SolveOptions { gravity_sigma: Some(0.5f64.to_radians()), ..Default::default() };
+    let prior = solve::refine(&k, &pairs, &y0, &x0, &[None], &opts).unwrap();
+    // Variance of Y's up vector in stage space: J = −R_Y [e_y]×.
+    let tilt_var = |s: &solve::Solution| {
+        let j = -s.y.rotation.to_rotation_matrix().into_inner() * so3::hat(&Vector3::y());
+        (j * s.y_cov.fixed_view::<3, 3>(3, 3) * j.transpose()).trace()
+    };
+    assert!(
+        tilt_var(&free) > 4.0 * tilt_var(&prior),
+        "{} vs {}",
+        tilt_var(&free),
+        tilt_var(&prior)
+    );
+    assert!(tilt_var(&prior).sqrt() < 1f64.to_radians());
+    let up_err = |s: &solve::Solution| ((s.y.rotation * Vector3::y()) - Vector3::y()).norm();
+    assert!(up_err(&prior) < up_err(&free) + 1e-3);
+}
+
+#[test]
+fn degenerate_motion_is_named() {
+    let mk = |a: Isometry3<f64>| Pair {
+        link: 0,
+        a,
+        a_cov: Matrix6::zeros(),
+        b: a,
+        b_cov: Matrix6::zeros(),
+        weight: 1.0,
+    };
+    let yaw: Vec<_> = (0..40)
+        .map(|i| {
+            mk(Isometry3::from_parts(
+                Translation3::new(0.0, 1.0, 0.0),
+                UnitQuaternion::from_axis_angle(&Vector3::y_axis(), i as f64 * 0.1),
+            ))
+        })
+        .collect();
+    assert!(select::degeneracy(&yaw, 1).unwrap().contains("single-axis"));
+    let slide: Vec<_> =
+        (0..40).map(|i| mk(Isometry3::translation(i as f64 * 0.05, 1.0, 0.0))).collect();
+    assert!(select::degeneracy(&slide, 1).unwrap().contains("pure translation"));
+    let still: Vec<_> = (0..40).map(|_| mk(Isometry3::translation(0.0, 1.0, 0.0))).collect();
+    assert!(select::degeneracy(&still, 1).unwrap().contains("too little rotation"));
+    let mut r = rng(1);
+    let rich: Vec<_> = (0..40)
+        .map(|_| {
+            mk(Isometry3::from_parts(Translation3::identity(), random_rotation_up_to(&mut r, 1.5)))
+        })
+        .collect();
+    assert_eq!(select::degeneracy(&rich, 1), None);
+}
+
+fn cal(r: &Report) -> &crate::eval::CalibrationReport {
+    &r.calibration[0]
+}
+
+#[test]
+fn lighthouse_trackers_meet_their_bounds() {
+    for seed in [1, 2] {
+        let r = run_with(load("headset-and-lighthouse-trackers.toml", seed), Calibrator::default());
+        let c = cal(&r);
+        assert_eq!(c.state.as_deref(), Some("calibrated"), "seed {seed}");
+        assert!(
+            c.translation_error_mm.unwrap() <= 3.0 && c.rotation_error_deg.unwrap() <= 0.2,
+            "seed {seed}: {c:?}"
+        );
+        assert!(c.converged_s.is_some_and(|t| t <= 10.0), "seed {seed}: {c:?}");
+    }
+}
+
+#[test]
+fn kinect_skeleton_meets_its_bounds() {
+    for seed in [1, 2] {
+        let r = run_with(load("kinect-skeleton.toml", seed), Calibrator::default());
+        let c = cal(&r);
+        assert_eq!(c.state.as_deref(), Some("calibrated"), "seed {seed}");
+        assert!(
+            c.translation_error_mm.unwrap() <= 20.0 && c.rotation_error_deg.unwrap() <= 1.0,
+            "seed {seed}: {c:?}"
+        );
+        assert!(c.converged_s.is_some_and(|t| t <= 15.0), "seed {seed}: {c:?}");
+    }
+}
+
+#[test]
+fn kinect_bump_is_detected_resolved_in_the_shadow_and_blended_in() {
+    for seed in [1, 2] {
+        let r = run_with(load("kinect-bumped.toml", seed), Calibrator::default());
+        let f = &r.faults[0];
+        assert!(f.detected_s.is_some_and(|t| t - f.at_s <= 3.0), "seed {seed}: {f:?}");
+        assert!(f.recovered_s.is_some_and(|t| t - f.at_s <= 10.0), "seed {seed}: {f:?}");
+        assert!(f.max_calibration_step_mm.is_some_and(|m| m <= 20.0), "seed {seed}: {f:?}");
+        let c = cal(&r);
+        assert_eq!(c.state.as_deref(), Some("calibrated"));
+    }
+}
+
+const SINGLE_AXIS: &str = r#"
+name = "single-axis"
+duration_s = 30.0
+seed = 1
+[motion]
+source = "procedural"
+procedural = "single_axis"
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "trk"
+kind = "trackers"
+rate_hz = 90.0
+latency_ms = 20.0
+position_noise_mm = 1.0
+rotation_noise_deg = 0.3
+base = { random = true }
+[[systems.sensors]]
+name = "0"
+segment = "head"
+offset = { random_mm = 60.0, random_deg = 60.0 }
+[[systems.sensors]]
+name = "1"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 60.0 }
+"#;
+
+#[test]
+fn single_axis_motion_never_calibrates_and_says_why() {
+    for seed in [1, 2] {
+        let sc = Scenario::parse(SINGLE_AXIS, Path::new("single-axis.toml")).unwrap();
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+        st.calibration = Box::new(Calibrator::default());
+        st.fusion = Box::new(NullStage);
+        let mut tr = StateTrace::default();
+        let r = sim.run(st, &mut tr);
+        assert!(!tr.ever_calibrated, "seed {seed}");
+        let c = cal(&r);
+        assert!(
+            c.degenerate.as_deref().is_some_and(|d| d.contains("single-axis")),
+            "seed {seed}: {c:?}"
+        );
+    }
+}
+
+#[derive(Default)]
+struct StateTrace {
+    ever_calibrated: bool,
+}
+impl crate::sim::RunHooks for StateTrace {
+    fn frame_end(&mut self, s: &crate::pipeline::Snapshot) {
+        self.ever_calibrated |=
+            s.calibrations.iter().any(|c| c.state == CalibrationState::Calibrated);
+    }
+}
