@@ -20,8 +20,8 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::{CalibrationState, Streams, SystemCalibration};
-use crate::stream::StreamKind;
+use crate::pipeline::{CalibrationState, SystemCalibration};
+use crate::stream::{StreamInfo, StreamKind, SystemInfo};
 
 pub const STORE_FORMAT: &str = "xrfusion-calibration";
 pub const STORE_VERSION: u32 = 1;
@@ -153,18 +153,21 @@ pub fn file_name(system: &str, kind: StreamKind) -> String {
     format!("{kind}-{clean}-{:08x}.xrcal", fnv1a(system.as_bytes()) as u32)
 }
 
-/// Builds store entries from a snapshot's calibrations (only calibrated systems are kept).
+/// Builds store entries from a snapshot's calibrations (only calibrated systems not in a fault
+/// are kept); `systems` and `streams` are the registries, indexed by id.
 pub fn entries_from_snapshot(
     calibrations: &[SystemCalibration],
-    streams: &Streams,
+    systems: &[SystemInfo],
+    streams: &[StreamInfo],
     working_centroid: Option<Vector3<f64>>,
 ) -> Vec<StoredCalibration> {
     calibrations
         .iter()
         .filter(|c| c.state == CalibrationState::Calibrated && !c.fault)
         .filter_map(|c| {
-            let info = streams.system(c.system)?;
-            let name = |id| streams.get(id).map(|s| s.info.name.clone());
+            let info = systems.get(c.system.0 as usize)?;
+            let name =
+                |id: crate::stream::StreamId| streams.get(id.0 as usize).map(|s| s.name.clone());
             Some(StoredCalibration {
                 system: info.name.clone(),
                 kind: info.kind,

@@ -459,3 +459,125 @@ impl crate::sim::RunHooks for StateTrace {
             s.calibrations.iter().any(|c| c.state == CalibrationState::Calibrated);
     }
 }
+
+/// Keeps the newest snapshot's calibrations.
+#[derive(Default)]
+struct Last(Vec<crate::pipeline::SystemCalibration>);
+impl crate::sim::RunHooks for Last {
+    fn frame_end(&mut self, s: &crate::pipeline::Snapshot) {
+        self.0.clone_from(&s.calibrations);
+    }
+}
+
+fn run_store(
+    sim: &Arc<Simulation>,
+    stored: Vec<StoredCalibration>,
+) -> (Report, Vec<StoredCalibration>) {
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.calibration = Box::new(Calibrator::with_store(CalibratorConfig::default(), stored));
+    st.fusion = Box::new(NullStage);
+    let mut last = Last::default();
+    let r = sim.run(st, &mut last);
+    let entries = store::entries_from_snapshot(
+        &last.0,
+        &sim.system_infos,
+        &sim.streams,
+        Some(sim.working_centroid),
+    );
+    (r, entries)
+}
+
+#[test]
+fn store_round_trips_and_refuses_corrupt_or_foreign_files() {
+    let c = StoredCalibration {
+        system: "kinect v2 / living room".into(),
+        kind: StreamKind::Pose,
+        stage_from_ext: crate::math::pose_from_translation_euler_deg(
+            [0.3, 0.8, -2.5],
+            [5.0, 170.0, 0.0],
+        ),
+        covariance: Matrix6::identity() * 1e-6,
+        s2: 1.2,
+        working_centroid: Some(Vector3::new(0.0, 1.0, 0.0)),
+        links: vec![store::StoredLink {
+            sensor: "HandLeft".into(),
+            reference: "left_hand".into(),
+            reference_from_sensor: Isometry3::translation(0.01, 0.02, 0.03),
+            covariance: Matrix6::identity() * 1e-8,
+        }],
+    };
+    // Deserialising renormalises the quaternion (last-bit changes); after that it is exact.
+    let c = store::decode(&store::encode(&c)).unwrap();
+    let bytes = store::encode(&c);
+    assert_eq!(store::decode(&bytes).unwrap(), c);
+    // Every single-byte corruption and every truncation is refused, never accepted wrongly.
+    for i in (0..bytes.len()).step_by(7) {
+        let mut b = bytes.clone();
+        b[i] ^= 0x01;
+        if let Ok(d) = store::decode(&b) {
+            assert_eq!(d, c, "a flipped byte at {i} changed the content silently");
+        }
+    }
+    for n in [0, 1, 10, bytes.len() / 2, bytes.len() - 2] {
+        assert!(store::decode(&bytes[..n]).is_err(), "truncated to {n}");
+    }
+    assert!(matches!(
+        store::decode(b"{\"format\":\"other\",\"version\":1,\"length\":0,\"checksum\":\"0\"}\n\n"),
+        Err(store::StoreError::Foreign(_))
+    ));
+    let text = String::from_utf8(bytes.clone()).unwrap().replace("\"version\":1", "\"version\":99");
+    assert!(matches!(store::decode(text.as_bytes()), Err(store::StoreError::Version(99))));
+    assert!(store::decode(b"\x00\xffgarbage").is_err());
+
+    let dir = std::env::temp_dir().join(format!("xrfusion-store-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let path = store::save(&dir, &c).unwrap();
+    std::fs::write(dir.join("pose-broken-00000000.xrcal"), b"half a fi").unwrap();
+    // A valid file under another system's name is foreign to that name.
+    std::fs::write(dir.join("pose-other-00000000.xrcal"), &bytes).unwrap();
+    let (good, bad) = store::load_dir(&dir);
+    assert_eq!(good, vec![c.clone()]);
+    assert_eq!(bad.len(), 2, "{bad:?}");
+    // No temporary file is left behind, and saving again replaces atomically.
+    store::save(&dir, &c).unwrap();
+    let names: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 3, "{names:?}");
+    assert!(path.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(store::load_dir(&dir).0.is_empty(), "a missing store is empty");
+}
+
+#[test]
+fn a_stored_calibration_starts_calibrated_and_a_stale_one_is_dropped() {
+    let sim = load("kinect-skeleton.toml", 3);
+    let (first, entries) = run_store(&sim, Vec::new());
+    assert_eq!(entries.len(), 1, "{:?}", first.calibration);
+    assert_eq!(entries[0].links.len(), 3);
+    // Through the file format, as a real second start would.
+    let entries: Vec<_> =
+        entries.iter().map(|e| store::decode(&store::encode(e)).unwrap()).collect();
+    let (second, _) = run_store(&sim, entries.clone());
+    let c = cal(&second);
+    assert!(c.converged_s.is_some_and(|t| t <= 1.0), "{c:?}");
+    assert_eq!(c.store.as_deref(), Some("validated"), "{c:?}");
+    assert!(c.translation_error_mm.unwrap() <= 20.0 && c.rotation_error_deg.unwrap() <= 1.0);
+
+    // The camera was moved between runs: the stored answer must be dropped within 5 s.
+    let text = std::fs::read_to_string(shared().join("kinect-skeleton.toml")).unwrap();
+    let moved = text.replace(
+        "base = { translation = [0.3, 0.8, -2.5], rotation_deg = [5.0, 170.0, 0.0] }",
+        "base = { translation = [0.6, 0.8, -2.4], rotation_deg = [5.0, 160.0, 0.0] }",
+    );
+    assert_ne!(moved, text);
+    let sc = Scenario::parse(&moved, &shared().join("kinect-skeleton.toml")).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, 3).unwrap());
+    let (third, _) = run_store(&sim, entries);
+    let c = cal(&third);
+    assert_eq!(c.store.as_deref(), Some("discarded"), "{c:?}");
+    assert!(c.store_discarded_s.is_some_and(|t| t <= 5.0), "{c:?}");
+    assert!(
+        c.translation_error_mm.unwrap() <= 20.0 && c.rotation_error_deg.unwrap() <= 1.0,
+        "{c:?}"
+    );
+    assert_eq!(c.state.as_deref(), Some("calibrated"));
+}
