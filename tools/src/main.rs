@@ -24,6 +24,8 @@ enum Command {
     Demo(commands::demo::Args),
     /// Run a scenario through the engine offline and print its report.
     Simulate(commands::simulate::Args),
+    /// Compare our calibration solver with the thesis's and SpaceCalibrator's on recordings.
+    CalibrationBench(commands::calibration_bench::Args),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +33,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => commands::demo::run(args),
         Command::Simulate(args) => commands::simulate::run(args),
+        Command::CalibrationBench(args) => commands::calibration_bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

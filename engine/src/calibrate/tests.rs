@@ -581,3 +581,139 @@ fn a_stored_calibration_starts_calibrated_and_a_stale_one_is_dropped() {
     );
     assert_eq!(c.state.as_deref(), Some("calibrated"));
 }
+
+const CHAIN: &str = r#"
+name = "chain"
+duration_s = 40.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_01.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "a"
+kind = "trackers"
+rate_hz = 90.0
+latency_ms = 20.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+base = { random = true }
+[[systems.sensors]]
+name = "head"
+segment = "head"
+offset = { random_mm = 60.0, random_deg = 60.0 }
+[[systems.sensors]]
+name = "lhand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 60.0 }
+[[systems.sensors]]
+name = "hips"
+segment = "hips"
+offset = { random_mm = 80.0, random_deg = 90.0 }
+[[systems.sensors]]
+name = "lfoot"
+segment = "left_foot"
+offset = { random_mm = 50.0, random_deg = 90.0 }
+[[systems]]
+name = "b"
+kind = "trackers"
+rate_hz = 60.0
+latency_ms = 35.0
+position_noise_mm = 1.0
+rotation_noise_deg = 0.2
+base = { random = true }
+[[systems.sensors]]
+name = "hips"
+segment = "hips"
+offset = { random_mm = 80.0, random_deg = 90.0 }
+[[systems.sensors]]
+name = "lfoot"
+segment = "left_foot"
+offset = { random_mm = 50.0, random_deg = 90.0 }
+"#;
+
+/// Oracle identification, plus links from a sensor worn where no runtime device is to another
+/// system's sensor on the same segment (what identification reports for shared trackers).
+struct ChainedIdentification {
+    sim: Arc<Simulation>,
+    inner: Box<dyn crate::pipeline::IdentificationStage>,
+}
+
+impl crate::pipeline::IdentificationStage for ChainedIdentification {
+    fn step(
+        &mut self,
+        ctx: &crate::pipeline::StepContext<'_>,
+        lat: &[crate::pipeline::LatencyEstimate],
+    ) -> Vec<Link> {
+        let mut links = self.inner.step(ctx, lat);
+        let joint_of = |id: StreamId| {
+            self.sim
+                .systems
+                .iter()
+                .flat_map(|s| s.sensors.iter().map(move |x| (s.id, x)))
+                .find(|(_, x)| x.stream == id)
+                .and_then(|(sys, x)| x.mounts.first().map(|m| (sys, m.joint)))
+        };
+        let extra: Vec<Link> = links
+            .iter()
+            .filter(|l| l.device.is_none())
+            .filter_map(|l| {
+                let (sys, joint) = joint_of(l.stream)?;
+                if sys.0 != 1 {
+                    return None;
+                }
+                let other =
+                    self.sim.systems[0].sensors.iter().find(|x| x.mounts[0].joint == joint)?;
+                Some(Link { device: Some(other.stream), ..*l })
+            })
+            .collect();
+        links.retain(|l| l.device.is_some());
+        links.extend(extra);
+        links
+    }
+}
+
+#[test]
+fn a_system_seen_only_through_another_is_chained_and_several_paths_solve_as_one() {
+    // Variant 2: b also wears a tracker next to the right controller, so b is reached both
+    // directly and through a; all of b's links enter one weighted solve.
+    let direct = format!("{CHAIN}[[systems.sensors]]\nname = \"rhand\"\nsegment = \"right_hand\"\noffset = {{ random_mm = 60.0, random_deg = 60.0 }}\n");
+    for (text, seed) in [(CHAIN.to_string(), 1), (CHAIN.to_string(), 2), (direct, 1)] {
+        let sc = Scenario::parse(&text, &shared().join("chain.toml")).unwrap();
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+        st.identification =
+            Box::new(ChainedIdentification { sim: sim.clone(), inner: st.identification });
+        st.calibration = Box::new(Calibrator::default());
+        st.fusion = Box::new(NullStage);
+        let r = sim.run(st, &mut NoHooks);
+        for c in &r.calibration {
+            assert_eq!(c.state.as_deref(), Some("calibrated"), "seed {seed}: {c:?}");
+            assert!(
+                c.translation_error_mm.unwrap() <= 5.0 && c.rotation_error_deg.unwrap() <= 0.3,
+                "seed {seed}: {c:?}"
+            );
+            // Honest: B's reported σ includes A's uncertainty, so its error is within 3σ.
+            assert!(
+                c.translation_error_mm.unwrap() <= 3.0 * c.translation_sigma_mm.unwrap() + 0.5,
+                "seed {seed}: {c:?}"
+            );
+        }
+    }
+}
