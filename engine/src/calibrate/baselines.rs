@@ -24,11 +24,19 @@ use super::solve::{self, Pair, SolveOptions};
 use crate::math::so3;
 use crate::stream::StreamKind;
 
-/// Our method on a fixed set of pairs.
+/// Our method on a fixed set of pairs: Shah start, robust joint refinement, then the timing
+/// noise fitted from the residuals and one more refinement with it in the noise model.
 pub fn ours_batch(kinds: &[StreamKind], pairs: &[Pair]) -> Option<Isometry3<f64>> {
     let (y0, x0) = solve::initial_guess(kinds, pairs)?;
     let priors = vec![None; kinds.len()];
-    solve::refine(kinds, pairs, &y0, &x0, &priors, &SolveOptions::default()).map(|s| s.y)
+    let opts = SolveOptions::default();
+    let first = solve::refine(kinds, pairs, &y0, &x0, &priors, &opts)?;
+    let tau2 = solve::fit_timing_noise(kinds, &first.y, &first.x, pairs);
+    if tau2 <= 0.0 {
+        return Some(first.y);
+    }
+    let timed = solve::with_timing_noise(pairs, tau2);
+    Some(solve::refine(kinds, &timed, &first.y, &first.x, &priors, &opts).map_or(first.y, |s| s.y))
 }
 
 /// Weighted average of poses: rotation by the principal eigenvector of `Σ wᵢ² qᵢqᵢᵀ` (Markley),

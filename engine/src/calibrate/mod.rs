@@ -175,6 +175,9 @@ struct SystemTrack {
     store: Option<StoreUse>,
     store_since: Option<Timestamp>,
     stored: Option<StoredCalibration>,
+    /// Timing-noise variance (s²) fitted from the residuals (arrival jitter), fed back into the
+    /// noise model along each pair's twist.
+    tau2: f64,
 }
 
 /// The calibration stage.
@@ -252,6 +255,7 @@ impl Calibrator {
                 store: None,
                 store_since: None,
                 stored: None,
+                tau2: 0.0,
             };
             if let Some(s) = stored {
                 t.est = Some(Estimate { y: s.stage_from_ext, y_cov: s.covariance, s2: s.s2 });
@@ -472,6 +476,15 @@ fn step_system(
                 _ => false,
             };
             let Some(rp) = look.into_value().filter(|_| ok) else { continue };
+            // The reference's body twist around the pair's time (Y_o cancels for chained ones).
+            let h = Duration::from_millis(10);
+            let twist = match (
+                ctx.streams.query_at(l.reference, t_true - h, ref_lat, Duration::ZERO).into_value(),
+                ctx.streams.query_at(l.reference, t_true + h, ref_lat, Duration::ZERO).into_value(),
+            ) {
+                (Some(a0), Some(a1)) => se3::log(&(a0.inverse() * a1)) / (2.0 * h.as_secs_f64()),
+                _ => nalgebra::Vector6::zeros(),
+            };
             let (a, a_cov) = match &src {
                 RefPose::Runtime => (rp, ref_cov),
                 RefPose::Chained(_, e) => {
@@ -480,7 +493,7 @@ fn step_system(
                     (e.y * rp, ad * e.y_cov * ad.transpose() + ref_cov)
                 }
             };
-            new_pairs.push((t_true, li, Pair { link: li, a, a_cov, b, b_cov, weight: 1.0 }));
+            new_pairs.push((t_true, li, Pair { link: li, a, a_cov, b, b_cov, weight: 1.0, twist }));
         }
     }
     // 3. Test each pair against the current answer, then keep it.
@@ -588,6 +601,7 @@ fn test_pair(cfg: &CalibratorConfig, s: &mut SystemTrack, t: Timestamp, li: usiz
         return;
     }
     let kind = s.links[li].kind;
+    let p = &solve::with_timing_noise(std::slice::from_ref(p), s.tau2)[0];
     let (m2, dof) = solve::mahalanobis(kind, &e.y, &x, p, e.s2.max(1.0));
     let z = m2 / dof as f64;
     let l = &mut s.links[li];
@@ -695,11 +709,12 @@ fn compact(kinds: &[StreamKind], pairs: &[Pair]) -> (Vec<usize>, Vec<StreamKind>
 fn solve_main(cfg: &CalibratorConfig, s: &mut SystemTrack, now: Timestamp) {
     let kinds = s.kinds();
     let pairs = gather(s, false, now, cfg.forgetting_tau_s);
-    let (used, ks, ps) = compact(&kinds, &pairs);
-    if ps.len() < 8 {
+    let (used, ks, raw) = compact(&kinds, &pairs);
+    if raw.len() < 8 {
         s.degenerate = Some("too few informative samples yet".into());
         return;
     }
+    let ps = solve::with_timing_noise(&raw, s.tau2);
     s.degenerate = select::degeneracy(&ps, ks.len());
     // Warm start from the current answer when every used link has an X; else closed form.
     let warm = s.est.as_ref().and_then(|e| {
@@ -739,14 +754,14 @@ fn solve_main(cfg: &CalibratorConfig, s: &mut SystemTrack, now: Timestamp) {
         }
     }
     let Some(sol) = best else { return };
-    apply_solution(cfg, s, &used, &ps, sol);
+    s.tau2 = solve::fit_timing_noise(&ks, &sol.y, &sol.x, &raw);
+    apply_solution(cfg, s, &used, sol);
 }
 
 fn apply_solution(
     cfg: &CalibratorConfig,
     s: &mut SystemTrack,
     used: &[usize],
-    ps: &[Pair],
     sol: solve::Solution,
 ) {
     let c = s.centroid();
@@ -784,7 +799,6 @@ fn apply_solution(
         s.links[l].x_cov = sol.x_cov[k];
         s.links[l].rms = sol.link_rms[k];
     }
-    let _ = ps;
     s.est = Some(Estimate { y: sol.y, y_cov: sol.y_cov, s2: sol.s2 });
 }
 
@@ -796,6 +810,7 @@ fn solve_shadow(cfg: &CalibratorConfig, s: &mut SystemTrack, now: Timestamp) {
     if ps.len() < 6 {
         return;
     }
+    let ps = solve::with_timing_noise(&ps, s.tau2);
     let elapsed = (now - f.since).as_secs_f64();
     // With the known X's as priors, every post-fault pair constrains all of Y: re-lock is fast.
     // If that does not fit (the X's are wrong too, e.g. sensors were remounted), solve freely.

@@ -42,6 +42,49 @@ pub struct Pair {
     pub b_cov: Matrix6<f64>,
     /// Forgetting weight in (0, 1].
     pub weight: f64,
+    /// A's body-frame twist `[v; ω]` at the pair's time (`A(t+δ) ≈ A(t)·Exp(twist·δ)`), m/s and
+    /// rad/s: timing noise (arrival jitter) turns into pose noise along it.
+    pub twist: Vector6<f64>,
+}
+
+/// Adds timing noise of variance `tau2` (s²) to each pair's A covariance along its twist: a
+/// sample stamped `δ` late is `A·Exp(twist·δ)` away from where it is paired.
+pub fn with_timing_noise(pairs: &[Pair], tau2: f64) -> Vec<Pair> {
+    pairs
+        .iter()
+        .map(|p| Pair { a_cov: p.a_cov + p.twist * p.twist.transpose() * tau2, ..*p })
+        .collect()
+}
+
+/// Estimates the timing-noise variance (s²) from the translation residuals of a solution:
+/// least squares of `|r_t|² = c₀ + τ²·|v|²` over pose and position pairs (negative fits are 0).
+/// Fast samples being worse than slow ones, by their speed, is the signature of time jitter.
+pub fn fit_timing_noise(
+    kinds: &[StreamKind],
+    y: &Isometry3<f64>,
+    x: &[Isometry3<f64>],
+    pairs: &[Pair],
+) -> f64 {
+    let (mut n, mut sx, mut sy, mut sxx, mut sxy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in pairs {
+        let kind = kinds[p.link];
+        if kind == StreamKind::Orientation {
+            continue;
+        }
+        let lin = linearize(kind, y, &x[p.link], p);
+        let r2 = lin.r[0] * lin.r[0] + lin.r[1] * lin.r[1] + lin.r[2] * lin.r[2];
+        let v2 = p.twist.fixed_rows::<3>(0).norm_squared();
+        n += 1.0;
+        sx += v2;
+        sy += r2;
+        sxx += v2 * v2;
+        sxy += v2 * r2;
+    }
+    let den = n * sxx - sx * sx;
+    if n < 20.0 || den <= 0.0 {
+        return 0.0;
+    }
+    ((n * sxy - sx * sy) / den).max(0.0)
 }
 
 /// The unknowns and their layout.

@@ -124,6 +124,7 @@ fn synthetic(
             b: bn,
             b_cov: bc,
             weight: 1.0,
+            twist: Vector6::zeros(),
         });
     }
     (pairs, y, xs)
@@ -291,6 +292,7 @@ fn orientation_streams_calibrate_rotation_and_gravity_prior_pins_tilt() {
             b,
             b_cov: cov(0.0, 0.02),
             weight: 1.0,
+            twist: Vector6::zeros(),
         });
     }
     let k = [StreamKind::Orientation];
@@ -324,6 +326,7 @@ fn degenerate_motion_is_named() {
         b: a,
         b_cov: Matrix6::zeros(),
         weight: 1.0,
+        twist: Vector6::zeros(),
     };
     let yaw: Vec<_> = (0..40)
         .map(|i| {
@@ -716,4 +719,37 @@ fn a_system_seen_only_through_another_is_chained_and_several_paths_solve_as_one(
             );
         }
     }
+}
+
+#[test]
+fn a_slipped_link_is_relearned_without_disturbing_the_system() {
+    // Tracker 1 is taken off the left hand and strapped back on it at another offset at 20 s:
+    // the same link, a new X. Y must stay put and X must be relearned.
+    let text = std::fs::read_to_string(shared().join("tracker-moved-and-decoys.toml")).unwrap();
+    let slip = text.replace(
+        r#"reattach = { sensor = "1", segment = "right_hand""#,
+        r#"reattach = { sensor = "1", segment = "left_hand""#,
+    );
+    assert_ne!(slip, text);
+    let sc = Scenario::parse(&slip, &shared().join("tracker-moved-and-decoys.toml")).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, 1).unwrap());
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.calibration = Box::new(Calibrator::default());
+    st.fusion = Box::new(NullStage);
+    let mut last = Last::default();
+    let r = sim.run(st, &mut last);
+    let c = cal(&r);
+    assert!(
+        c.converged_s.is_some_and(|t| t <= 10.0),
+        "Y stayed within bounds through the slip: {c:?}"
+    );
+    let sensor = &sim.systems[0].sensors[1];
+    let dev = sim.true_device_of(sensor, sim.duration_s).unwrap();
+    let truth = dev.segment_from_device.inverse() * sensor.mounts[1].segment_from_sensor;
+    let l = last.0[0].links.iter().find(|l| l.stream == sensor.stream).expect("link kept");
+    let e = se3::minus(&l.reference_from_sensor, &truth);
+    assert!(
+        e.fixed_rows::<3>(0).norm() < 0.005 && e.fixed_rows::<3>(3).norm() < 0.5f64.to_radians(),
+        "{e:?}"
+    );
 }

@@ -13,12 +13,13 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::time::Instant;
 
-use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion, Vector3, Vector6};
 use serde_json::Value;
 use xrfusion_engine::calibrate::baselines;
 use xrfusion_engine::calibrate::solve::Pair;
 use xrfusion_engine::eval::calibration_error;
 use xrfusion_engine::history::PoseHistory;
+use xrfusion_engine::math::se3;
 use xrfusion_engine::stream::StreamKind;
 use xrfusion_engine::time::{Duration, Timestamp};
 
@@ -178,6 +179,15 @@ fn bench_file(path: &PathBuf, hz: f64) -> Result<Vec<Row>, String> {
             let dev = links[li].1;
             let Some(a) = device_hist[dev].query(t, Duration::ZERO).into_value() else { continue };
             last[li] = Some(t);
+            // The device's body twist from ±10 ms around the pair's time.
+            let h = Duration::from_millis(10);
+            let twist = match (
+                device_hist[dev].query(t - h, Duration::ZERO).into_value(),
+                device_hist[dev].query(t + h, Duration::ZERO).into_value(),
+            ) {
+                (Some(a0), Some(a1)) => se3::log(&(a0.inverse() * a1)) / 0.02,
+                _ => Vector6::zeros(),
+            };
             pairs.push(Pair {
                 link: li,
                 a,
@@ -185,6 +195,7 @@ fn bench_file(path: &PathBuf, hz: f64) -> Result<Vec<Row>, String> {
                 b: *b,
                 b_cov: *b_cov,
                 weight: 1.0,
+                twist,
             });
         }
         let kinds = vec![kind; links.len()];
