@@ -753,3 +753,59 @@ fn a_slipped_link_is_relearned_without_disturbing_the_system() {
         "{e:?}"
     );
 }
+
+const IMU_DRIFT: &str = r#"
+name = "imu-drift"
+duration_s = 120.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_02.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "imu"
+kind = "orientations"
+rate_hz = 100.0
+latency_ms = 12.0
+rotation_noise_deg = 1.0
+drift_deg_per_min = 1.0
+base = { random = true }
+[[systems.sensors]]
+name = "head"
+segment = "head"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "lhand"
+segment = "left_hand"
+offset = { random_deg = 20.0 }
+[expect]
+translation_error_mm = 100000.0
+rotation_error_deg = 1.0
+"#;
+
+#[test]
+fn orientation_only_system_follows_yaw_drift() {
+    // An IMU pair drifting 1°/min in yaw for two minutes: forgetting keeps the rotation right.
+    // (Translation is not observable from orientations; the report's bound on it is lifted.)
+    let sc = Scenario::parse(IMU_DRIFT, &shared().join("imu-drift.toml")).unwrap();
+    for seed in [1, 2] {
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let r = run_with(sim, Calibrator::default());
+        let c = cal(&r);
+        assert!(c.rotation_error_deg.unwrap() <= 0.5, "seed {seed}: {c:?}");
+        assert!(c.converged_s.is_some_and(|t| t <= 10.0), "seed {seed}: {c:?}");
+        assert!(c.translation_sigma_mm.unwrap() > 1e5, "translation reported unknown: {c:?}");
+    }
+}
