@@ -24,6 +24,12 @@ enum Command {
     Demo(commands::demo::Args),
     /// Run a scenario through the engine offline and print its report.
     Simulate(commands::simulate::Args),
+    /// Run the hub: inputs, engine, calibration store, IPC for the layer and the driver.
+    Serve(commands::serve::Args),
+    /// Show what the running hub sees: sources, systems, consumers, skeleton.
+    Status(commands::status::Args),
+    /// Send a recording as real packets in real time.
+    Replay(commands::replay::Args),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +37,9 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => commands::demo::run(args),
         Command::Simulate(args) => commands::simulate::run(args),
+        Command::Serve(args) => commands::serve::run(args),
+        Command::Status(args) => commands::status::run(args),
+        Command::Replay(args) => commands::replay::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

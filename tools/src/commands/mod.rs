@@ -1,4 +1,7 @@
 //! One module per subcommand.
 
 pub mod demo;
+pub mod replay;
+pub mod serve;
 pub mod simulate;
+pub mod status;

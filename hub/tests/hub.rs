@@ -1,0 +1,373 @@
+//! The hub in-process, over real loopback UDP and the real IPC: bones reach status, malformed
+//! input is counted, a 100 000 packets/s flood leaves it responsive with every packet
+//! accounted for, crashing and hanging consumers do not affect the others, a restarted hub is
+//! found again, and the calibration store survives a killed hub.
+
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion};
+use serde_json::Value;
+use xrfusion_engine::pipeline::{
+    CalibrationStage, CalibrationState, LatencyEstimate, Link, NullStage, Stages, StepContext,
+    SystemCalibration,
+};
+use xrfusion_engine::stream::SystemId;
+use xrfusion_hub::{Hub, HubConfig, SourceConfig};
+use xrfusion_ipc::layout::SnapshotData;
+use xrfusion_ipc::{Consumer, ConsumerConfig, ConsumerKind, DevicePose, ReadStatus, Role};
+use xrfusion_protocols::osc::encode_bundle;
+use xrfusion_protocols::vmc::{encode_pose_message, encode_unity_bone, BONES};
+use xrfusion_protocols::Protocol;
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("xrfusion-hubtest-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn config(dir: &std::path::Path) -> HubConfig {
+    let mut vmc = SourceConfig::new("vmc", Protocol::Vmc);
+    vmc.port = 0;
+    HubConfig {
+        runtime_dir: Some(dir.to_path_buf()),
+        store: None,
+        sources: vec![vmc],
+        ..HubConfig::default()
+    }
+}
+
+fn wait_for(what: &str, timeout: Duration, mut f: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !f() {
+        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn source<'a>(st: &'a Value, name: &str) -> &'a Value {
+    st["sources"].as_array().unwrap().iter().find(|s| s["name"] == name).unwrap()
+}
+
+fn consumer(dir: &std::path::Path, name: &str) -> Consumer {
+    let mut c = ConsumerConfig::new(ConsumerKind::Layer, "test-runtime", name);
+    c.dir = Some(dir.to_path_buf());
+    Consumer::start(c)
+}
+
+fn head_pose(t: i64) -> Vec<DevicePose> {
+    vec![DevicePose {
+        device: "head".into(),
+        role: Role::Head,
+        time_ns: t,
+        position: [0.0, 1.7, 0.0],
+        orientation: [0.0, 0.0, 0.0, 1.0],
+    }]
+}
+
+#[test]
+fn vmc_bones_and_devices_reach_status_and_malformed_is_counted() {
+    let dir = temp("bones");
+    let hub = Hub::start(config(&dir)).unwrap();
+    let addr = hub.source_addrs()[0].1;
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut msgs: Vec<_> =
+        BONES.iter().map(|(n, _)| encode_unity_bone(n, &Isometry3::identity())).collect();
+    msgs.push(encode_pose_message("/VMC/Ext/Tra/Pos/Local", "LHR-TEST", &Isometry3::identity()));
+    msgs.push(encode_pose_message("/VMC/Ext/Root/Pos", "root", &Isometry3::identity()));
+    sock.send_to(&encode_bundle(msgs), addr).unwrap();
+    for garbage in [&b"#bundle\0"[..], b"\x00\x01", b"/VMC/Ext/Bone/Pos\0\0\0,ii\0\0\0\0\0\0\0\0\0"]
+    {
+        sock.send_to(garbage, addr).unwrap();
+    }
+    wait_for("bones in status", Duration::from_secs(3), || {
+        source(&hub.status(), "vmc")["streams"].as_array().unwrap().len() == BONES.len() + 2
+    });
+    wait_for("malformed counted", Duration::from_secs(3), || {
+        source(&hub.status(), "vmc")["malformed"] == 3
+    });
+    let st = hub.status();
+    let names: Vec<&str> = source(&st, "vmc")["streams"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    for (b, _) in BONES {
+        assert!(names.contains(&b), "{b} missing");
+    }
+    assert!(names.contains(&"LHR-TEST") && names.contains(&"root"));
+    assert_eq!(source(&st, "vmc")["packets"], 4);
+    assert!(st["stages"]["fusion"].as_str().is_some());
+    hub.shutdown();
+}
+
+fn rss_kb() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmRSS:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+fn flood_of_100k_packets_per_second() {
+    let dir = temp("flood");
+    let hub = Hub::start(config(&dir)).unwrap();
+    let addr = hub.source_addrs()[0].1;
+    let mut reader = consumer(&dir, "reader");
+    wait_for("consumer", Duration::from_secs(3), || reader.is_connected());
+    let rss0 = rss_kb();
+    let stop = Arc::new(AtomicBool::new(false));
+    // The sender: 100 000 datagrams per second for 2 s, in 1 ms bursts of 100; 1 in 10 garbage.
+    let sender = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+            let good: Vec<Vec<u8>> = (0..10)
+                .map(|i| {
+                    let p = Isometry3::from_parts(
+                        Translation3::new(i as f64, 1.0, 0.0),
+                        UnitQuaternion::identity(),
+                    );
+                    encode_bundle(vec![encode_pose_message(
+                        "/VMC/Ext/Tra/Pos/Local",
+                        &format!("T{i}"),
+                        &p,
+                    )])
+                })
+                .collect();
+            let bad = b"/VMC/Ext/Tra/Pos/Local\0\0,sfff".to_vec();
+            let t0 = Instant::now();
+            let mut sent = 0u64;
+            let mut k = 0u64;
+            while t0.elapsed() < Duration::from_secs(2) && !stop.load(Ordering::Relaxed) {
+                let due = t0 + Duration::from_micros(k * 1000);
+                while Instant::now() < due {
+                    std::hint::spin_loop();
+                }
+                for j in 0..100 {
+                    let d = if j % 10 == 9 { &bad } else { &good[j % 10] };
+                    if sock.send_to(d, addr).is_ok() {
+                        sent += 1;
+                    }
+                }
+                k += 1;
+            }
+            (sent, t0.elapsed().as_secs_f64())
+        })
+    };
+    // Meanwhile: the consumer's reads stay fresh and status answers quickly.
+    let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
+    let t0 = Instant::now();
+    let mut worst_status = Duration::ZERO;
+    let mut stale_reads = 0;
+    let mut reads = 0;
+    let mut last_status = Instant::now();
+    while t0.elapsed() < Duration::from_millis(2200) {
+        reads += 1;
+        if reader.read(&mut out) != ReadStatus::Fresh {
+            stale_reads += 1;
+        }
+        if last_status.elapsed() > Duration::from_millis(250) {
+            let q = Instant::now();
+            let st = xrfusion_ipc::query_status(&dir, Duration::from_secs(2))
+                .expect("status during the flood");
+            worst_status = worst_status.max(q.elapsed());
+            assert!(st["sources"].is_array());
+            last_status = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let (sent, secs) = sender.join().unwrap();
+    stop.store(true, Ordering::Relaxed);
+    std::thread::sleep(Duration::from_millis(500));
+    let st = hub.status();
+    let src = source(&st, "vmc");
+    let packets = src["packets"].as_u64().unwrap();
+    let kernel = src["dropped_by_reason"]["kernel_socket_drops"].as_u64().unwrap_or(0);
+    let queue = src["dropped_by_reason"]["queue_full_datagrams"].as_u64().unwrap();
+    let malformed = src["malformed"].as_u64().unwrap();
+    eprintln!(
+        "flood: sent {sent} in {secs:.2} s ({:.0}/s); hub received {packets}, kernel dropped {kernel}, queue dropped {queue}, malformed {malformed}; status worst {worst_status:?}; {stale_reads}/{reads} reads not fresh; RSS +{} kB",
+        sent as f64 / secs,
+        rss_kb().saturating_sub(rss0)
+    );
+    assert!(sent as f64 / secs > 50_000.0, "the sender could not flood ({sent} in {secs} s)");
+    // Every datagram is accounted for: read by the hub or counted by the kernel as dropped.
+    assert_eq!(packets + kernel, sent, "datagrams lost without being counted");
+    assert!(malformed > 0 && malformed <= packets / 10 + 1);
+    assert!(worst_status < Duration::from_secs(1), "status took {worst_status:?} during the flood");
+    assert!(stale_reads * 20 < reads, "{stale_reads} of {reads} snapshot reads were not fresh");
+    assert!(reader.is_connected());
+    assert!(rss_kb().saturating_sub(rss0) < 300_000, "memory grew by {} kB", rss_kb() - rss0);
+    hub.shutdown();
+}
+
+fn raw_frame(json: &str) -> Vec<u8> {
+    let mut f = (json.len() as u32).to_le_bytes().to_vec();
+    f.extend_from_slice(json.as_bytes());
+    f
+}
+
+#[test]
+fn crashing_and_hanging_consumers_do_not_affect_others() {
+    use std::io::Write;
+    use std::os::unix::net::UnixStream;
+    let dir = temp("consumers");
+    let hub = Hub::start(config(&dir)).unwrap();
+    let sock = xrfusion_ipc::transport::socket_path(&dir);
+    let hello =
+        r#"{"type":"hello","protocol":1,"kind":"driver","runtime":"hang","name":"hanger","pid":1}"#;
+    // Hangs after registering: never reads, never writes.
+    let mut hanger = UnixStream::connect(&sock).unwrap();
+    hanger.write_all(&raw_frame(hello)).unwrap();
+    // Connects and says nothing at all.
+    let _silent = UnixStream::connect(&sock).unwrap();
+    // Asks for status forever and never reads the answers (its socket buffer fills up).
+    let mut deaf = UnixStream::connect(&sock).unwrap();
+    deaf.write_all(&raw_frame(hello.replace("hanger", "deaf").as_str())).unwrap();
+    deaf.set_nonblocking(true).unwrap();
+    for _ in 0..2000 {
+        let _ = deaf.write_all(&raw_frame(r#"{"type":"status_request"}"#));
+    }
+    // Crashes mid-frame, and one sends a broken frame.
+    {
+        let mut c = UnixStream::connect(&sock).unwrap();
+        c.write_all(&raw_frame(hello)).unwrap();
+        c.write_all(&raw_frame(r#"{"type":"poses","poses":[{"device":"x""#)[..20]).unwrap();
+    }
+    {
+        let mut c = UnixStream::connect(&sock).unwrap();
+        c.write_all(&[0xff, 0xff, 0xff, 0xff, b'{']).unwrap();
+    }
+    // The well-behaved consumer: pushes head poses and reads snapshots.
+    let mut good = consumer(&dir, "good");
+    wait_for("good consumer", Duration::from_secs(3), || good.is_connected());
+    let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
+    for _ in 0..150 {
+        assert!(good.push(head_pose(xrfusion_ipc::host_now_ns())));
+        assert_eq!(good.read(&mut out), ReadStatus::Fresh);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let t = Instant::now();
+    let st = xrfusion_ipc::query_status(&dir, Duration::from_secs(2)).unwrap();
+    assert!(t.elapsed() < Duration::from_secs(1));
+    let native = st["native"]["streams"].as_array().unwrap();
+    let head = native.iter().find(|s| s["device"] == "head").expect("good consumer's head");
+    assert!(head["samples"].as_u64().unwrap() >= 140, "{head}");
+    let names: Vec<&str> =
+        st["consumers"].as_array().unwrap().iter().map(|c| c["name"].as_str().unwrap()).collect();
+    assert!(names.contains(&"good") && names.contains(&"hanger"), "{names:?}");
+    assert!(good.is_connected());
+    drop(hanger);
+    drop(deaf);
+    hub.shutdown();
+}
+
+#[test]
+fn a_restarted_hub_is_found_again() {
+    let dir = temp("restart");
+    let hub = Hub::start(config(&dir)).unwrap();
+    let mut c = consumer(&dir, "game");
+    let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
+    wait_for("first connection", Duration::from_secs(3), || c.is_connected());
+    assert_eq!(c.read(&mut out), ReadStatus::Fresh);
+    hub.shutdown();
+    wait_for("hub gone", Duration::from_secs(3), || {
+        c.read(&mut out) != ReadStatus::Fresh && !c.is_connected()
+    });
+    assert!(!c.push(head_pose(1)), "pushes while the hub is away are refused and counted");
+    let hub2 = Hub::start(config(&dir)).unwrap();
+    wait_for("reconnection", Duration::from_secs(5), || {
+        c.is_connected() && c.read(&mut out) == ReadStatus::Fresh
+    });
+    assert_eq!(c.stats().connects, 2);
+    assert!(c.push(head_pose(xrfusion_ipc::host_now_ns())));
+    hub2.shutdown();
+}
+
+/// A calibration stage that always reports one calibrated system (the real stage is not in
+/// this crate's hands; the store only needs calibrations to exist).
+struct FixedCalibration;
+impl CalibrationStage for FixedCalibration {
+    fn step(
+        &mut self,
+        _: &StepContext<'_>,
+        _: &[LatencyEstimate],
+        _: &[Link],
+    ) -> Vec<SystemCalibration> {
+        vec![SystemCalibration {
+            system: SystemId(0),
+            state: CalibrationState::Calibrated,
+            stage_from_ext: Isometry3::from_parts(
+                Translation3::new(1.0, 2.0, 3.0),
+                UnitQuaternion::identity(),
+            ),
+            covariance: Matrix6::identity() * 1e-6,
+            fault: false,
+            degenerate: None,
+        }]
+    }
+}
+
+fn fixed_stages() -> Stages {
+    Stages {
+        latency: Box::new(NullStage),
+        identification: Box::new(NullStage),
+        calibration: Box::new(FixedCalibration),
+        fusion: Box::new(NullStage),
+    }
+}
+
+/// Not a test on its own: the child process of `store_survives_a_killed_hub`.
+#[test]
+fn store_child() {
+    let Some(store) = std::env::var_os("XRFUSION_STORE_CHILD") else { return };
+    let dir = PathBuf::from(std::env::var_os("XRFUSION_STORE_CHILD_DIR").unwrap());
+    let mut cfg = config(&dir);
+    cfg.store = Some(PathBuf::from(store));
+    cfg.store_period_s = 0.002;
+    let _hub = Hub::start_with(cfg, Arc::new(fixed_stages)).unwrap();
+    std::thread::sleep(Duration::from_secs(30));
+}
+
+#[test]
+fn store_survives_a_killed_hub() {
+    let dir = temp("store");
+    std::fs::create_dir_all(&dir).unwrap();
+    let store = dir.join("calibrations.json");
+    let exe = std::env::current_exe().unwrap();
+    for i in 0..6 {
+        let mut child = std::process::Command::new(&exe)
+            .args(["--exact", "store_child", "--nocapture", "--test-threads=1"])
+            .env("XRFUSION_STORE_CHILD", &store)
+            .env("XRFUSION_STORE_CHILD_DIR", dir.join("run"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        wait_for("the child's first save", Duration::from_secs(10), || store.exists() || i > 0);
+        std::thread::sleep(Duration::from_millis(150 + 37 * i));
+        child.kill().unwrap(); // SIGKILL: no chance to clean up
+        child.wait().unwrap();
+        let text = std::fs::read_to_string(&store).unwrap();
+        let f: xrfusion_hub::store::StoreFile = serde_json::from_str(&text)
+            .unwrap_or_else(|e| panic!("torn store after kill {i}: {e}"));
+        assert_eq!(f.calibrations[0].system, "vmc");
+        assert_eq!(f.calibrations[0].translation, [1.0, 2.0, 3.0]);
+    }
+    // The next hub loads it.
+    let mut cfg = config(&dir.join("run"));
+    cfg.store = Some(store.clone());
+    let hub = Hub::start(cfg).unwrap();
+    wait_for("store status", Duration::from_secs(2), || hub.status()["hub"]["store"].is_object());
+    assert_eq!(hub.status()["hub"]["store"]["loaded"], serde_json::json!(["vmc"]));
+    hub.shutdown();
+}

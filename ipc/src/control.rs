@@ -1,0 +1,89 @@
+//! The control channel's messages (JSON, one per frame; see [`crate::transport`]).
+//!
+//! A consumer opens the socket and sends [`Message::Hello`] first. The hub answers
+//! [`Message::Welcome`] (then the consumer may push [`Message::Poses`] and ask
+//! [`Message::StatusRequest`]) or [`Message::Refused`] with the reason (a protocol mismatch, too
+//! many consumers); a refused consumer stays pass-through. Unknown fields are ignored, so minor
+//! additions do not need a version bump; anything incompatible bumps
+//! [`crate::PROTOCOL_VERSION`].
+
+use serde::{Deserialize, Serialize};
+
+/// What kind of consumer is talking.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConsumerKind {
+    /// The OpenXR API layer inside an app.
+    Layer,
+    /// The SteamVR driver inside vrserver.
+    Driver,
+    /// A tool (`xrfusion status`, the demo's player, tests).
+    Tool,
+}
+
+impl ConsumerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ConsumerKind::Layer => "layer",
+            ConsumerKind::Driver => "driver",
+            ConsumerKind::Tool => "tool",
+        }
+    }
+}
+
+/// A runtime device's role, as the engine knows roles.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    Head,
+    LeftHand,
+    RightHand,
+    Tracker,
+}
+
+/// One native device pose in the runtime's stage space, at a host time.
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct DevicePose {
+    /// A stable name for the device within its runtime ("head", "left_hand", a serial).
+    pub device: String,
+    pub role: Role,
+    /// When the pose was true, on the host clock (`CLOCK_MONOTONIC` ns).
+    pub time_ns: i64,
+    pub position: [f64; 3],
+    /// `(x, y, z, w)`.
+    pub orientation: [f64; 4],
+}
+
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Message {
+    Hello {
+        protocol: u32,
+        kind: ConsumerKind,
+        /// The runtime's name ("Monado", "SteamVR", ...).
+        runtime: String,
+        /// A human label (the app's name, "vrserver").
+        name: String,
+        pid: u32,
+    },
+    Welcome {
+        protocol: u32,
+        consumer_id: u64,
+        /// Where the snapshot file is.
+        snapshot_path: String,
+        /// Always "CLOCK_MONOTONIC" on Linux.
+        clock: String,
+    },
+    Refused {
+        reason: String,
+        hub_protocol: u32,
+    },
+    Poses {
+        poses: Vec<DevicePose>,
+    },
+    StatusRequest,
+    Status {
+        status: serde_json::Value,
+    },
+    Bye,
+}
