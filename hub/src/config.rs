@@ -108,7 +108,7 @@ impl Default for HubConfig {
             runtime_dir: None,
             store: default_store(),
             store_period_s: 2.0,
-            step_hz_max: 1000.0,
+            step_hz_max: 4000.0,
             idle_step_hz: 30.0,
             queue: 65_536,
             max_consumers: 16,

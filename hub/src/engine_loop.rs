@@ -406,7 +406,10 @@ pub(crate) fn run(
     let sh2 = sh.clone();
     guarded(&sh2, "engine", move || {
         let mut l = Loop::new(sh.clone());
-        let min_dt = (1e9 / sh.cfg.step_hz_max) as i64;
+        let cfg_min_dt = (1e9 / sh.cfg.step_hz_max) as i64;
+        // Steps may take at most a quarter of this thread's time: the interval between steps
+        // is at least 4 × the (smoothed) cost of a step, so heavy stages throttle themselves.
+        let mut step_cost_ns = 0f64;
         let idle_dt = (1e9 / sh.cfg.idle_step_hz) as i64;
         let store_dt = (sh.cfg.store_period_s * 1e9) as i64;
         let mut last_step = 0i64;
@@ -420,6 +423,7 @@ pub(crate) fn run(
                 break;
             }
             let now = xrfusion_ipc::host_now_ns();
+            let min_dt = cfg_min_dt.max((4.0 * step_cost_ns) as i64);
             let due = if pending { last_step + min_dt } else { last_step + idle_dt };
             let wait = (due - now).clamp(0, 50_000_000);
             match rx.recv_timeout(StdDuration::from_nanos(wait as u64)) {
@@ -440,6 +444,9 @@ pub(crate) fn run(
             let now = xrfusion_ipc::host_now_ns();
             if (pending && now >= last_step + min_dt) || now >= last_step + idle_dt {
                 let s = l.step(now);
+                let cost = (xrfusion_ipc::host_now_ns() - now) as f64;
+                step_cost_ns =
+                    if step_cost_ns == 0.0 { cost } else { 0.9 * step_cost_ns + 0.1 * cost };
                 writer.publish(&to_shared(&s, &l.systems));
                 snap = Arc::new(s);
                 pending = false;
