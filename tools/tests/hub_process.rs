@@ -169,3 +169,24 @@ fn config_errors_name_the_key_and_line() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml:6: `sources[0].prot`: unknown key"), "{err}");
 }
+
+#[test]
+fn demo_runs_the_live_chain() {
+    // The built-in 30 s scenario at ×10: every packet sent reaches the hub, every native pose
+    // goes through the IPC, and the report comes out.
+    let out = Command::new(EXE).args(["demo", "--speed", "10", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let live = &v["live"];
+    let sent = live["udp_packets_sent"].as_u64().unwrap();
+    assert!(sent > 7000, "{live}");
+    assert_eq!(live["send_failures"], 0);
+    assert!(live["native_poses_pushed"].as_u64().unwrap() > 8000);
+    let src = &live["hub"]["sources"][0];
+    assert_eq!(src["packets"].as_u64().unwrap(), sent);
+    assert_eq!(src["malformed"], 0);
+    assert_eq!(src["dropped"], 0);
+    assert_eq!(v["scenario"], "demo");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("registered over the IPC"), "{err}");
+}
