@@ -26,6 +26,8 @@ pub(crate) struct ConsumerInfo {
     pub pose_batches: u64,
     pub poses: u64,
     pub dropped_queue_full: u64,
+    /// Undecodable control messages (skipped).
+    pub malformed: u64,
 }
 
 pub(crate) fn serve(sh: Arc<Shared>, listener: Listener, tx: SyncSender<Input>) {
@@ -125,6 +127,7 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                 pose_batches: 0,
                 poses: 0,
                 dropped_queue_full: 0,
+                malformed: 0,
             });
         }
     }
@@ -145,7 +148,9 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                     let n = poses.len() as u64;
                     let r = tx.try_send(Input::Native { runtime: runtime.clone(), poses });
                     let full = matches!(r, Err(TrySendError::Full(_)));
+                    let malformed = conn.malformed;
                     update(sh, id, |c| {
+                        c.malformed = malformed;
                         c.last_seen_ns = xrfusion_ipc::host_now_ns();
                         c.pose_batches += 1;
                         c.poses += n;

@@ -216,7 +216,8 @@ pub(crate) fn build(sh: &Shared) -> Value {
                 .map(|c| json!({ "id": c.id, "kind": c.kind, "runtime": c.runtime, "name": c.name, "pid": c.pid,
                                  "connected_s": ((now - c.connected_ns) as f64 / 1e9 * 10.0).round() / 10.0,
                                  "last_seen_s_ago": ago(now, c.last_seen_ns),
-                                 "pose_batches": c.pose_batches, "poses": c.poses, "dropped": c.dropped_queue_full }))
+                                 "pose_batches": c.pose_batches, "poses": c.poses, "dropped": c.dropped_queue_full,
+                                 "malformed_messages": c.malformed }))
                 .collect()
         })
         .unwrap_or_default();

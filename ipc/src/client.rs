@@ -63,6 +63,8 @@ pub struct ConsumerStats {
     pub batches_sent: u64,
     pub dropped_queue_full: u64,
     pub dropped_disconnected: u64,
+    /// Poses with NaN or infinite values, removed before sending (JSON cannot carry them).
+    pub dropped_non_finite: u64,
     pub connects: u64,
 }
 
@@ -75,6 +77,7 @@ struct Shared {
     sent: AtomicU64,
     full: AtomicU64,
     disconnected: AtomicU64,
+    non_finite: AtomicU64,
     connects: AtomicU64,
 }
 
@@ -130,7 +133,12 @@ impl Consumer {
 
     /// Queues a batch of native poses for the hub; `false` (and counted) when it cannot be
     /// sent: not connected, or the queue is full. Never blocks.
-    pub fn push(&self, poses: Vec<DevicePose>) -> bool {
+    pub fn push(&self, mut poses: Vec<DevicePose>) -> bool {
+        let n = poses.len();
+        poses.retain(|p| p.position.iter().chain(&p.orientation).all(|v| v.is_finite()));
+        if poses.len() < n {
+            self.shared.non_finite.fetch_add((n - poses.len()) as u64, Ordering::Relaxed);
+        }
         if self.shared.state.load(Ordering::Acquire) != 1 {
             self.shared.disconnected.fetch_add(1, Ordering::Relaxed);
             return false;
@@ -167,6 +175,7 @@ impl Consumer {
             batches_sent: s.sent.load(Ordering::Relaxed),
             dropped_queue_full: s.full.load(Ordering::Relaxed),
             dropped_disconnected: s.disconnected.load(Ordering::Relaxed),
+            dropped_non_finite: s.non_finite.load(Ordering::Relaxed),
             connects: s.connects.load(Ordering::Relaxed),
         }
     }

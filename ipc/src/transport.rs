@@ -115,12 +115,14 @@ impl Drop for Listener {
 pub struct Conn {
     stream: UnixStream,
     buf: Vec<u8>,
+    /// Well-framed messages that were not valid JSON of a known message (skipped, counted).
+    pub malformed: u64,
 }
 
 impl Conn {
     fn new(stream: UnixStream) -> io::Result<Conn> {
         stream.set_write_timeout(Some(Duration::from_millis(200)))?;
-        Ok(Conn { stream, buf: Vec::new() })
+        Ok(Conn { stream, buf: Vec::new(), malformed: 0 })
     }
 
     /// Connects to the hub serving `dir`.
@@ -146,8 +148,9 @@ impl Conn {
         })
     }
 
-    /// The next message; `Ok(None)` on a read timeout (no complete frame yet), an error on EOF,
-    /// a broken frame or an unknown message.
+    /// The next message; `Ok(None)` on a read timeout (no complete frame yet), an error on EOF
+    /// or a broken frame. A well-framed but undecodable message is skipped and counted in
+    /// [`Conn::malformed`].
     pub fn recv(&mut self) -> io::Result<Option<Message>> {
         loop {
             if let Some(m) = self.take_frame()? {
@@ -182,9 +185,14 @@ impl Conn {
         if self.buf.len() < 4 + len {
             return Ok(None);
         }
-        let m = serde_json::from_slice(&self.buf[4..4 + len])
-            .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e));
+        let m = serde_json::from_slice(&self.buf[4..4 + len]);
         self.buf.drain(..4 + len);
-        m.map(Some)
+        match m {
+            Ok(m) => Ok(Some(m)),
+            Err(_) => {
+                self.malformed += 1;
+                self.take_frame()
+            }
+        }
     }
 }
