@@ -155,6 +155,7 @@ impl Stages {
         Stages {
             latency: Box::new(latency),
             identification: Box::new(identification),
+            calibration: Box::new(crate::calibrate::Calibrator::default()),
             ..Self::null()
         }
     }
