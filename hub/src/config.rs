@@ -78,7 +78,7 @@ pub enum Prereg {
 pub struct HubConfig {
     /// The IPC directory; `None` = `$XDG_RUNTIME_DIR/xrfusion`.
     pub runtime_dir: Option<PathBuf>,
-    /// The calibration store file; `None` = no store.
+    /// The calibration store directory; `None` = no store.
     pub store: Option<PathBuf>,
     pub store_period_s: f64,
     pub step_hz_max: f64,
@@ -93,13 +93,13 @@ pub struct HubConfig {
     pub prereg: Vec<Prereg>,
 }
 
-/// `$XDG_STATE_HOME/xrfusion/calibrations.json` (or `~/.local/state/...`).
+/// `$XDG_STATE_HOME/xrfusion/calibrations` (or `~/.local/state/...`).
 pub fn default_store() -> Option<PathBuf> {
     let base = std::env::var_os("XDG_STATE_HOME")
         .filter(|s| !s.is_empty())
         .map(PathBuf::from)
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/state")))?;
-    Some(base.join("xrfusion").join("calibrations.json"))
+    Some(base.join("xrfusion").join("calibrations"))
 }
 
 impl Default for HubConfig {

@@ -19,7 +19,7 @@ use xrfusion_protocols::{ReadingClass, Value};
 
 use crate::config::{Prereg, SourceKind};
 use crate::status::StreamStat;
-use crate::store::{Store, StoreFile, StoredCalibration, STORE_VERSION};
+use crate::store::Store;
 use crate::{guarded, Input, Shared};
 
 #[derive(Clone, PartialEq, Eq, Hash, Debug)]
@@ -466,12 +466,9 @@ pub(crate) fn run(
                     st.steps = l.steps;
                     if let Some(s) = &store {
                         st.store = Some(crate::status::StoreStatus {
-                            path: s.path.display().to_string(),
-                            loaded: s
-                                .loaded
-                                .as_ref()
-                                .map(|f| f.calibrations.iter().map(|c| c.system.clone()).collect()),
-                            load_error: s.load_error.clone(),
+                            dir: s.dir.display().to_string(),
+                            loaded: s.loaded.iter().map(|c| c.system.clone()).collect(),
+                            load_errors: s.load_errors.clone(),
                             saves: s.saves,
                             save_errors: s.save_errors,
                             last_error: s.last_error.clone(),
@@ -495,35 +492,10 @@ pub(crate) fn run(
             if let Some(st) = store.as_mut() {
                 if now - last_store >= store_dt && !snap.calibrations.is_empty() {
                     last_store = now;
-                    st.save(&store_file(&snap, &l.systems));
+                    st.save(&snap.calibrations, &l.systems, &l.streams);
                 }
             }
         }
         writer.close();
     });
-}
-
-pub(crate) fn store_file(s: &Snapshot, systems: &[SystemInfo]) -> StoreFile {
-    StoreFile {
-        version: STORE_VERSION,
-        calibrations: s
-            .calibrations
-            .iter()
-            .map(|c| {
-                let t = c.stage_from_ext.translation.vector;
-                let q = c.stage_from_ext.rotation.coords;
-                let dg = c.covariance.diagonal();
-                StoredCalibration {
-                    system: systems
-                        .get(c.system.0 as usize)
-                        .map_or(String::new(), |s| s.name.clone()),
-                    state: c.state.name().into(),
-                    translation: [t.x, t.y, t.z],
-                    rotation: [q.x, q.y, q.z, q.w],
-                    cov_diag: [dg[0], dg[1], dg[2], dg[3], dg[4], dg[5]],
-                    time_ns: s.time.nanos(),
-                }
-            })
-            .collect(),
-    }
 }

@@ -37,6 +37,7 @@ pub use config::{HubConfig, Prereg, SourceConfig, SourceKind};
 
 /// Makes the engine's stages (called at start and again after an engine panic).
 pub type StagesFactory = Arc<dyn Fn() -> Stages + Send + Sync>;
+use xrfusion_engine::calibrate::{Calibrator, CalibratorConfig};
 use xrfusion_engine::pipeline::{Snapshot, Stages};
 
 /// What flows from the receivers and consumers into the engine thread.
@@ -81,9 +82,20 @@ pub(crate) fn guarded(shared: &Shared, what: &str, f: impl FnOnce()) {
 }
 
 impl Hub {
-    /// Starts a hub with the engine's standard stages.
+    /// Starts a hub with the engine's standard stages; the calibration stage starts from the
+    /// store's entries when a store is configured.
     pub fn start(cfg: HubConfig) -> Result<Hub, String> {
-        Self::start_with(cfg, Arc::new(Stages::standard))
+        let stored =
+            cfg.store.clone().map(store::Store::open).map(|s| s.loaded).unwrap_or_default();
+        Self::start_with(
+            cfg,
+            Arc::new(move || {
+                let mut s = Stages::standard();
+                s.calibration =
+                    Box::new(Calibrator::with_store(CalibratorConfig::default(), stored.clone()));
+                s
+            }),
+        )
     }
 
     /// Starts a hub whose engine uses `stages` (rebuilt with it after an engine panic).
@@ -119,7 +131,7 @@ impl Hub {
             sources.push(source::SourceRuntime::new(s.clone(), addr));
             sockets.push(sock);
         }
-        let store = cfg.store.clone().map(store::Store::new);
+        let store = cfg.store.clone().map(store::Store::open);
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
             start_ns: xrfusion_ipc::host_now_ns(),

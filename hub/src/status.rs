@@ -30,9 +30,11 @@ pub struct StreamStat {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct StoreStatus {
-    pub path: String,
-    pub loaded: Option<Vec<String>>,
-    pub load_error: Option<String>,
+    pub dir: String,
+    /// Systems whose stored calibration was loaded at start.
+    pub loaded: Vec<String>,
+    /// Files ignored at start, with the reason.
+    pub load_errors: Vec<String>,
     pub saves: u64,
     pub save_errors: u64,
     pub last_error: Option<String>,

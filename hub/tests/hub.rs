@@ -319,6 +319,8 @@ impl CalibrationStage for FixedCalibration {
             covariance: Matrix6::identity() * 1e-6,
             fault: false,
             degenerate: None,
+            links: Vec::new(),
+            store: None,
         }]
     }
 }
@@ -348,7 +350,7 @@ fn store_child() {
 fn store_survives_a_killed_hub() {
     let dir = temp("store");
     std::fs::create_dir_all(&dir).unwrap();
-    let store = dir.join("calibrations.json");
+    let store = dir.join("calibrations");
     let exe = std::env::current_exe().unwrap();
     for i in 0..6 {
         let mut child = std::process::Command::new(&exe)
@@ -359,17 +361,22 @@ fn store_survives_a_killed_hub() {
             .stderr(std::process::Stdio::null())
             .spawn()
             .unwrap();
-        wait_for("the child's first save", Duration::from_secs(10), || store.exists() || i > 0);
+        wait_for("the child's first save", Duration::from_secs(10), || {
+            !xrfusion_engine::calibrate::store::load_dir(&store).0.is_empty() || i > 0
+        });
         std::thread::sleep(Duration::from_millis(150 + 37 * i));
         child.kill().unwrap(); // SIGKILL: no chance to clean up
         child.wait().unwrap();
-        let text = std::fs::read_to_string(&store).unwrap();
-        let f: xrfusion_hub::store::StoreFile = serde_json::from_str(&text)
-            .unwrap_or_else(|e| panic!("torn store after kill {i}: {e}"));
-        assert_eq!(f.calibrations[0].system, "vmc");
-        assert_eq!(f.calibrations[0].translation, [1.0, 2.0, 3.0]);
+        let (good, bad) = xrfusion_engine::calibrate::store::load_dir(&store);
+        assert!(bad.is_empty(), "torn store after kill {i}: {bad:?}");
+        assert_eq!(good.len(), 1);
+        assert_eq!(good[0].system, "vmc");
+        assert_eq!(
+            good[0].stage_from_ext.translation.vector,
+            nalgebra::Vector3::new(1.0, 2.0, 3.0)
+        );
     }
-    // The next hub loads it.
+    // The next hub loads it and hands it to the calibration stage.
     let mut cfg = config(&dir.join("run"));
     cfg.store = Some(store.clone());
     let hub = Hub::start(cfg).unwrap();

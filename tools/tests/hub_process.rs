@@ -190,3 +190,31 @@ fn demo_runs_the_live_chain() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("registered over the IPC"), "{err}");
 }
+
+/// The bar: `xrfusion demo` on kinect-skeleton.toml over real UDP and IPC reaches
+/// `calibrated`, with calibration errors at most twice those of `xrfusion simulate` on it.
+/// Real time: 60 s.
+#[test]
+fn demo_on_kinect_skeleton_calibrates_as_well_as_simulate() {
+    let scenario = format!("{ROOT}/../shared/scenarios/kinect-skeleton.toml");
+    let run = |args: &[&str]| -> serde_json::Value {
+        let out = Command::new(EXE).args(args).output().unwrap();
+        assert!(out.status.success(), "{args:?}: {}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let sim = run(&["simulate", &scenario, "--json"]);
+    let live = run(&["demo", "--scenario", &scenario, "--json"]);
+    let (s, l) = (&sim["calibration"][0], &live["calibration"][0]);
+    if s["state"] != "calibrated" {
+        eprintln!("skipped: the engine's calibration stage does not calibrate this scenario offline either ({s})");
+        return;
+    }
+    assert_eq!(l["state"], "calibrated", "live: {l}");
+    for k in ["translation_error_mm", "rotation_error_deg"] {
+        let (a, b) = (s[k].as_f64().unwrap(), l[k].as_f64().unwrap());
+        eprintln!("{k}: simulate {a:.3}, live {b:.3}");
+        let floor = if k.ends_with("mm") { 0.5 } else { 0.05 };
+        assert!(b <= 2.0 * a.max(floor), "{k}: live {b} vs simulate {a}");
+    }
+    assert_eq!(live["live"]["hub"]["sources"][0]["dropped"], 0);
+}

@@ -136,6 +136,7 @@ fn progress(t: f64, snap: &Snapshot, sim: &Simulation) -> String {
         } else {
             match snap.calibration_of(sys.id) {
                 None => "no calibration yet".into(),
+                Some(c) if c.state == CalibrationState::Uncalibrated => "uncalibrated".into(),
                 Some(c) => {
                     let d = c.covariance.diagonal();
                     format!(
