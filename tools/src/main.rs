@@ -26,6 +26,12 @@ enum Command {
     Simulate(commands::simulate::Args),
     /// Compare our calibration solver with the thesis's and SpaceCalibrator's on recordings.
     CalibrationBench(commands::calibration_bench::Args),
+    /// Run the hub: inputs, engine, calibration store, IPC for the layer and the driver.
+    Serve(commands::serve::Args),
+    /// Show what the running hub sees: sources, systems, consumers, skeleton.
+    Status(commands::status::Args),
+    /// Send a recording as real packets in real time.
+    Replay(commands::replay::Args),
 }
 
 fn main() -> ExitCode {
@@ -34,6 +40,9 @@ fn main() -> ExitCode {
         Command::Demo(args) => commands::demo::run(args),
         Command::Simulate(args) => commands::simulate::run(args),
         Command::CalibrationBench(args) => commands::calibration_bench::run(args),
+        Command::Serve(args) => commands::serve::run(args),
+        Command::Status(args) => commands::status::run(args),
+        Command::Replay(args) => commands::replay::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -2,4 +2,7 @@
 
 pub mod calibration_bench;
 pub mod demo;
+pub mod replay;
+pub mod serve;
 pub mod simulate;
+pub mod status;
