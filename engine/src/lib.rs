@@ -7,11 +7,13 @@
 #![forbid(unsafe_code)]
 
 pub mod eval;
+pub mod fusion;
 pub mod history;
 pub mod math;
 pub mod motion;
 pub mod pipeline;
 pub mod scenario;
 pub mod sim;
+pub mod skeleton;
 pub mod stream;
 pub mod time;

@@ -307,7 +307,9 @@ impl Evaluator {
             return;
         };
         self.any_fusion = true;
-        self.joint_count = Some(sk.joints.iter().filter(|j| j.valid).count());
+        // Body joints only: hand joints have no ground truth of their own in the simulator.
+        self.joint_count =
+            Some(sk.joints.iter().filter(|j| j.valid && j.body_segment().is_some()).count());
         let truth_of = |seg: Segment| truth.segments.iter().find(|(s, _)| *s == seg).map(|x| x.1);
         let mut frame = FusionFrame {
             t,
@@ -318,15 +320,16 @@ impl Evaluator {
         let mut fused = Vec::new();
         let mut real = Vec::new();
         for j in sk.joints.iter().filter(|j| j.valid) {
-            let Some(tp) = truth_of(j.segment) else { continue };
+            let Some(seg) = j.body_segment() else { continue };
+            let Some(tp) = truth_of(seg) else { continue };
             frame
                 .position_errors
                 .push((j.stage_from_joint.translation.vector - tp.translation.vector).norm());
             frame
                 .rotation_errors
                 .push((tp.rotation.inverse() * j.stage_from_joint.rotation).angle());
-            fused.push((j.segment, j.stage_from_joint.translation.vector));
-            real.push((j.segment, tp.translation.vector));
+            fused.push((seg, j.stage_from_joint.translation.vector));
+            real.push((seg, tp.translation.vector));
         }
         // The external-only baseline: each calibrated sensor's newest sample mapped to stage.
         for (i, s) in self.setup.sensors.iter().enumerate() {

@@ -150,7 +150,9 @@ impl Stages {
 
     /// The engine's own stages, as far as they are built.
     pub fn standard() -> Self {
-        Self::null()
+        let mut s = Self::null();
+        s.fusion = Box::new(crate::fusion::SkeletonFusion::default());
+        s
     }
 
     pub fn presence(&self) -> StagePresence {

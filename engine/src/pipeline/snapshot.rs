@@ -9,6 +9,7 @@ use nalgebra::{Isometry3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::motion::Segment;
+use crate::skeleton::{HandJoint, Side};
 use crate::stream::{StreamId, SystemId};
 use crate::time::{Duration, Timestamp};
 
@@ -111,11 +112,40 @@ pub struct SystemCalibration {
     pub degenerate: Option<String>,
 }
 
+/// Which joint a [`FusedJoint`] is: a canonical body segment or one of the 26 OpenXR hand joints.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "type")]
+pub enum JointId {
+    Body { segment: Segment },
+    Hand { side: Side, joint: HandJoint },
+}
+
+/// Where a fused joint's pose comes from.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JointSource {
+    /// The runtime's own device (head, controllers): the anchor, copied exactly.
+    Runtime,
+    /// The articulated filter, from external sensors and the anchors.
+    Fused,
+    /// No sensor of its own: the model's plausible pose, carried by its neighbours.
+    Model,
+    /// A hand with no finger source: a relaxed hand anchored at the controller.
+    Controller,
+}
+
 /// One fused joint, in stage space, at the snapshot's skeleton time.
+///
+/// Body joints use the segment frame (the BVH/VMC joint frame: in the rest pose every segment
+/// frame is the body frame, X to the user's left, Y up, Z forward); hand joints use the
+/// XR_EXT_hand_tracking joint frame (+Z back along the bone, +Y out of the back of the hand).
 #[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
 pub struct FusedJoint {
+    pub id: JointId,
+    /// The body segment this joint belongs to (for hand joints: the hand).
     pub segment: Segment,
     pub stage_from_joint: Isometry3<f64>,
+    /// Stage-frame velocities (m/s, rad/s).
     pub linear_velocity: Vector3<f64>,
     pub angular_velocity: Vector3<f64>,
     /// 1σ position uncertainty (m) and rotation uncertainty (rad).
@@ -125,13 +155,38 @@ pub struct FusedJoint {
     pub valid: bool,
     /// A sensor really observed it recently (OpenXR `TRACKED`).
     pub tracked: bool,
+    pub source: JointSource,
+    /// Distance from the joint to the skin (m), as XR_EXT_hand_tracking reports it.
+    pub radius: f64,
 }
 
-/// The fused skeleton.
+impl FusedJoint {
+    /// The body segment, if this is a body joint.
+    pub fn body_segment(&self) -> Option<Segment> {
+        match self.id {
+            JointId::Body { segment } => Some(segment),
+            JointId::Hand { .. } => None,
+        }
+    }
+}
+
+/// The fused skeleton: every body segment, then both hands (left first) when fusion provides
+/// them.
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
 pub struct Skeleton {
     pub time: Timestamp,
     pub joints: Vec<FusedJoint>,
+}
+
+impl Skeleton {
+    /// The body joint of `segment`, if present.
+    pub fn body(&self, segment: Segment) -> Option<&FusedJoint> {
+        self.joints.iter().find(|j| j.id == JointId::Body { segment })
+    }
+    /// A hand joint, if present.
+    pub fn hand(&self, side: Side, joint: HandJoint) -> Option<&FusedJoint> {
+        self.joints.iter().find(|j| j.id == JointId::Hand { side, joint })
+    }
 }
 
 /// Counters of the engine's input.

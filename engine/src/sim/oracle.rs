@@ -10,8 +10,8 @@ use super::Simulation;
 use crate::motion::Segment;
 use crate::pipeline::{
     CalibrationStage, CalibrationState, EstimateState, FusedJoint, FusionStage,
-    IdentificationStage, LatencyEstimate, LatencyStage, Link, LinkState, Skeleton, Stages,
-    StepContext, SystemCalibration,
+    IdentificationStage, JointId, JointSource, LatencyEstimate, LatencyStage, Link, LinkState,
+    Skeleton, Stages, StepContext, SystemCalibration,
 };
 use crate::stream::StreamId;
 use crate::time::Duration;
@@ -127,6 +127,7 @@ impl FusionStage for Oracle {
                 let mut pose = self.sim.motion.segment_pose(seg, t);
                 pose.translation.vector += self.errors.joint_offset;
                 FusedJoint {
+                    id: JointId::Body { segment: seg },
                     segment: seg,
                     stage_from_joint: pose,
                     linear_velocity: Vector3::zeros(),
@@ -135,6 +136,8 @@ impl FusionStage for Oracle {
                     rotation_sigma: 0.001,
                     valid: true,
                     tracked: true,
+                    source: JointSource::Fused,
+                    radius: 0.0,
                 }
             })
             .collect();

@@ -1,0 +1,377 @@
+//! The articulated error-state filter: one small filter per bone on SO(3), coupled through the
+//! kinematic tree only inside each measurement's chain.
+//!
+//! # State, frames, units
+//! - Bone `j` (one per canonical [`Segment`], parents first) has a nominal local rotation
+//!   `q_j = parent_from_j` (for the hips: `stage_from_hips`), a local angular velocity `w_j`
+//!   (rad/s, in frame j, `dq/dt = q · [w]×`), a constant bone vector `offset_j` (metres, the
+//!   joint's position in the parent frame) and a 6×6 covariance of its error state
+//!   `[δθ; δw]`, with the right perturbation `q_true = q · Exp(δθ)`.
+//! - The root also has a stage position `p` and velocity `v` with their own 6×6 covariance.
+//! - Time is seconds (`dt`), passed in. Cross-covariances between bones are not kept: each
+//!   update is a small dense solve over the chain it touches, so a step costs O(bones).
+//!
+//! # Process model (continuous time)
+//! Constant angular velocity with white angular acceleration (spectral density `q_c`,
+//! rad²/s³), the velocity decaying with time constant `tau` so an unobserved bone coasts to a
+//! stop instead of spinning; the root position likewise with white acceleration. The discrete
+//! transition is `F = [[Exp(-w dt), Jr(w dt) dt], [0, a I]]` (`a = exp(-dt/tau)`).
+//!
+//! # Measurements
+//! Residuals are tangent-space: `z - h` for points, `Log(h⁻¹ z)` for rotations. Jacobians are
+//! analytic (checked against numeric ones in the tests): for a point `h = G_k · s` and bone `j`
+//! on the chain, `∂h/∂δθ_j = -R_j [r]×` with `r` the point in frame j; for a rotation
+//! `h = Y · R_k · M`, `∂r/∂δθ_j = Jl⁻¹(r) · (R_jᵀ R_k M)ᵀ`, and for the yaw offset `ψ` of a
+//! drifting system (`Y = Exp(ψ e_y)`), `∂r/∂ψ = Jl⁻¹(r) · R_hᵀ e_y`.
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, SMatrix, Translation3, UnitQuaternion, Vector3};
+
+use crate::math::so3;
+use crate::motion::{Segment, SEGMENT_COUNT};
+
+pub type Matrix3x6 = SMatrix<f64, 3, 6>;
+pub type Matrix6x3 = SMatrix<f64, 6, 3>;
+
+/// Added to a chain depth: the chain also moves the root position.
+pub const ROOT_POSITION: usize = 1000;
+
+/// One bone's filter.
+#[derive(Clone, Debug)]
+pub struct Bone {
+    pub parent: Option<usize>,
+    pub offset: Vector3<f64>,
+    pub q: UnitQuaternion<f64>,
+    pub w: Vector3<f64>,
+    pub cov: Matrix6<f64>,
+    /// Angular-acceleration spectral density, rad²/s³.
+    pub q_c: f64,
+    /// Velocity decay time constant, s.
+    pub tau: f64,
+    /// Largest allowed angle of the local rotation away from `rest` (a joint limit, rad).
+    pub limit: f64,
+    pub rest: UnitQuaternion<f64>,
+    /// Time constant (s) of the slow pull of the local rotation back towards `rest`.
+    pub rest_tau: f64,
+}
+
+/// The whole articulated state.
+#[derive(Clone, Debug)]
+pub struct Body {
+    pub bones: Vec<Bone>,
+    pub p: Vector3<f64>,
+    pub v: Vector3<f64>,
+    pub root_cov: Matrix6<f64>,
+    /// Root acceleration spectral density, m²/s³.
+    pub root_q: f64,
+    pub root_tau: f64,
+    /// Forward kinematics cache: `stage_from_bone` per bone.
+    pub world: Vec<Isometry3<f64>>,
+}
+
+/// The discrete transition and process noise of one bone over `dt` (see the module docs).
+pub fn bone_transition(
+    w: &Vector3<f64>,
+    dt: f64,
+    q_c: f64,
+    tau: f64,
+) -> (Matrix6<f64>, Matrix6<f64>) {
+    let a = (-dt / tau).exp();
+    let wdt = w * dt;
+    let mut f = Matrix6::zeros();
+    f.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(&so3::exp(&wdt).to_rotation_matrix().into_inner().transpose());
+    f.fixed_view_mut::<3, 3>(0, 3).copy_from(&(so3::right_jacobian(&wdt) * dt));
+    f.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * a));
+    (f, white_accel_noise(dt, q_c))
+}
+
+/// `Q` of a white-acceleration model over `dt`: `q_c · [[dt³/3, dt²/2], [dt²/2, dt]]` per axis.
+pub fn white_accel_noise(dt: f64, q_c: f64) -> Matrix6<f64> {
+    let mut q = Matrix6::zeros();
+    let (a, b, c) = (dt * dt * dt / 3.0, dt * dt / 2.0, dt);
+    for i in 0..3 {
+        q[(i, i)] = a * q_c;
+        q[(i, i + 3)] = b * q_c;
+        q[(i + 3, i)] = b * q_c;
+        q[(i + 3, i + 3)] = c * q_c;
+    }
+    q
+}
+
+/// The outcome of one measurement update.
+#[derive(Clone, Copy, PartialEq, Debug)]
+pub enum UpdateOutcome {
+    Applied { mahalanobis2: f64 },
+    Gated { mahalanobis2: f64 },
+}
+
+/// A chain of bones a measurement may change, from the measured bone upwards.
+#[derive(Clone, Copy, Debug)]
+pub struct Chain {
+    pub bones: [usize; SEGMENT_COUNT],
+    pub len: usize,
+    /// The chain reaches the root: the root position is part of it.
+    pub root: bool,
+}
+
+impl Body {
+    pub fn new(bones: Vec<Bone>) -> Body {
+        let n = bones.len();
+        let mut b = Body {
+            bones,
+            p: Vector3::zeros(),
+            v: Vector3::zeros(),
+            root_cov: Matrix6::identity(),
+            root_q: 2.0,
+            root_tau: 1.0,
+            world: vec![Isometry3::identity(); n],
+        };
+        b.forward();
+        b
+    }
+
+    /// Recomputes `world` (stage_from_bone of every bone).
+    pub fn forward(&mut self) {
+        for i in 0..self.bones.len() {
+            let b = &self.bones[i];
+            let local = Isometry3::from_parts(Translation3::from(b.offset), b.q);
+            self.world[i] = match b.parent {
+                Some(p) => self.world[p] * local,
+                None => Isometry3::from_parts(Translation3::from(self.p), b.q),
+            };
+        }
+    }
+
+    /// Propagates every bone and the root over `dt` seconds (no-op for `dt <= 0`).
+    pub fn predict(&mut self, dt: f64) {
+        if dt <= 0.0 {
+            return;
+        }
+        for b in &mut self.bones {
+            let (mut f, q) = bone_transition(&b.w, dt, b.q_c, b.tau);
+            b.q = so3::plus(&b.q, &(b.w * dt));
+            if b.parent.is_some() && b.rest_tau.is_finite() {
+                // Mean reversion towards the rest pose (an Ornstein-Uhlenbeck drift): an
+                // unobserved joint relaxes instead of wandering; it adds no information.
+                let a = (-dt / b.rest_tau).exp();
+                b.q = so3::plus(&b.rest, &(so3::minus(&b.q, &b.rest) * a));
+                let mut top = f.fixed_view_mut::<3, 6>(0, 0);
+                top *= a;
+            }
+            b.w *= (-dt / b.tau).exp();
+            b.cov = f * b.cov * f.transpose() + q;
+        }
+        let a = (-dt / self.root_tau).exp();
+        let mut f = Matrix6::identity();
+        for i in 0..3 {
+            f[(i, i + 3)] = dt;
+            f[(i + 3, i + 3)] = a;
+        }
+        self.p += self.v * dt;
+        self.v *= a;
+        self.root_cov = f * self.root_cov * f.transpose() + white_accel_noise(dt, self.root_q);
+        self.forward();
+    }
+
+    /// The chain of `k` and up to `depth - 1` ancestors; `depth` over [`ROOT_POSITION`] adds
+    /// the root position even when the rotations stop short of the root.
+    pub fn chain(&self, k: usize, depth: usize) -> Chain {
+        let with_root = depth >= ROOT_POSITION;
+        let depth = depth % ROOT_POSITION;
+        let mut c = Chain { bones: [0; SEGMENT_COUNT], len: 0, root: false };
+        let mut cur = Some(k);
+        while let Some(i) = cur {
+            if c.len >= depth {
+                break;
+            }
+            c.bones[c.len] = i;
+            c.len += 1;
+            cur = self.bones[i].parent;
+            if cur.is_none() {
+                c.root = true;
+            }
+        }
+        c.root |= with_root;
+        c
+    }
+
+    /// `∂(G_k · s)/∂δθ_j` for bone `j` on the chain of `k` (`point` = `G_k · s` in stage).
+    pub fn point_jacobian(&self, j: usize, point: &Vector3<f64>) -> Matrix3<f64> {
+        let g = &self.world[j];
+        let r = g.inverse_transform_point(&(*point).into()).coords;
+        -(g.rotation.to_rotation_matrix().into_inner() * so3::hat(&r))
+    }
+
+    /// `∂Log(h⁻¹ z)/∂δθ_j` for `h = yaw · R_k · m` (without the `Jl⁻¹(r)` factor, applied by the
+    /// caller) for bone `j` on the chain of `k`.
+    pub fn rotation_jacobian(&self, j: usize, k: usize, m: &UnitQuaternion<f64>) -> Matrix3<f64> {
+        let a = self.world[j].rotation.inverse() * self.world[k].rotation * m;
+        a.to_rotation_matrix().into_inner().transpose()
+    }
+
+    /// Fuses a stage-space position of the point `s` (in frame `k`), noise `r_cov` (m²), over a
+    /// chain of `depth` bones. `gate`: the Mahalanobis² threshold (`f64::INFINITY` for none);
+    /// `max_step`: the largest move of the point one update may cause (m).
+    // The arguments are the measurement model's parts; a struct would only rename them.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update_point(
+        &mut self,
+        k: usize,
+        s: &Vector3<f64>,
+        z: &Vector3<f64>,
+        r_cov: &Matrix3<f64>,
+        depth: usize,
+        gate: f64,
+        max_step: f64,
+    ) -> UpdateOutcome {
+        let chain = self.chain(k, depth);
+        let h = self.world[k].transform_point(&(*s).into()).coords;
+        let resid = z - h;
+        let mut hs: [Matrix3<f64>; SEGMENT_COUNT] = [Matrix3::zeros(); SEGMENT_COUNT];
+        let mut s_mat = *r_cov;
+        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+            hs[ci] = self.point_jacobian(j, &h);
+            let pt = self.bones[j].cov.fixed_view::<3, 3>(0, 0).into_owned();
+            s_mat += hs[ci] * pt * hs[ci].transpose();
+        }
+        if chain.root {
+            s_mat += self.root_cov.fixed_view::<3, 3>(0, 0);
+        }
+        let Some(s_inv) = s_mat.try_inverse() else {
+            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
+        };
+        let d2 = resid.dot(&(s_inv * resid));
+        if d2 > gate {
+            return UpdateOutcome::Gated { mahalanobis2: d2 };
+        }
+        let innov = s_inv * resid;
+        // The point's predicted move, to cap the step (a reacquired joint glides back).
+        let mut scale = 1.0;
+        let mut moved = Vector3::zeros();
+        let mut deltas: [nalgebra::Vector6<f64>; SEGMENT_COUNT] =
+            [nalgebra::Vector6::zeros(); SEGMENT_COUNT];
+        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
+            deltas[ci] = pht * innov;
+            moved += hs[ci] * deltas[ci].fixed_rows::<3>(0);
+        }
+        let root_pht: Matrix6x3 = self.root_cov.fixed_view::<6, 3>(0, 0).into_owned();
+        let root_delta = root_pht * innov;
+        if chain.root {
+            moved += root_delta.fixed_rows::<3>(0);
+        }
+        let m = moved.norm();
+        if m > max_step {
+            scale = max_step / m;
+        }
+        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+            let b = &mut self.bones[j];
+            let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
+            b.q = so3::plus(&b.q, &(deltas[ci].fixed_rows::<3>(0) * scale));
+            b.w += deltas[ci].fixed_rows::<3>(3) * scale;
+            b.cov -= pht * s_inv * pht.transpose();
+            symmetrize(&mut b.cov);
+        }
+        if chain.root {
+            self.p += root_delta.fixed_rows::<3>(0) * scale;
+            self.v += root_delta.fixed_rows::<3>(3) * scale;
+            self.root_cov -= root_pht * s_inv * root_pht.transpose();
+            symmetrize(&mut self.root_cov);
+        }
+        self.apply_limits();
+        self.forward();
+        UpdateOutcome::Applied { mahalanobis2: d2 }
+    }
+
+    /// Fuses a stage-space rotation `z` of frame `k · m` (a sensor mounted with rotation `m`),
+    /// seen through a system whose heading is off by `yaw` (`Some((ψ, var ψ))`, estimated here
+    /// too), noise `r_cov` (rad², right tangent of z), over a chain of `depth` bones.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update_rotation(
+        &mut self,
+        k: usize,
+        m: &UnitQuaternion<f64>,
+        z: &UnitQuaternion<f64>,
+        r_cov: &Matrix3<f64>,
+        depth: usize,
+        yaw: Option<&mut (f64, f64)>,
+        gate: f64,
+    ) -> UpdateOutcome {
+        let chain = self.chain(k, depth);
+        let yq = yaw.as_ref().map_or(UnitQuaternion::identity(), |y| {
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), y.0)
+        });
+        let h = yq * self.world[k].rotation * m;
+        let resid = so3::minus(z, &h);
+        let jl_inv = so3::left_jacobian_inv(&resid);
+        let mut hs: [Matrix3<f64>; SEGMENT_COUNT] = [Matrix3::zeros(); SEGMENT_COUNT];
+        let mut s_mat = *r_cov;
+        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+            hs[ci] = jl_inv * self.rotation_jacobian(j, k, m);
+            let pt = self.bones[j].cov.fixed_view::<3, 3>(0, 0).into_owned();
+            s_mat += hs[ci] * pt * hs[ci].transpose();
+        }
+        let h_yaw = jl_inv * (h.inverse() * Vector3::y());
+        if let Some(y) = yaw.as_ref() {
+            s_mat += h_yaw * h_yaw.transpose() * y.1;
+        }
+        let Some(s_inv) = s_mat.try_inverse() else {
+            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
+        };
+        let d2 = resid.dot(&(s_inv * resid));
+        if d2 > gate {
+            return UpdateOutcome::Gated { mahalanobis2: d2 };
+        }
+        let innov = s_inv * resid;
+        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+            let b = &mut self.bones[j];
+            let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
+            let d = pht * innov;
+            b.q = so3::plus(&b.q, &d.fixed_rows::<3>(0).into_owned());
+            b.w += d.fixed_rows::<3>(3);
+            b.cov -= pht * s_inv * pht.transpose();
+            symmetrize(&mut b.cov);
+        }
+        if let Some(y) = yaw {
+            let k_yaw = (s_inv * h_yaw) * y.1;
+            y.0 += k_yaw.dot(&resid);
+            y.1 = (y.1 - y.1 * y.1 * h_yaw.dot(&(s_inv * h_yaw))).max(1e-12);
+        }
+        self.apply_limits();
+        self.forward();
+        UpdateOutcome::Applied { mahalanobis2: d2 }
+    }
+
+    /// Joint limits: a local rotation further than `limit` from its rest is pulled back onto the
+    /// limit. Only the mean is projected; the covariance is left alone, so a limit never makes the
+    /// filter more confident (Spooky re-added its limit as information on every update).
+    pub fn apply_limits(&mut self) {
+        for b in self.bones.iter_mut().filter(|b| b.parent.is_some()) {
+            let d = so3::minus(&b.q, &b.rest);
+            let a = d.norm();
+            if a > b.limit {
+                b.q = so3::plus(&b.rest, &(d * (b.limit / a)));
+            }
+        }
+    }
+
+    /// Index of a segment's bone.
+    pub fn idx(seg: Segment) -> usize {
+        seg.index()
+    }
+}
+
+fn symmetrize(m: &mut Matrix6<f64>) {
+    let t = (*m + m.transpose()) * 0.5;
+    *m = t;
+    for i in 0..6 {
+        if m[(i, i)] < 1e-12 {
+            m[(i, i)] = 1e-12;
+        }
+    }
+}
+
+/// A 3×6 helper kept public for tests: the θ rows of a bone's covariance.
+pub fn theta_rows(c: &Matrix6<f64>) -> Matrix3x6 {
+    c.fixed_view::<3, 6>(0, 0).into_owned()
+}

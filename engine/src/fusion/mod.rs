@@ -1,0 +1,950 @@
+//! Skeleton fusion: one articulated body and two hands from the runtime's devices and every
+//! calibrated external stream ([`SkeletonFusion`], the engine's [`FusionStage`]).
+//!
+//! # Frames, units, time
+//! Everything is in stage space (the runtime's), metres, radians; body segment frames follow
+//! [`crate::skeleton`] (rest pose = body frame, X left, Y up, Z forward). An external sample
+//! `ext_from_sensor` becomes `stage_from_sensor = stage_from_ext · ext_from_sensor` through its
+//! system's served calibration. Time is the host clock passed in by [`StepContext::now`]: an
+//! external sample was true at `sample.time() - latency` (the latency stage's estimate); a
+//! runtime sample at its own stamp.
+//!
+//! # How a step works (why it is built this way)
+//! - The filter ([`filter::Body`]) runs *behind* the present, at `now - max latency` of the
+//!   active external systems, so the late external samples are fused at the time they were true,
+//!   in time order, with the runtime's poses at those same times taken from their histories.
+//!   Samples that still arrive behind the filter (jitter, reordering) are fused at the filter's
+//!   time with their noise inflated by how stale they are.
+//! - The output is a copy of the filter predicted to the asked-for time (constant angular
+//!   velocity), then pulled onto the runtime's own head and hand poses at that time, the anchors;
+//!   head and hands are then reported as exactly the runtime's poses composed with the learned
+//!   device-to-segment offsets, so they match the runtime to rounding.
+//! - Each external stream is put on a segment by its link (a tracker on a runtime device) or by
+//!   its name (Kinect joints, VMC bones, IMU body parts; [`crate::skeleton::segment_for_name`]).
+//!   Named skeleton joints define their segment's frame; orientation-only IMUs define theirs
+//!   too, with their bones laid out from the start pose; a linked tracker's offset on its
+//!   segment is learned from the data before it is fused. The runtime devices' offsets on head
+//!   and hands are learned from named skeleton joints when there are any, else taken from the
+//!   body template (the head joint below and behind the eyes, hands at the controllers).
+//! - Bone lengths come from the headset height (template scale) and are then learned from
+//!   skeleton streams that see both ends of a bone.
+//! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
+//!   with its noise inflated to the gate, so a real change is followed instead of refused
+//!   forever. A joint's correction per update is capped, so a reacquired joint glides back.
+
+pub mod filter;
+pub mod one_euro;
+
+#[cfg(test)]
+mod tests;
+
+use std::collections::HashMap;
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3};
+
+use crate::math::so3;
+use crate::motion::{Segment, SEGMENT_COUNT};
+use crate::pipeline::{
+    CalibrationState, FusedJoint, FusionStage, JointId, JointSource, LatencyEstimate, Link,
+    Skeleton, StepContext, SystemCalibration,
+};
+use crate::skeleton::{
+    hand_segment_from_xr_wrist, relaxed_hand, segment_for_name, BodyTemplate, HandJoint, Side,
+    HAND_JOINT_RADII_M,
+};
+use crate::stream::{DeviceRole, Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
+use crate::time::{Duration, Timestamp};
+use filter::{Body, Bone, UpdateOutcome};
+
+/// Tunables of the fusion stage.
+#[derive(Clone, Debug)]
+pub struct FusionConfig {
+    /// A joint counts as tracked this long after a sensor last observed it (s).
+    pub tracked_window_s: f64,
+    /// Extra lag of the filter behind `now - latency`, for arrival jitter (s).
+    pub lag_margin_s: f64,
+    /// Mahalanobis² gate for 3-D residuals (χ²₃ at 99.9 %).
+    pub gate: f64,
+    /// Consecutive gated samples after which a stream is let back in.
+    pub regate_after: u32,
+    /// Largest move of a measured point one external update may cause (m).
+    pub max_step_m: f64,
+    /// Model-error floor added to every external measurement (m, rad).
+    pub position_floor_m: f64,
+    pub rotation_floor_rad: f64,
+    /// Bones a position measurement may move (external streams, anchors).
+    pub external_depth: usize,
+    pub anchor_depth: usize,
+    /// How long to wait for every external stream's first sample before starting (s).
+    pub start_wait_s: f64,
+}
+
+impl Default for FusionConfig {
+    fn default() -> Self {
+        FusionConfig {
+            tracked_window_s: 0.25,
+            lag_margin_s: 0.008,
+            gate: 16.27,
+            regate_after: 15,
+            max_step_m: 0.06,
+            position_floor_m: 0.004,
+            rotation_floor_rad: 1.0f64.to_radians(),
+            external_depth: 4,
+            anchor_depth: 5,
+            start_wait_s: 1.0,
+        }
+    }
+}
+
+/// How an external stream contributes.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Semantics {
+    /// A named joint of a skeleton system: its frame is the segment's frame.
+    NamedJoint,
+    /// An IMU on a named body part: its frame defines the segment's frame.
+    NamedImu,
+    /// A named point (position only).
+    NamedPoint,
+    /// A tracker linked to a runtime device: its offset on the segment is learned first.
+    LinkedTracker,
+}
+
+/// A running mean of poses (translation mean, rotation mean by tangent increments).
+#[derive(Clone, Copy, Debug)]
+struct MeanPose {
+    pose: Isometry3<f64>,
+    n: f64,
+}
+
+impl MeanPose {
+    fn new() -> Self {
+        MeanPose { pose: Isometry3::identity(), n: 0.0 }
+    }
+    /// Adds a sample; the weight floors at `1/cap` so the mean keeps following slow changes.
+    fn add(&mut self, x: &Isometry3<f64>, cap: f64) {
+        self.n = (self.n + 1.0).min(cap);
+        let w = 1.0 / self.n;
+        let t = self.pose.translation.vector.lerp(&x.translation.vector, w);
+        let r = so3::plus(&self.pose.rotation, &(so3::minus(&x.rotation, &self.pose.rotation) * w));
+        self.pose = Isometry3::from_parts(Translation3::from(t), r);
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Source {
+    system: SystemId,
+    segment: Segment,
+    kind: StreamKind,
+    semantics: Semantics,
+    /// The device it is linked to (linked trackers).
+    device: Option<StreamId>,
+    /// Learned `segment_from_sensor` (linked trackers).
+    offset: MeanPose,
+    gated_in_a_row: u32,
+    rejected: u64,
+}
+
+#[derive(Clone, Debug)]
+struct Anchor {
+    stream: StreamId,
+    segment: Segment,
+    /// `segment_from_device`.
+    segment_from_device: Isometry3<f64>,
+    /// Learned `device_from_segment` from named joints of the same segment.
+    learned: MeanPose,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Pending {
+    t: Timestamp,
+    stream: StreamId,
+    /// `stage_from_sensor` (rotation meaningful for pose/orientation kinds).
+    pose: Isometry3<f64>,
+    pos_cov: Matrix3<f64>,
+    rot_cov: Matrix3<f64>,
+}
+
+/// The fusion stage.
+#[derive(Debug)]
+pub struct SkeletonFusion {
+    config: FusionConfig,
+    body: Option<Body>,
+    /// The filter's time.
+    t_f: Timestamp,
+    template: Option<BodyTemplate>,
+    anchors: Vec<Anchor>,
+    sources: HashMap<StreamId, Option<Source>>,
+    /// Heading offset per drifting (orientation) system: (ψ rad, variance rad²).
+    yaw: HashMap<SystemId, (f64, f64)>,
+    last_obs: [Option<Timestamp>; SEGMENT_COUNT],
+    /// Learned bone vectors from named joints: (nearest measured ancestor, mean in its frame).
+    bone_learn: [Option<(usize, Vector3<f64>, f64)>; SEGMENT_COUNT],
+    pending: Vec<Pending>,
+    first_head: Option<Timestamp>,
+    /// Last arrival per external system (for "active").
+    last_arrival: HashMap<SystemId, Timestamp>,
+    last_anchor_t: Option<Timestamp>,
+    /// This step's served calibration and latency per system.
+    system_view: HashMap<SystemId, (Isometry3<f64>, Duration)>,
+    /// The named-joint stream of each segment, if any.
+    named_stream: [Option<StreamId>; SEGMENT_COUNT],
+}
+
+fn segment_of_role(role: DeviceRole) -> Option<Segment> {
+    match role {
+        DeviceRole::Head => Some(Segment::Head),
+        DeviceRole::LeftHand => Some(Segment::LeftHand),
+        DeviceRole::RightHand => Some(Segment::RightHand),
+        DeviceRole::Tracker => None,
+    }
+}
+
+/// Process noise (angular-acceleration density, rad²/s³) per segment: the spine is stiff,
+/// the extremities fast.
+fn segment_process_noise(s: Segment) -> f64 {
+    use Segment::*;
+    match s {
+        Hips => 2.0,
+        Spine | Chest | UpperChest => 0.5,
+        Neck => 2.0,
+        Head => 20.0,
+        LeftShoulder | RightShoulder => 0.5,
+        LeftUpperArm | RightUpperArm => 30.0,
+        LeftLowerArm | RightLowerArm => 60.0,
+        LeftHand | RightHand => 100.0,
+        LeftUpperLeg | RightUpperLeg => 20.0,
+        LeftLowerLeg | RightLowerLeg => 40.0,
+        LeftFoot | RightFoot => 40.0,
+        LeftToes | RightToes => 5.0,
+    }
+}
+
+impl Default for SkeletonFusion {
+    fn default() -> Self {
+        Self::new(FusionConfig::default())
+    }
+}
+
+impl SkeletonFusion {
+    pub fn new(config: FusionConfig) -> Self {
+        SkeletonFusion {
+            config,
+            body: None,
+            t_f: Timestamp::ZERO,
+            template: None,
+            anchors: Vec::new(),
+            sources: HashMap::new(),
+            yaw: HashMap::new(),
+            last_obs: [None; SEGMENT_COUNT],
+            bone_learn: [None; SEGMENT_COUNT],
+            pending: Vec::new(),
+            first_head: None,
+            last_arrival: HashMap::new(),
+            last_anchor_t: None,
+            system_view: HashMap::new(),
+            named_stream: [None; SEGMENT_COUNT],
+        }
+    }
+
+    /// Samples refused by the gate so far, over all streams.
+    pub fn rejected(&self) -> u64 {
+        self.sources.values().flatten().map(|s| s.rejected).sum()
+    }
+
+    /// The learned `segment_from_device` of the runtime device on `segment`.
+    pub fn anchor_offset(&self, segment: Segment) -> Option<Isometry3<f64>> {
+        self.anchors.iter().find(|a| a.segment == segment).map(|a| a.segment_from_device)
+    }
+
+    fn source_for(
+        &mut self,
+        ctx: &StepContext<'_>,
+        links: &[Link],
+        stream: StreamId,
+    ) -> Option<Source> {
+        if let Some(s) = self.sources.get(&stream) {
+            return s.clone();
+        }
+        let st = ctx.streams.get(stream)?;
+        let StreamOrigin::External { system } = st.info.origin else { return None };
+        let link_dev = links.iter().find(|l| l.stream == stream).and_then(|l| l.linked_device());
+        let by_name = segment_for_name(&st.info.name);
+        let kind = st.info.kind;
+        let src = if let Some(seg) = by_name {
+            Some(Source {
+                system,
+                segment: seg,
+                kind,
+                semantics: match kind {
+                    StreamKind::Pose => Semantics::NamedJoint,
+                    StreamKind::Orientation => Semantics::NamedImu,
+                    StreamKind::Position => Semantics::NamedPoint,
+                },
+                device: None,
+                offset: MeanPose::new(),
+                gated_in_a_row: 0,
+                rejected: 0,
+            })
+        } else if let Some(dev) = link_dev {
+            let role = match ctx.streams.get(dev).map(|d| &d.info.origin) {
+                Some(StreamOrigin::Runtime { role }) => *role,
+                _ => return None,
+            };
+            // A linked stream that is not a pose cannot be placed without a name; skip it.
+            let seg = segment_of_role(role)?;
+            (kind == StreamKind::Pose).then_some(Source {
+                system,
+                segment: seg,
+                kind,
+                semantics: Semantics::LinkedTracker,
+                device: Some(dev),
+                offset: MeanPose::new(),
+                gated_in_a_row: 0,
+                rejected: 0,
+            })
+        } else {
+            // Unnamed and (not yet) linked: decide again later, when a link may exist.
+            return None;
+        };
+        self.sources.insert(stream, src.clone());
+        src
+    }
+
+    fn ensure_anchors(&mut self, ctx: &StepContext<'_>) {
+        for (id, st) in ctx.streams.runtime() {
+            if self.anchors.iter().any(|a| a.stream == id) {
+                continue;
+            }
+            let StreamOrigin::Runtime { role } = st.info.origin else { continue };
+            let Some(segment) = segment_of_role(role) else { continue };
+            self.anchors.push(Anchor {
+                stream: id,
+                segment,
+                segment_from_device: Isometry3::identity(),
+                learned: MeanPose::new(),
+            });
+        }
+    }
+
+    fn device_pose(
+        ctx: &StepContext<'_>,
+        stream: StreamId,
+        t: Timestamp,
+    ) -> Option<Isometry3<f64>> {
+        ctx.streams.query_at(stream, t, Duration::ZERO, Duration::from_millis(40)).into_value()
+    }
+
+    /// Converts one external sample to stage space, if its system is usable.
+    fn to_stage(
+        sample: &crate::stream::Sample,
+        cal: &SystemCalibration,
+        latency: Duration,
+        cfg: &FusionConfig,
+    ) -> Pending {
+        let pose = cal.stage_from_ext * sample.value.as_pose();
+        let r = cal.stage_from_ext.rotation.to_rotation_matrix().into_inner();
+        let cal_p =
+            (cal.covariance[(0, 0)] + cal.covariance[(1, 1)] + cal.covariance[(2, 2)]) / 3.0;
+        let cal_r =
+            (cal.covariance[(3, 3)] + cal.covariance[(4, 4)] + cal.covariance[(5, 5)]) / 3.0;
+        let (pc, rc) = match sample.value {
+            Measurement::Pose { cov, .. } => (
+                cov.fixed_view::<3, 3>(0, 0).into_owned(),
+                cov.fixed_view::<3, 3>(3, 3).into_owned(),
+            ),
+            Measurement::Position { cov, .. } => (cov, Matrix3::identity()),
+            Measurement::Orientation { cov, .. } => (Matrix3::identity(), cov),
+        };
+        let pf = cfg.position_floor_m * cfg.position_floor_m + cal_p;
+        let rf = cfg.rotation_floor_rad * cfg.rotation_floor_rad + cal_r;
+        Pending {
+            t: sample.time() - latency,
+            stream: sample.stream,
+            pose,
+            pos_cov: r * pc * r.transpose() + Matrix3::identity() * pf,
+            rot_cov: rc + Matrix3::identity() * rf,
+        }
+    }
+
+    /// Builds the body the first time: template bones scaled to the headset height, laid out in
+    /// the start pose that the external orientations and the devices show.
+    fn init(&mut self, ctx: &StepContext<'_>, links: &[Link], cals: &[SystemCalibration]) -> bool {
+        let head = self.anchors.iter().find(|a| a.segment == Segment::Head).map(|a| a.stream);
+        let Some(head) = head else { return false };
+        let Some(hmd) = ctx.streams.get(head).and_then(|s| s.latest).map(|s| s.value.as_pose())
+        else {
+            return false;
+        };
+        let first = *self.first_head.get_or_insert(ctx.now);
+        // Latest sample of every usable external stream, in stage space.
+        let mut latest: [Option<(Isometry3<f64>, StreamKind)>; SEGMENT_COUNT] =
+            [None; SEGMENT_COUNT];
+        let mut missing = false;
+        let ids: Vec<StreamId> =
+            ctx.streams.all().filter(|(_, s)| !s.info.is_runtime()).map(|(i, _)| i).collect();
+        for id in ids {
+            let Some(src) = self.source_for(ctx, links, id) else { continue };
+            if src.semantics == Semantics::LinkedTracker {
+                continue;
+            }
+            let Some(cal) = cals
+                .iter()
+                .find(|c| c.system == src.system && c.state != CalibrationState::Uncalibrated)
+            else {
+                continue;
+            };
+            match ctx.streams.get(id).and_then(|s| s.latest) {
+                Some(s) => {
+                    latest[src.segment.index()] =
+                        Some((cal.stage_from_ext * s.value.as_pose(), src.kind))
+                }
+                None => missing = true,
+            }
+        }
+        if missing && (ctx.now - first).as_secs_f64() < self.config.start_wait_s {
+            return false;
+        }
+        let hand_pos = |seg: Segment| {
+            self.anchors
+                .iter()
+                .find(|a| a.segment == seg)
+                .and_then(|a| ctx.streams.get(a.stream))
+                .and_then(|s| s.latest)
+                .map(|s| s.value.as_pose())
+        };
+        let (lh, rh) = (hand_pos(Segment::LeftHand), hand_pos(Segment::RightHand));
+        // The body frame: X to the user's left (from the controllers), Y up, Z forward.
+        let up = Vector3::y();
+        let left = match (lh, rh) {
+            (Some(l), Some(r)) => {
+                let d = l.translation.vector - r.translation.vector;
+                Vector3::new(d.x, 0.0, d.z).try_normalize(1e-3)
+            }
+            _ => None,
+        }
+        .unwrap_or_else(|| {
+            // No controllers: the headset's right (+X in OpenXR) is the user's right.
+            let x = hmd.rotation * -Vector3::x();
+            Vector3::new(x.x, 0.0, x.z).try_normalize(1e-6).unwrap_or(Vector3::x())
+        });
+        let fwd = left.cross(&up);
+        let body_frame = UnitQuaternion::from_rotation_matrix(
+            &nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[left, up, fwd])),
+        );
+        let template = BodyTemplate::scaled(hmd.translation.y);
+        // Global rotations of the start pose.
+        let mut g = [body_frame; SEGMENT_COUNT];
+        for s in Segment::ALL {
+            let parent = s.parent().map(|p| g[p.index()]).unwrap_or(body_frame);
+            g[s.index()] = match latest[s.index()] {
+                Some((p, StreamKind::Pose | StreamKind::Orientation)) => p.rotation,
+                _ => match s {
+                    Segment::LeftHand => lh.map_or(parent, |p| p.rotation),
+                    Segment::RightHand => rh.map_or(parent, |p| p.rotation),
+                    _ => parent,
+                },
+            };
+        }
+        let mut bones = Vec::with_capacity(SEGMENT_COUNT);
+        for s in Segment::ALL {
+            let (parent, pq) = match s.parent() {
+                Some(p) => (Some(p.index()), g[p.index()]),
+                None => (None, UnitQuaternion::identity()),
+            };
+            let q = pq.inverse() * g[s.index()];
+            let offset = if parent.is_some() {
+                pq.inverse() * (body_frame * template.bones[s.index()])
+            } else {
+                Vector3::zeros()
+            };
+            let measured = latest[s.index()].is_some();
+            let c0 = if measured { 0.05 } else { 0.1 };
+            let mut cov = Matrix6::identity() * c0;
+            for i in 3..6 {
+                cov[(i, i)] = 1.0;
+            }
+            bones.push(Bone {
+                parent,
+                offset,
+                q,
+                w: Vector3::zeros(),
+                cov,
+                q_c: segment_process_noise(s),
+                tau: 0.5,
+                limit: 2.8,
+                rest: q,
+                rest_tau: if measured { 10.0 } else { 2.0 },
+            });
+        }
+        let mut body = Body::new(bones);
+        body.root_cov = Matrix6::identity() * 0.25;
+        body.root_q = 30.0;
+        // Head device offset from the template: the head joint below and behind the eyes.
+        let head_joint = hmd.translation.vector + body_frame * template.head_from_eyes();
+        body.forward();
+        body.p = match latest[Segment::Hips.index()] {
+            Some((p, StreamKind::Pose | StreamKind::Position)) => p.translation.vector,
+            _ => head_joint - body.world[Segment::Head.index()].translation.vector,
+        };
+        body.forward();
+        for a in &mut self.anchors {
+            let gseg = body.world[a.segment.index()];
+            a.segment_from_device = match a.segment {
+                Segment::Head => Isometry3::from_parts(
+                    Translation3::from(
+                        gseg.rotation.inverse() * (hmd.translation.vector - head_joint),
+                    ),
+                    gseg.rotation.inverse() * hmd.rotation,
+                ),
+                _ => Isometry3::identity(),
+            };
+        }
+        // Bone vectors seen directly by named joints at the start.
+        for s in Segment::ALL {
+            let Some((pj, StreamKind::Pose | StreamKind::Position)) = latest[s.index()] else {
+                continue;
+            };
+            let mut anc = s.parent();
+            while let Some(a) = anc {
+                if let Some((pa, StreamKind::Pose)) = latest[a.index()] {
+                    let v = pa.rotation.inverse() * (pj.translation.vector - pa.translation.vector);
+                    self.bone_learn[s.index()] = Some((a.index(), v, 1.0));
+                    break;
+                }
+                anc = a.parent();
+            }
+        }
+        self.template = Some(template);
+        self.body = Some(body);
+        self.t_f = ctx.now;
+        for s in Segment::ALL {
+            self.apply_learned_bone(s.index());
+        }
+        true
+    }
+
+    /// Sets bone `j`'s vector so that its joint sits where the learned vector (in its measured
+    /// ancestor's frame) says, the intermediate unmeasured bones keeping their own vectors.
+    fn apply_learned_bone(&mut self, j: usize) {
+        let (Some(body), Some((a, v, n))) = (self.body.as_mut(), self.bone_learn[j]) else {
+            return;
+        };
+        if n < 1.0 {
+            return;
+        }
+        let mut target = body.world[a].rotation * v;
+        let parent = body.bones[j].parent.unwrap_or(a);
+        let mut cur = parent;
+        while cur != a {
+            let b = &body.bones[cur];
+            let Some(pp) = b.parent else { break };
+            target -= body.world[pp].rotation * b.offset;
+            cur = pp;
+        }
+        body.bones[j].offset = body.world[parent].rotation.inverse() * target;
+        body.forward();
+    }
+
+    fn apply_anchors(&mut self, ctx: &StepContext<'_>, t: Timestamp) {
+        let Some(body) = self.body.as_mut() else { return };
+        for seg in apply_anchors_to(&self.anchors, ctx, t, body, self.config.anchor_depth) {
+            self.last_obs[seg.index()] = Some(t);
+        }
+    }
+
+    fn fuse_pending(&mut self, ctx: &StepContext<'_>, m: &Pending, late_s: f64) {
+        let cfg = self.config.clone();
+        let Some(Some(src)) = self.sources.get(&m.stream).cloned() else { return };
+        let k = src.segment.index();
+        if self.body.is_none() {
+            return;
+        }
+        // The runtime device pose at the time this sample was true (offset learning).
+        let anchor_dev = self.anchors.iter().position(|a| a.segment == src.segment);
+        let mut pos_cov = m.pos_cov;
+        let mut rot_cov = m.rot_cov;
+        if late_s > 0.0 {
+            pos_cov += Matrix3::identity() * (1.0 * late_s).powi(2);
+            rot_cov += Matrix3::identity() * (3.0 * late_s).powi(2);
+        }
+        let mut sensor_on_segment = Isometry3::identity();
+        match src.semantics {
+            Semantics::LinkedTracker => {
+                let Some(dev) = src.device else { return };
+                let Some(dpose) = Self::device_pose(ctx, dev, m.t) else { return };
+                let Some(ai) = anchor_dev else { return };
+                let seg_pose = dpose * self.anchors[ai].segment_from_device.inverse();
+                let mut off = src.offset;
+                off.add(&(seg_pose.inverse() * m.pose), 500.0);
+                if let Some(Some(s)) = self.sources.get_mut(&m.stream) {
+                    s.offset = off;
+                }
+                if off.n < 30.0 {
+                    return;
+                }
+                sensor_on_segment = off.pose;
+            }
+            Semantics::NamedJoint => {
+                // Learn the device offset of the runtime device on the same segment.
+                if let Some(ai) = anchor_dev {
+                    if let Some(dpose) = Self::device_pose(ctx, self.anchors[ai].stream, m.t) {
+                        let a = &mut self.anchors[ai];
+                        a.learned.add(&(dpose.inverse() * m.pose), 2000.0);
+                        if a.learned.n >= 10.0 {
+                            a.segment_from_device = a.learned.pose.inverse();
+                        }
+                    }
+                }
+                // Learn the bone vector from the nearest named ancestor's own measurement at
+                // the same time (interpolated in its history), never from the fused pose, which
+                // would feed the estimate back into itself.
+                let mut anc = src.segment.parent();
+                while let Some(a) = anc {
+                    if let Some(sa) = self.named_stream[a.index()] {
+                        if let Some((cal, lat)) = self.system_view.get(&src.system) {
+                            let raw = ctx
+                                .streams
+                                .query_at(sa, m.t, *lat, Duration::from_millis(20))
+                                .into_value();
+                            if let Some(ext) = raw {
+                                let ga = cal * ext;
+                                let v = ga.rotation.inverse()
+                                    * (m.pose.translation.vector - ga.translation.vector);
+                                let e = self.bone_learn[k].get_or_insert((a.index(), v, 0.0));
+                                if e.0 == a.index() {
+                                    e.2 = (e.2 + 1.0).min(600.0);
+                                    e.1 += (v - e.1) / e.2;
+                                }
+                            }
+                        }
+                        break;
+                    }
+                    anc = a.parent();
+                }
+            }
+            _ => {}
+        }
+        let Some(body) = self.body.as_mut() else { return };
+        let gate = cfg.gate;
+        let mut gated = false;
+        let mut worst = 0.0f64;
+        if src.kind.has_position() {
+            let s = sensor_on_segment.translation.vector;
+            let out = body.update_point(
+                k,
+                &s,
+                &m.pose.translation.vector,
+                &pos_cov,
+                cfg.external_depth,
+                gate,
+                cfg.max_step_m,
+            );
+            if let UpdateOutcome::Gated { mahalanobis2 } = out {
+                gated = true;
+                worst = worst.max(mahalanobis2);
+            }
+        }
+        if src.kind.has_rotation() {
+            let mr = sensor_on_segment.rotation;
+            let mut yaw = (src.kind == StreamKind::Orientation)
+                .then(|| *self.yaw.entry(src.system).or_insert((0.0, 2f64.to_radians().powi(2))));
+            let out =
+                body.update_rotation(k, &mr, &m.pose.rotation, &rot_cov, 1, yaw.as_mut(), gate);
+            if let Some(y) = yaw {
+                self.yaw.insert(src.system, y);
+            }
+            if let UpdateOutcome::Gated { mahalanobis2 } = out {
+                gated = true;
+                worst = worst.max(mahalanobis2);
+            }
+        }
+        let regate = cfg.regate_after;
+        if let Some(Some(s)) = self.sources.get_mut(&m.stream) {
+            if gated {
+                s.gated_in_a_row += 1;
+                s.rejected += 1;
+            } else {
+                s.gated_in_a_row = 0;
+            }
+            if s.gated_in_a_row > regate && worst.is_finite() {
+                // A real change, not an outlier: let it in with its noise inflated to the gate.
+                s.gated_in_a_row = 0;
+                let inflate = worst / gate;
+                if src.kind.has_position() {
+                    body.update_point(
+                        k,
+                        &sensor_on_segment.translation.vector,
+                        &m.pose.translation.vector,
+                        &(pos_cov * inflate),
+                        cfg.external_depth,
+                        f64::INFINITY,
+                        cfg.max_step_m,
+                    );
+                }
+                if src.kind.has_rotation() {
+                    body.update_rotation(
+                        k,
+                        &sensor_on_segment.rotation,
+                        &m.pose.rotation,
+                        &(rot_cov * inflate),
+                        1,
+                        None,
+                        f64::INFINITY,
+                    );
+                }
+                gated = false;
+            }
+        }
+        if !gated {
+            self.last_obs[k] = Some(m.t.max(self.last_obs[k].unwrap_or(m.t)));
+            if src.semantics == Semantics::NamedJoint {
+                self.apply_learned_bone(k);
+            }
+        }
+    }
+
+    /// Advances the filter to `t` (never backwards).
+    fn advance(&mut self, t: Timestamp) {
+        if t <= self.t_f {
+            return;
+        }
+        let dt = (t - self.t_f).as_secs_f64();
+        if let Some(b) = self.body.as_mut() {
+            b.predict(dt);
+        }
+        for y in self.yaw.values_mut() {
+            y.1 += 1e-5 * dt;
+        }
+        self.t_f = t;
+    }
+
+    /// The output: the filter predicted to `t`, pulled onto the anchors at `t`.
+    fn output(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Skeleton> {
+        let mut body = self.body.clone()?;
+        let template = self.template.as_ref()?;
+        body.predict((t - self.t_f).as_secs_f64());
+        // Anchors on the copy only: the filter itself keeps its own time.
+        apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
+        let mut joints = Vec::with_capacity(SEGMENT_COUNT + 52);
+        // Stage angular and linear velocities down the tree.
+        let mut wg = [Vector3::zeros(); SEGMENT_COUNT];
+        let mut vg = [Vector3::zeros(); SEGMENT_COUNT];
+        let mut var_rot = [0.0; SEGMENT_COUNT];
+        let mut var_pos = [0.0; SEGMENT_COUNT];
+        for s in Segment::ALL {
+            let i = s.index();
+            let b = &body.bones[i];
+            let gi = body.world[i];
+            let own_var = (b.cov[(0, 0)] + b.cov[(1, 1)] + b.cov[(2, 2)]) / 3.0;
+            match b.parent {
+                Some(p) => {
+                    wg[i] = wg[p] + gi.rotation * b.w;
+                    let lever = gi.translation.vector - body.world[p].translation.vector;
+                    vg[i] = vg[p] + wg[p].cross(&lever);
+                    var_rot[i] = var_rot[p] + own_var;
+                    var_pos[i] = var_pos[p] + var_rot[p] * lever.norm_squared();
+                }
+                None => {
+                    wg[i] = gi.rotation * b.w;
+                    vg[i] = body.v;
+                    var_rot[i] = own_var;
+                    var_pos[i] =
+                        (body.root_cov[(0, 0)] + body.root_cov[(1, 1)] + body.root_cov[(2, 2)])
+                            / 3.0;
+                }
+            }
+        }
+        let window = Duration::from_secs_f64(self.config.tracked_window_s);
+        for s in Segment::ALL {
+            let i = s.index();
+            let mut pose = body.world[i];
+            let mut source =
+                if self.last_obs[i].is_some() { JointSource::Fused } else { JointSource::Model };
+            let mut tracked = self.last_obs[i].is_some_and(|o| t - o <= window);
+            let (mut ps, mut rs) = (var_pos[i].sqrt(), var_rot[i].sqrt());
+            if let Some(a) = self.anchors.iter().find(|a| a.segment == s) {
+                if let Some(z) = Self::device_pose(ctx, a.stream, t) {
+                    // The runtime's pose, exactly, through the learned offset.
+                    pose = z * a.segment_from_device.inverse();
+                    source = JointSource::Runtime;
+                    tracked = true;
+                    ps = 0.0005;
+                    rs = 0.1f64.to_radians();
+                }
+            }
+            joints.push(FusedJoint {
+                id: JointId::Body { segment: s },
+                segment: s,
+                stage_from_joint: pose,
+                linear_velocity: vg[i],
+                angular_velocity: wg[i],
+                position_sigma: ps,
+                rotation_sigma: rs,
+                valid: true,
+                tracked,
+                source,
+                radius: 0.0,
+            });
+        }
+        for side in Side::BOTH {
+            let seg = side.hand_segment();
+            let hj = joints[seg.index()];
+            let wrist = hj.stage_from_joint
+                * Isometry3::from_parts(Translation3::identity(), hand_segment_from_xr_wrist(side));
+            let src = if hj.source == JointSource::Runtime {
+                JointSource::Controller
+            } else {
+                JointSource::Model
+            };
+            for (j, local) in HandJoint::ALL.iter().zip(relaxed_hand(side, template.scale)) {
+                let pose = wrist * local;
+                let lever = pose.translation.vector - hj.stage_from_joint.translation.vector;
+                joints.push(FusedJoint {
+                    id: JointId::Hand { side, joint: *j },
+                    segment: seg,
+                    stage_from_joint: pose,
+                    linear_velocity: hj.linear_velocity + hj.angular_velocity.cross(&lever),
+                    angular_velocity: hj.angular_velocity,
+                    position_sigma: hj.position_sigma + 0.02,
+                    rotation_sigma: hj.rotation_sigma + 0.3,
+                    valid: true,
+                    // No finger source: a plausible hand, never claimed as observed.
+                    tracked: false,
+                    source: src,
+                    radius: HAND_JOINT_RADII_M[j.index()] * template.scale,
+                });
+            }
+        }
+        Some(Skeleton { time: t, joints })
+    }
+
+    /// Runs one step and returns the skeleton at `t_out` (usually `ctx.now`).
+    pub fn step_to(
+        &mut self,
+        ctx: &StepContext<'_>,
+        latency: &[LatencyEstimate],
+        links: &[Link],
+        cals: &[SystemCalibration],
+        t_out: Timestamp,
+    ) -> Option<Skeleton> {
+        self.ensure_anchors(ctx);
+        // Collect fresh external samples first (even before start, so none is lost).
+        for s in ctx.fresh {
+            let Some(st) = ctx.streams.get(s.stream) else { continue };
+            let StreamOrigin::External { system } = st.info.origin else { continue };
+            self.last_arrival.insert(system, s.arrival);
+            let Some(src) = self.source_for(ctx, links, s.stream) else { continue };
+            let Some(cal) = cals
+                .iter()
+                .find(|c| c.system == src.system && c.state != CalibrationState::Uncalibrated)
+            else {
+                continue;
+            };
+            let lat =
+                latency.iter().find(|l| l.system == system).map_or(Duration::ZERO, |l| l.latency);
+            self.pending.push(Self::to_stage(s, cal, lat, &self.config));
+        }
+        self.system_view.clear();
+        for c in cals.iter().filter(|c| c.state != CalibrationState::Uncalibrated) {
+            let lat =
+                latency.iter().find(|l| l.system == c.system).map_or(Duration::ZERO, |l| l.latency);
+            self.system_view.insert(c.system, (c.stage_from_ext, lat));
+        }
+        for (id, src) in self.sources.iter() {
+            if let Some(src) = src {
+                if src.semantics == Semantics::NamedJoint {
+                    self.named_stream[src.segment.index()] = Some(*id);
+                }
+            }
+        }
+        if self.body.is_none() && !self.init(ctx, links, cals) {
+            self.pending.retain(|p| ctx.now - p.t < Duration::from_millis(500));
+            return None;
+        }
+        // How far the filter may advance: behind every active system's latency.
+        let mut lag = Duration::ZERO;
+        for (sys, arr) in &self.last_arrival {
+            if ctx.now - *arr < Duration::from_millis(500) {
+                let l =
+                    latency.iter().find(|l| l.system == *sys).map_or(Duration::ZERO, |l| l.latency);
+                lag = lag.max(l + Duration::from_secs_f64(self.config.lag_margin_s));
+            }
+        }
+        let t_adv = (ctx.now - lag).max(self.t_f);
+        self.pending.sort_by_key(|p| p.t);
+        let mut keep = Vec::new();
+        let pending = std::mem::take(&mut self.pending);
+        let anchor_every = Duration::from_millis(11);
+        for m in pending {
+            if m.t > t_adv {
+                keep.push(m);
+                continue;
+            }
+            if m.t >= self.t_f {
+                if self.last_anchor_t.is_none_or(|a| m.t - a >= anchor_every) {
+                    self.advance(m.t);
+                    self.apply_anchors(ctx, m.t);
+                    self.last_anchor_t = Some(m.t);
+                } else {
+                    self.advance(m.t);
+                }
+                self.fuse_pending(ctx, &m, 0.0);
+            } else {
+                let late = (self.t_f - m.t).as_secs_f64();
+                if late < 0.3 {
+                    self.fuse_pending(ctx, &m, late);
+                }
+            }
+        }
+        self.pending = keep;
+        self.advance(t_adv);
+        if self.last_anchor_t.is_none_or(|a| t_adv - a >= anchor_every) {
+            self.apply_anchors(ctx, t_adv);
+            self.last_anchor_t = Some(t_adv);
+        }
+        self.output(ctx, t_out)
+    }
+}
+
+/// Pulls `body` onto every anchor's runtime pose at `t` (near-exact: the runtime's own noise);
+/// returns the segments it anchored.
+fn apply_anchors_to(
+    anchors: &[Anchor],
+    ctx: &StepContext<'_>,
+    t: Timestamp,
+    body: &mut Body,
+    depth: usize,
+) -> Vec<Segment> {
+    let mut done = Vec::with_capacity(anchors.len());
+    for a in anchors {
+        let Some(z) = SkeletonFusion::device_pose(ctx, a.stream, t) else { continue };
+        let k = a.segment.index();
+        let s = a.segment_from_device.translation.vector;
+        let m = a.segment_from_device.rotation;
+        // The filter takes the anchors with a model-error allowance (the output copies the
+        // runtime pose exactly anyway): near-zero noise would make every frame's correction a
+        // violent kick through the whole chain.
+        let pr = Matrix3::identity() * 0.005f64.powi(2);
+        // The head moves the spine and the root position, never the hips' rotation (that would
+        // swing the legs); the hands move their arms.
+        let depth =
+            if a.segment == Segment::Head { depth + filter::ROOT_POSITION } else { depth.min(4) };
+        body.update_point(k, &s, &z.translation.vector, &pr, depth, f64::INFINITY, f64::INFINITY);
+        let rr = Matrix3::identity() * 0.5f64.to_radians().powi(2);
+        body.update_rotation(k, &m, &z.rotation, &rr, 1, None, f64::INFINITY);
+        done.push(a.segment);
+    }
+    done
+}
+
+impl FusionStage for SkeletonFusion {
+    fn step(
+        &mut self,
+        ctx: &StepContext<'_>,
+        latency: &[LatencyEstimate],
+        links: &[Link],
+        calibrations: &[SystemCalibration],
+    ) -> Option<Skeleton> {
+        self.step_to(ctx, latency, links, calibrations, ctx.now)
+    }
+}

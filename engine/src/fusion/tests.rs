@@ -1,0 +1,202 @@
+//! Fusion tests. Scenario tests run with ORACLE latency, identification and calibration (the
+//! real stages are built in parallel) and the real fusion stage.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3};
+
+use super::filter::{bone_transition, Body, Bone};
+use super::*;
+use crate::eval::Report;
+use crate::math::so3;
+use crate::scenario::Scenario;
+use crate::sim::{oracle_stages, NoHooks, OracleErrors, Simulation};
+
+pub(crate) fn shared() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared")
+}
+
+pub(crate) fn run_oracle(name: &str) -> Report {
+    let sc = Scenario::load(&shared().join("scenarios").join(format!("{name}.toml"))).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SkeletonFusion::default());
+    sim.run(st, &mut NoHooks)
+}
+
+fn chain_body() -> Body {
+    let mut bones = Vec::new();
+    let mut rng_q = [0.3, -0.5, 0.8, 0.1];
+    for i in 0..4 {
+        rng_q.rotate_left(1);
+        bones.push(Bone {
+            parent: if i == 0 { None } else { Some(i - 1) },
+            offset: Vector3::new(0.1 * i as f64, 0.2, -0.05),
+            q: so3::exp(&Vector3::new(rng_q[0], rng_q[1], rng_q[2])),
+            w: Vector3::new(0.5, -1.0, 2.0),
+            cov: Matrix6::identity() * 0.01,
+            q_c: 1.0,
+            tau: 0.5,
+            limit: 3.0,
+            rest: UnitQuaternion::identity(),
+            rest_tau: f64::INFINITY,
+        });
+    }
+    let mut b = Body::new(bones);
+    b.p = Vector3::new(1.0, 2.0, 3.0);
+    b.forward();
+    b
+}
+
+#[test]
+fn point_and_rotation_jacobians_match_numeric() {
+    let body = chain_body();
+    let k = 3;
+    let s = Vector3::new(0.03, -0.02, 0.07);
+    let m = so3::exp(&Vector3::new(0.2, 0.1, -0.3));
+    let z = so3::exp(&Vector3::new(0.4, 0.5, 0.6));
+    let h0 = body.world[k].transform_point(&s.into()).coords;
+    let r0 = so3::minus(&z, &(body.world[k].rotation * m));
+    let eps = 1e-6;
+    for j in 0..4 {
+        let ja = body.point_jacobian(j, &h0);
+        let jr = so3::left_jacobian_inv(&r0) * body.rotation_jacobian(j, k, &m);
+        for a in 0..3 {
+            let mut d = Vector3::zeros();
+            d[a] = eps;
+            let mut b2 = body.clone();
+            b2.bones[j].q = so3::plus(&b2.bones[j].q, &d);
+            b2.forward();
+            let h1 = b2.world[k].transform_point(&s.into()).coords;
+            let num = (h1 - h0) / eps;
+            assert!(
+                (num - ja.column(a)).norm() < 1e-5,
+                "point j={j} a={a}: {num} vs {}",
+                ja.column(a)
+            );
+            // Residual r = Log(h⁻¹ z) decreases by the Jacobian: r(δ) ≈ r0 - J δ.
+            let r1 = so3::minus(&z, &(b2.world[k].rotation * m));
+            let numr = -(r1 - r0) / eps;
+            assert!(
+                (numr - jr.column(a)).norm() < 1e-5,
+                "rot j={j} a={a}: {numr} vs {}",
+                jr.column(a)
+            );
+        }
+    }
+}
+
+#[test]
+fn transition_jacobian_matches_numeric() {
+    let w = Vector3::new(0.7, -1.2, 2.5);
+    let dt = 0.02;
+    let (f, q) = bone_transition(&w, dt, 3.0, 0.5);
+    let q0 = so3::exp(&Vector3::new(0.1, 0.2, 0.3));
+    let prop = |q: &UnitQuaternion<f64>, w: &Vector3<f64>| so3::plus(q, &(w * dt));
+    let base = prop(&q0, &w);
+    let eps = 1e-6;
+    for a in 0..6 {
+        let mut d = nalgebra::Vector6::zeros();
+        d[a] = eps;
+        let q1 = so3::plus(&q0, &d.fixed_rows::<3>(0).into_owned());
+        let w1 = w + d.fixed_rows::<3>(3);
+        let num = so3::minus(&prop(&q1, &w1), &base) / eps;
+        let ana = f.fixed_view::<3, 6>(0, 0).column(a).into_owned();
+        assert!((num - ana).norm() < 1e-5, "col {a}: {num} vs {ana}");
+    }
+    assert!(q.symmetric_eigenvalues().iter().all(|&e| e >= 0.0));
+}
+
+#[test]
+fn updates_pull_the_chain_and_shrink_uncertainty() {
+    let mut body = chain_body();
+    let k = 3;
+    let z = body.world[k].translation.vector + Vector3::new(0.02, 0.0, -0.01);
+    let before: f64 = body.bones.iter().map(|b| b.cov.trace()).sum();
+    let r = Matrix3::identity() * 1e-6;
+    let out = body.update_point(k, &Vector3::zeros(), &z, &r, 4, f64::INFINITY, f64::INFINITY);
+    assert!(matches!(out, filter::UpdateOutcome::Applied { .. }));
+    assert!((body.world[k].translation.vector - z).norm() < 2e-3);
+    let after: f64 = body.bones.iter().map(|b| b.cov.trace()).sum();
+    assert!(after < before);
+    // A far outlier is gated.
+    let far = z + Vector3::new(5.0, 0.0, 0.0);
+    let out = body.update_point(k, &Vector3::zeros(), &far, &r, 4, 16.27, f64::INFINITY);
+    assert!(matches!(out, filter::UpdateOutcome::Gated { .. }));
+    // Rotation update reaches the target rotation.
+    let zr = body.world[k].rotation * so3::exp(&Vector3::new(0.05, 0.0, 0.0));
+    body.update_rotation(
+        k,
+        &UnitQuaternion::identity(),
+        &zr,
+        &(Matrix3::identity() * 1e-8),
+        1,
+        None,
+        f64::INFINITY,
+    );
+    assert!(so3::angle_between(&body.world[k].rotation, &zr) < 1e-3);
+    let _ = Isometry3::<f64>::from_parts(Translation3::identity(), zr);
+}
+
+#[test]
+#[ignore]
+fn print_reports() {
+    for n in [
+        "kinect-skeleton",
+        "imu-suit",
+        "headset-and-lighthouse-trackers",
+        "kinect-bumped",
+        "tracker-moved-and-decoys",
+    ] {
+        let r = run_oracle(n);
+        println!("{n}: {}", serde_json::to_string(&r.fusion).unwrap());
+        println!("{:?}", r.faults);
+    }
+}
+
+#[test]
+#[ignore]
+fn debug_trace() {
+    use crate::pipeline::{Engine, EngineConfig};
+    let name = std::env::var("SCN").unwrap_or("headset-and-lighthouse-trackers".into());
+    let sc = Scenario::load(&shared().join("scenarios").join(format!("{name}.toml"))).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SkeletonFusion::default());
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    sim.register(&mut engine);
+    let samples = sim.generate();
+    let mut next = 0;
+    for k in 0..400 {
+        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        let snap = engine.step(now);
+        if k % 20 == 0 {
+            if let Some(sk) = &snap.skeleton {
+                let t = now.as_secs_f64();
+                let mut line = format!("t={t:.2}");
+                for seg in [
+                    Segment::Hips,
+                    Segment::Head,
+                    Segment::LeftHand,
+                    Segment::LeftLowerArm,
+                    Segment::LeftFoot,
+                ] {
+                    let tr = sim.motion.segment_pose(seg, t);
+                    let j = sk.body(seg).unwrap();
+                    line += &format!(
+                        " {}:{:.0}",
+                        seg.name(),
+                        (j.stage_from_joint.translation.vector - tr.translation.vector).norm()
+                            * 1e3
+                    );
+                }
+                println!("{line}");
+            }
+        }
+    }
+}
