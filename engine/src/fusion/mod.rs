@@ -56,6 +56,11 @@ use crate::stream::{DeviceRole, Measurement, StreamId, StreamKind, StreamOrigin,
 use crate::time::{Duration, Timestamp};
 use filter::{Body, Bone, UpdateOutcome};
 
+/// Position noise (m) with which the filter itself takes the anchors: the runtime is far more
+/// precise, but the model (bone lengths, device offsets) is not; tighter values make each
+/// correction kick the whole chain (measured: 5 mm gave 2x the error of 30 mm on kinect-skeleton).
+const ANCHOR_FILTER_SIGMA_M: f64 = 0.03;
+
 /// Tunables of the fusion stage.
 #[derive(Clone, Debug)]
 pub struct FusionConfig {
@@ -89,7 +94,7 @@ impl Default for FusionConfig {
             max_step_m: 0.06,
             position_floor_m: 0.004,
             rotation_floor_rad: 1.0f64.to_radians(),
-            external_depth: 4,
+            external_depth: 2,
             anchor_depth: 5,
             start_wait_s: 1.0,
         }
@@ -188,6 +193,10 @@ pub struct SkeletonFusion {
     system_view: HashMap<SystemId, (Isometry3<f64>, Duration)>,
     /// The named-joint stream of each segment, if any.
     named_stream: [Option<StreamId>; SEGMENT_COUNT],
+    /// The headset's previous position, to notice a teleport (a recentred space, a looped clip).
+    last_head: Option<Vector3<f64>>,
+    /// External samples true before this time are ignored (they predate a restart).
+    reset_at: Option<Timestamp>,
 }
 
 fn segment_of_role(role: DeviceRole) -> Option<Segment> {
@@ -243,6 +252,8 @@ impl SkeletonFusion {
             last_anchor_t: None,
             system_view: HashMap::new(),
             named_stream: [None; SEGMENT_COUNT],
+            last_head: None,
+            reset_at: None,
         }
     }
 
@@ -393,7 +404,10 @@ impl SkeletonFusion {
             else {
                 continue;
             };
-            match ctx.streams.get(id).and_then(|s| s.latest) {
+            let lat = self.system_view.get(&src.system).map_or(Duration::ZERO, |v| v.1);
+            let fresh_enough =
+                |s: &crate::stream::Sample| self.reset_at.is_none_or(|r| s.time() - lat >= r);
+            match ctx.streams.get(id).and_then(|s| s.latest).filter(fresh_enough) {
                 Some(s) => {
                     latest[src.segment.index()] =
                         Some((cal.stage_from_ext * s.value.as_pose(), src.kind))
@@ -473,7 +487,7 @@ impl SkeletonFusion {
                 tau: 0.5,
                 limit: 2.8,
                 rest: q,
-                rest_tau: if measured { 10.0 } else { 2.0 },
+                rest_tau: if measured { 30.0 } else { 2.0 },
             });
         }
         let mut body = Body::new(bones);
@@ -487,7 +501,7 @@ impl SkeletonFusion {
             _ => head_joint - body.world[Segment::Head.index()].translation.vector,
         };
         body.forward();
-        for a in &mut self.anchors {
+        for a in self.anchors.iter_mut().filter(|a| a.learned.n < 10.0) {
             let gseg = body.world[a.segment.index()];
             a.segment_from_device = match a.segment {
                 Segment::Head => Isometry3::from_parts(
@@ -508,7 +522,9 @@ impl SkeletonFusion {
             while let Some(a) = anc {
                 if let Some((pa, StreamKind::Pose)) = latest[a.index()] {
                     let v = pa.rotation.inverse() * (pj.translation.vector - pa.translation.vector);
-                    self.bone_learn[s.index()] = Some((a.index(), v, 1.0));
+                    if self.bone_learn[s.index()].is_none() {
+                        self.bone_learn[s.index()] = Some((a.index(), v, 1.0));
+                    }
                     break;
                 }
                 anc = a.parent();
@@ -630,12 +646,13 @@ impl SkeletonFusion {
         let mut worst = 0.0f64;
         if src.kind.has_position() {
             let s = sensor_on_segment.translation.vector;
+            let depth = cfg.external_depth;
             let out = body.update_point(
                 k,
                 &s,
                 &m.pose.translation.vector,
                 &pos_cov,
-                cfg.external_depth,
+                depth,
                 gate,
                 cfg.max_step_m,
             );
@@ -857,6 +874,29 @@ impl SkeletonFusion {
                 }
             }
         }
+        // A teleport of the headset (the runtime recentred its space, or a simulated clip looped)
+        // cannot be fused as motion: start the body again from the next samples, keeping what
+        // was learned of the user (bones, device offsets).
+        let head_now = self
+            .anchors
+            .iter()
+            .find(|a| a.segment == Segment::Head)
+            .and_then(|a| ctx.streams.get(a.stream))
+            .and_then(|s| s.latest)
+            .map(|s| s.value.as_pose().translation.vector);
+        if let (Some(h), Some(l)) = (head_now, self.last_head) {
+            if (h - l).norm() > 0.4 {
+                self.body = None;
+                self.pending.clear();
+                self.reset_at = Some(ctx.now);
+                self.first_head = None;
+                self.last_anchor_t = None;
+            }
+        }
+        self.last_head = head_now.or(self.last_head);
+        if let Some(r) = self.reset_at {
+            self.pending.retain(|p| p.t >= r);
+        }
         if self.body.is_none() && !self.init(ctx, links, cals) {
             self.pending.retain(|p| ctx.now - p.t < Duration::from_millis(500));
             return None;
@@ -924,7 +964,7 @@ fn apply_anchors_to(
         // The filter takes the anchors with a model-error allowance (the output copies the
         // runtime pose exactly anyway): near-zero noise would make every frame's correction a
         // violent kick through the whole chain.
-        let pr = Matrix3::identity() * 0.005f64.powi(2);
+        let pr = Matrix3::identity() * ANCHOR_FILTER_SIGMA_M.powi(2);
         // The head moves the spine and the root position, never the hips' rotation (that would
         // swing the legs); the hands move their arms.
         let depth =

@@ -168,35 +168,96 @@ fn debug_trace() {
     sim.register(&mut engine);
     let samples = sim.generate();
     let mut next = 0;
-    for k in 0..400 {
+    let frames = (sim.duration_s * 90.0) as usize;
+    let mut pe = [0.0; 22];
+    let mut re = [0.0; 22];
+    let mut n = 0.0;
+    for k in 0..frames {
         let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
         while next < samples.len() && samples[next].sample.arrival <= now {
             let _ = engine.push(samples[next].sample);
             next += 1;
         }
         let snap = engine.step(now);
-        if k % 20 == 0 {
-            if let Some(sk) = &snap.skeleton {
-                let t = now.as_secs_f64();
-                let mut line = format!("t={t:.2}");
-                for seg in [
-                    Segment::Hips,
-                    Segment::Head,
-                    Segment::LeftHand,
-                    Segment::LeftLowerArm,
-                    Segment::LeftFoot,
-                ] {
-                    let tr = sim.motion.segment_pose(seg, t);
-                    let j = sk.body(seg).unwrap();
-                    line += &format!(
-                        " {}:{:.0}",
-                        seg.name(),
-                        (j.stage_from_joint.translation.vector - tr.translation.vector).norm()
-                            * 1e3
-                    );
-                }
-                println!("{line}");
+        if let Some(sk) = &snap.skeleton {
+            let t = now.as_secs_f64();
+            n += 1.0;
+            for seg in Segment::ALL {
+                let tr = sim.motion.segment_pose(seg, t);
+                let j = sk.body(seg).unwrap();
+                pe[seg.index()] +=
+                    (j.stage_from_joint.translation.vector - tr.translation.vector).norm() * 1e3;
+                re[seg.index()] +=
+                    so3::angle_between(&j.stage_from_joint.rotation, &tr.rotation).to_degrees();
             }
         }
     }
+    for seg in Segment::ALL {
+        println!(
+            "{:>16} {:7.1} mm {:6.1} deg",
+            seg.name(),
+            pe[seg.index()] / n,
+            re[seg.index()] / n
+        );
+    }
+}
+
+/// On kinect-skeleton the fused head and hands are the runtime's poses through device offsets
+/// learned from the Kinect joints (within 15 mm of the true segments after 5 s), and the output
+/// sets are active with the spec's flags. Oracle latency/identification/calibration.
+#[test]
+fn anchors_match_the_runtime_and_sets_are_active() {
+    use crate::pipeline::{Engine, EngineConfig};
+    use crate::skeleton::joint_sets::{locate_body, locate_hand, JointSet};
+    let sc = Scenario::load(&shared().join("scenarios/kinect-skeleton.toml")).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SkeletonFusion::default());
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    sim.register(&mut engine);
+    let samples = sim.generate();
+    let mut next = 0;
+    let mut checked = 0;
+    let mut out = Vec::new();
+    for k in 0..(10.0 * 90.0) as usize {
+        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        let snap = engine.step(now);
+        let Some(sk) = snap.skeleton.clone() else { continue };
+        for d in &sim.devices {
+            let seg = match d.role {
+                crate::stream::DeviceRole::Head => Segment::Head,
+                crate::stream::DeviceRole::LeftHand => Segment::LeftHand,
+                crate::stream::DeviceRole::RightHand => Segment::RightHand,
+                _ => continue,
+            };
+            let runtime = engine.streams().get(d.stream).unwrap().latest.unwrap().value.as_pose();
+            let j = sk.body(seg).unwrap();
+            assert_eq!(j.source, JointSource::Runtime);
+            assert!(j.tracked && j.valid);
+            // The runtime pose through the offset learned from the Kinect joints puts the
+            // fused head and hands on the true segments (the runtime is the precise truth the user
+            // sees; the offset is what fusion adds).
+            let truth = sim.motion.segment_pose(seg, now.as_secs_f64());
+            let dev_in_joint = j.stage_from_joint.inverse() * runtime;
+            assert!(dev_in_joint.translation.vector.norm() < 0.5);
+            if now.as_secs_f64() > 5.0 {
+                let e = (j.stage_from_joint.translation.vector - truth.translation.vector).norm();
+                assert!(e < 0.015, "{seg} at {now}: {e}");
+            }
+            checked += 1;
+        }
+        assert!(locate_body(Some(&sk), JointSet::MetaFullBody, &mut out));
+        assert_eq!(out.len(), 84);
+        assert!(out.iter().all(|l| l.orientation_valid && l.position_valid));
+        let (active, hand) = locate_hand(Some(&sk), Side::Left);
+        assert!(active);
+        // No finger source: valid, never tracked, from the controller.
+        assert!(hand.iter().all(|l| l.position_valid && !l.position_tracked && l.radius > 0.0));
+        assert!(hand.iter().all(|l| l.source == JointSource::Controller));
+    }
+    assert!(checked > 2000, "{checked}");
 }
