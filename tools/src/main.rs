@@ -24,6 +24,8 @@ enum Command {
     Demo(commands::demo::Args),
     /// Run a scenario through the engine offline and print its report.
     Simulate(commands::simulate::Args),
+    /// Calibrate, fuse and score the real Leap Motion + Perception Neuron recordings.
+    EvaluateSpookyHands(commands::spooky::Args),
 }
 
 fn main() -> ExitCode {
@@ -31,6 +33,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Demo(args) => commands::demo::run(args),
         Command::Simulate(args) => commands::simulate::run(args),
+        Command::EvaluateSpookyHands(args) => commands::spooky::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

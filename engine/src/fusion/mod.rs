@@ -34,6 +34,7 @@
 
 pub mod filter;
 pub mod one_euro;
+pub mod points;
 
 #[cfg(test)]
 mod tests;
