@@ -50,7 +50,8 @@ pub struct Bone {
     /// Largest allowed angle of the local rotation away from `rest` (a joint limit, rad).
     pub limit: f64,
     pub rest: UnitQuaternion<f64>,
-    /// Time constant (s) of the slow pull of the local rotation back towards `rest`.
+    /// Time constant (s) of the slow pull of the local rotation back towards `rest`; 20 s or more
+    /// means none (measured bones).
     pub rest_tau: f64,
 }
 
@@ -150,7 +151,7 @@ impl Body {
         for b in &mut self.bones {
             let (mut f, q) = bone_transition(&b.w, dt, b.q_c, b.tau);
             b.q = so3::plus(&b.q, &(b.w * dt));
-            if b.parent.is_some() && b.rest_tau.is_finite() {
+            if b.parent.is_some() && b.rest_tau < 20.0 {
                 // Mean reversion towards the rest pose (an Ornstein-Uhlenbeck drift): an
                 // unobserved joint relaxes instead of wandering; it adds no information.
                 let a = (-dt / b.rest_tau).exp();

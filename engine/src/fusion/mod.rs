@@ -62,6 +62,9 @@ use filter::{Body, Bone, UpdateOutcome};
 /// correction kick the whole chain (measured: 5 mm gave 2x the error of 30 mm on kinect-skeleton).
 const ANCHOR_FILTER_SIGMA_M: f64 = 0.03;
 
+/// Samples true less than this after the filter's time are fused at the filter's time.
+const PREDICT_BUCKET: Duration = Duration(4_000_000);
+
 /// Tunables of the fusion stage.
 #[derive(Clone, Debug)]
 pub struct FusionConfig {
@@ -178,6 +181,8 @@ pub struct SkeletonFusion {
     /// The filter's time.
     t_f: Timestamp,
     template: Option<BodyTemplate>,
+    /// The relaxed hands at the template's scale (left, right), computed once.
+    hands: Option<[[Isometry3<f64>; crate::skeleton::HAND_JOINT_COUNT]; 2]>,
     anchors: Vec<Anchor>,
     sources: HashMap<StreamId, Option<Source>>,
     /// Heading offset per drifting (orientation) system: (ψ rad, variance rad²).
@@ -242,6 +247,7 @@ impl SkeletonFusion {
             body: None,
             t_f: Timestamp::ZERO,
             template: None,
+            hands: None,
             anchors: Vec::new(),
             sources: HashMap::new(),
             yaw: HashMap::new(),
@@ -531,6 +537,10 @@ impl SkeletonFusion {
                 anc = a.parent();
             }
         }
+        self.hands = Some([
+            relaxed_hand(Side::Left, template.scale),
+            relaxed_hand(Side::Right, template.scale),
+        ]);
         self.template = Some(template);
         self.body = Some(body);
         self.t_f = ctx.now;
@@ -814,7 +824,7 @@ impl SkeletonFusion {
             } else {
                 JointSource::Model
             };
-            for (j, local) in HandJoint::ALL.iter().zip(relaxed_hand(side, template.scale)) {
+            for (j, local) in HandJoint::ALL.iter().zip(self.hands.as_ref()?[side as usize]) {
                 let pose = wrist * local;
                 let lever = pose.translation.vector - hj.stage_from_joint.translation.vector;
                 joints.push(FusedJoint {
@@ -921,7 +931,7 @@ impl SkeletonFusion {
                 keep.push(m);
                 continue;
             }
-            if m.t >= self.t_f {
+            if m.t >= self.t_f + PREDICT_BUCKET {
                 if self.last_anchor_t.is_none_or(|a| m.t - a >= anchor_every) {
                     self.advance(m.t);
                     self.apply_anchors(ctx, m.t);
@@ -931,7 +941,10 @@ impl SkeletonFusion {
                 }
                 self.fuse_pending(ctx, &m, 0.0);
             } else {
-                let late = (self.t_f - m.t).as_secs_f64();
+                // Within a few ms of the filter's time, or behind it: fused at the filter's time
+                // with the noise of that time difference (a whole-body prediction per sample of
+                // a 25-joint system with random phases would cost more than the updates).
+                let late = (self.t_f - m.t).as_secs_f64().abs();
                 if late < 0.3 {
                     self.fuse_pending(ctx, &m, late);
                 }
