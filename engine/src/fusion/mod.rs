@@ -93,9 +93,9 @@ impl Default for FusionConfig {
         FusionConfig {
             tracked_window_s: 0.25,
             lag_margin_s: 0.008,
-            gate: 16.27,
+            gate: 40.0,
             regate_after: 15,
-            max_step_m: 0.06,
+            max_step_m: 0.2,
             position_floor_m: 0.004,
             rotation_floor_rad: 1.0f64.to_radians(),
             external_depth: 2,
@@ -212,6 +212,13 @@ fn segment_of_role(role: DeviceRole) -> Option<Segment> {
         DeviceRole::RightHand => Some(Segment::RightHand),
         DeviceRole::Tracker => None,
     }
+}
+
+/// Segments that barely move against their parent (the torso's inner joints, the clavicles):
+/// a bone vector may be learned across them, as if they were rigid.
+fn quasi_rigid(s: Segment) -> bool {
+    use Segment::*;
+    matches!(s, Spine | Chest | UpperChest | LeftShoulder | RightShoulder)
 }
 
 /// Process noise (angular-acceleration density, rad²/s³) per segment: the spine is stiff,
@@ -527,6 +534,9 @@ impl SkeletonFusion {
             };
             let mut anc = s.parent();
             while let Some(a) = anc {
+                if anc != s.parent() && !quasi_rigid(a) {
+                    break;
+                }
                 if let Some((pa, StreamKind::Pose)) = latest[a.index()] {
                     let v = pa.rotation.inverse() * (pj.translation.vector - pa.translation.vector);
                     if self.bone_learn[s.index()].is_none() {
@@ -627,6 +637,10 @@ impl SkeletonFusion {
                 // would feed the estimate back into itself.
                 let mut anc = src.segment.parent();
                 while let Some(a) = anc {
+                    if anc != src.segment.parent() && !quasi_rigid(a) {
+                        // A moving joint in between: the vector to a farther ancestor is no bone.
+                        break;
+                    }
                     if let Some(sa) = self.named_stream[a.index()] {
                         if let Some((cal, lat)) = self.system_view.get(&src.system) {
                             let raw = ctx
