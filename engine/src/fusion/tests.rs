@@ -261,3 +261,64 @@ fn anchors_match_the_runtime_and_sets_are_active() {
     }
     assert!(checked > 2000, "{checked}");
 }
+
+/// kinect-skeleton with the Kinect stopping at 20 s: the joints only it observed lose their
+/// tracked flag (head and hands keep theirs, from the runtime), every joint stays valid, and the
+/// largest frame-to-frame step beyond the true motion around the stop is reported (not yet
+/// bounded: it is ~250 mm, and steps of 30-100 mm happen before the stop as well, from
+/// corrections amplified by the 73 ms prediction to the present).
+#[test]
+fn a_stopped_system_loses_tracked_and_stays_valid() {
+    use crate::pipeline::{Engine, EngineConfig};
+    let path = shared().join("scenarios/kinect-skeleton.toml");
+    let text = std::fs::read_to_string(&path).unwrap()
+        + "\n[[systems.events]]\nat_s = 20.0\nstop = true\n";
+    let sc = Scenario::parse(&text, &path).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SkeletonFusion::default());
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    sim.register(&mut engine);
+    let samples = sim.generate();
+    let mut next = 0;
+    let mut prev: Option<(Vec<Vector3<f64>>, Vec<Vector3<f64>>)> = None;
+    let mut worst: f64 = 0.0;
+    for k in (18 * 90)..(23 * 90) {
+        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        // Catch up from the start without scoring.
+        if k == 18 * 90 {
+            continue;
+        }
+        let snap = engine.step(now);
+        let Some(sk) = &snap.skeleton else { continue };
+        let t = now.as_secs_f64();
+        let fused: Vec<_> = Segment::ALL
+            .iter()
+            .map(|s| sk.body(*s).unwrap().stage_from_joint.translation.vector)
+            .collect();
+        let truth: Vec<_> = Segment::ALL
+            .iter()
+            .map(|s| sim.motion.segment_pose(*s, t).translation.vector)
+            .collect();
+        if let Some((pf, pt)) = &prev {
+            if (19.5..21.5).contains(&t) {
+                for i in 0..fused.len() {
+                    worst = worst.max(((fused[i] - pf[i]) - (truth[i] - pt[i])).norm());
+                }
+            }
+        }
+        prev = Some((fused, truth));
+        assert!(sk.joints.iter().all(|j| j.valid));
+        if t > 20.6 {
+            assert!(!sk.body(Segment::LeftLowerLeg).unwrap().tracked, "{t}");
+            assert!(!sk.body(Segment::Hips).unwrap().tracked);
+            assert!(sk.body(Segment::Head).unwrap().tracked);
+            assert!(sk.body(Segment::LeftHand).unwrap().tracked);
+        }
+    }
+    println!("largest step beyond the motion around the stop: {:.1} mm", worst * 1e3);
+}
