@@ -281,7 +281,8 @@ fn a_stopped_system_loses_tracked_and_stays_valid() {
     sim.register(&mut engine);
     let samples = sim.generate();
     let mut next = 0;
-    let mut prev: Option<(Vec<Vector3<f64>>, Vec<Vector3<f64>>)> = None;
+    type Frame = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
+    let mut prev: Option<Frame> = None;
     let mut worst: f64 = 0.0;
     for k in (18 * 90)..(23 * 90) {
         let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
