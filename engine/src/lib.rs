@@ -9,11 +9,13 @@
 pub mod calibrate;
 pub mod correlate;
 pub mod eval;
+pub mod fusion;
 pub mod history;
 pub mod math;
 pub mod motion;
 pub mod pipeline;
 pub mod scenario;
 pub mod sim;
+pub mod skeleton;
 pub mod stream;
 pub mod time;

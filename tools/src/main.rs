@@ -32,6 +32,8 @@ enum Command {
     Status(commands::status::Args),
     /// Send a recording as real packets in real time.
     Replay(commands::replay::Args),
+    /// Calibrate, fuse and score the real Leap Motion + Perception Neuron recordings.
+    EvaluateSpookyHands(commands::spooky::Args),
 }
 
 fn main() -> ExitCode {
@@ -43,6 +45,7 @@ fn main() -> ExitCode {
         Command::Serve(args) => commands::serve::run(args),
         Command::Status(args) => commands::status::run(args),
         Command::Replay(args) => commands::replay::run(args),
+        Command::EvaluateSpookyHands(args) => commands::spooky::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

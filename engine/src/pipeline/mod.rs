@@ -156,7 +156,7 @@ impl Stages {
             latency: Box::new(latency),
             identification: Box::new(identification),
             calibration: Box::new(crate::calibrate::Calibrator::default()),
-            ..Self::null()
+            fusion: Box::new(crate::fusion::SkeletonFusion::default()),
         }
     }
 

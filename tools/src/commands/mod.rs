@@ -6,3 +6,4 @@ pub mod replay;
 pub mod serve;
 pub mod simulate;
 pub mod status;
+pub mod spooky;
