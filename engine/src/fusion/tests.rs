@@ -8,21 +8,12 @@ use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector
 
 use super::filter::{bone_transition, Body, Bone};
 use super::*;
-use crate::eval::Report;
 use crate::math::so3;
 use crate::scenario::Scenario;
-use crate::sim::{oracle_stages, NoHooks, OracleErrors, Simulation};
+use crate::sim::{oracle_stages, OracleErrors, Simulation};
 
 pub(crate) fn shared() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared")
-}
-
-pub(crate) fn run_oracle(name: &str) -> Report {
-    let sc = Scenario::load(&shared().join("scenarios").join(format!("{name}.toml"))).unwrap();
-    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
-    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
-    st.fusion = Box::new(SkeletonFusion::default());
-    sim.run(st, &mut NoHooks)
 }
 
 fn chain_body() -> Body {
@@ -137,69 +128,6 @@ fn updates_pull_the_chain_and_shrink_uncertainty() {
     );
     assert!(so3::angle_between(&body.world[k].rotation, &zr) < 1e-3);
     let _ = Isometry3::<f64>::from_parts(Translation3::identity(), zr);
-}
-
-#[test]
-#[ignore]
-fn print_reports() {
-    for n in [
-        "kinect-skeleton",
-        "imu-suit",
-        "headset-and-lighthouse-trackers",
-        "kinect-bumped",
-        "tracker-moved-and-decoys",
-    ] {
-        let r = run_oracle(n);
-        println!("{n}: {}", serde_json::to_string(&r.fusion).unwrap());
-        println!("{:?}", r.faults);
-    }
-}
-
-#[test]
-#[ignore]
-fn debug_trace() {
-    use crate::pipeline::{Engine, EngineConfig};
-    let name = std::env::var("SCN").unwrap_or("headset-and-lighthouse-trackers".into());
-    let sc = Scenario::load(&shared().join("scenarios").join(format!("{name}.toml"))).unwrap();
-    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
-    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
-    st.fusion = Box::new(SkeletonFusion::default());
-    let mut engine = Engine::new(EngineConfig::default(), st);
-    sim.register(&mut engine);
-    let samples = sim.generate();
-    let mut next = 0;
-    let frames = (sim.duration_s * 90.0) as usize;
-    let mut pe = [0.0; 22];
-    let mut re = [0.0; 22];
-    let mut n = 0.0;
-    for k in 0..frames {
-        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
-        while next < samples.len() && samples[next].sample.arrival <= now {
-            let _ = engine.push(samples[next].sample);
-            next += 1;
-        }
-        let snap = engine.step(now);
-        if let Some(sk) = &snap.skeleton {
-            let t = now.as_secs_f64();
-            n += 1.0;
-            for seg in Segment::ALL {
-                let tr = sim.motion.segment_pose(seg, t);
-                let j = sk.body(seg).unwrap();
-                pe[seg.index()] +=
-                    (j.stage_from_joint.translation.vector - tr.translation.vector).norm() * 1e3;
-                re[seg.index()] +=
-                    so3::angle_between(&j.stage_from_joint.rotation, &tr.rotation).to_degrees();
-            }
-        }
-    }
-    for seg in Segment::ALL {
-        println!(
-            "{:>16} {:7.1} mm {:6.1} deg",
-            seg.name(),
-            pe[seg.index()] / n,
-            re[seg.index()] / n
-        );
-    }
 }
 
 /// On kinect-skeleton the fused head and hands are the runtime's poses through device offsets

@@ -5,5 +5,5 @@ pub mod demo;
 pub mod replay;
 pub mod serve;
 pub mod simulate;
-pub mod status;
 pub mod spooky;
+pub mod status;
