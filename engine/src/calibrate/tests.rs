@@ -355,32 +355,29 @@ fn cal(r: &Report) -> &crate::eval::CalibrationReport {
     &r.calibration[0]
 }
 
-#[test]
-fn lighthouse_trackers_meet_their_bounds() {
+/// A shared scenario calibrates within the bounds on seeds 1 and 2.
+fn assert_meets_bounds(file: &str, translation_mm: f64, rotation_deg: f64, converged_s: f64) {
     for seed in [1, 2] {
-        let r = run_with(load("headset-and-lighthouse-trackers.toml", seed), Calibrator::default());
+        let r = run_with(load(file, seed), Calibrator::default());
         let c = cal(&r);
-        assert_eq!(c.state.as_deref(), Some("calibrated"), "seed {seed}");
+        assert_eq!(c.state.as_deref(), Some("calibrated"), "{file} seed {seed}");
         assert!(
-            c.translation_error_mm.unwrap() <= 3.0 && c.rotation_error_deg.unwrap() <= 0.2,
-            "seed {seed}: {c:?}"
+            c.translation_error_mm.unwrap() <= translation_mm
+                && c.rotation_error_deg.unwrap() <= rotation_deg,
+            "{file} seed {seed}: {c:?}"
         );
-        assert!(c.converged_s.is_some_and(|t| t <= 10.0), "seed {seed}: {c:?}");
+        assert!(c.converged_s.is_some_and(|t| t <= converged_s), "{file} seed {seed}: {c:?}");
     }
 }
 
 #[test]
+fn lighthouse_trackers_meet_their_bounds() {
+    assert_meets_bounds("headset-and-lighthouse-trackers.toml", 3.0, 0.2, 10.0);
+}
+
+#[test]
 fn kinect_skeleton_meets_its_bounds() {
-    for seed in [1, 2] {
-        let r = run_with(load("kinect-skeleton.toml", seed), Calibrator::default());
-        let c = cal(&r);
-        assert_eq!(c.state.as_deref(), Some("calibrated"), "seed {seed}");
-        assert!(
-            c.translation_error_mm.unwrap() <= 20.0 && c.rotation_error_deg.unwrap() <= 1.0,
-            "seed {seed}: {c:?}"
-        );
-        assert!(c.converged_s.is_some_and(|t| t <= 15.0), "seed {seed}: {c:?}");
-    }
+    assert_meets_bounds("kinect-skeleton.toml", 20.0, 1.0, 15.0);
 }
 
 #[test]
