@@ -16,6 +16,14 @@
 //!   until the next base move or the end.
 //! - Fusion errors: every fused joint against the true pose of its segment, over the frames after
 //!   every calibrated system converged (all frames if no system converges).
+//! - The external-only baseline is scored like the fused joints, against the truth at the
+//!   frame's time: each calibrated sensor's newest sample, as a consumer without fusion would
+//!   show it now (SCHEMA.md: "the same measure"). Its latency is therefore part of its error.
+//!   The same samples against the truth at their own (past) times are reported as
+//!   `external_only_at_sample_time_mean_error_mm`: the streams' noise floor, not something
+//!   any output at the present can reach. `fused_on_external_joints_mean_error_mm` scores the
+//!   fused joints of only the segments that baseline covers in that frame, so that the two are
+//!   compared on the same joints.
 
 mod report;
 
@@ -82,6 +90,8 @@ pub struct SensorObservation {
     pub measured: Measurement,
     /// The sensor's true position in stage space at the time the sample was true.
     pub true_point_in_stage: Vector3<f64>,
+    /// The sensor's true position in stage space at the frame's time (the present).
+    pub true_point_now_in_stage: Vector3<f64>,
     /// The segment the sensor sits on, if it is one of the canonical segments.
     pub segment: Option<Segment>,
 }
@@ -161,6 +171,8 @@ struct FusionFrame {
     position_errors: Vec<f64>,
     rotation_errors: Vec<f64>,
     external_errors: Vec<f64>,
+    external_errors_at_sample_time: Vec<f64>,
+    fused_on_external: Vec<f64>,
 }
 
 type JointPositions = Vec<(Segment, Vector3<f64>)>;
@@ -367,6 +379,8 @@ impl Evaluator {
             position_errors: Vec::new(),
             rotation_errors: Vec::new(),
             external_errors: Vec::new(),
+            external_errors_at_sample_time: Vec::new(),
+            fused_on_external: Vec::new(),
         };
         let mut fused = Vec::new();
         let mut real = Vec::new();
@@ -383,6 +397,7 @@ impl Evaluator {
             real.push((seg, tp.translation.vector));
         }
         // The external-only baseline: each calibrated sensor's newest sample mapped to stage.
+        let mut covered: Vec<Segment> = Vec::new();
         for (i, s) in self.setup.sensors.iter().enumerate() {
             let Some(obs) = truth.sensor_latest.get(i).copied().flatten() else { continue };
             if obs.segment.is_none() {
@@ -398,7 +413,20 @@ impl Evaluator {
                 Measurement::Orientation { .. } => continue,
             };
             let in_stage = cal.stage_from_ext.transform_point(&p.into()).coords;
-            frame.external_errors.push((in_stage - obs.true_point_in_stage).norm());
+            frame.external_errors.push((in_stage - obs.true_point_now_in_stage).norm());
+            frame.external_errors_at_sample_time.push((in_stage - obs.true_point_in_stage).norm());
+            if let Some(seg) = obs.segment {
+                if !covered.contains(&seg) {
+                    covered.push(seg);
+                }
+            }
+        }
+        for (seg, f) in &fused {
+            if covered.contains(seg) {
+                if let Some(tp) = truth_of(*seg) {
+                    frame.fused_on_external.push((f - tp.translation.vector).norm());
+                }
+            }
         }
         // Jumps: the fused step minus the true step, per joint, charged to the interval after
         // the latest base move of any system.
@@ -530,12 +558,20 @@ impl Evaluator {
                 frames.iter().flat_map(|f| f.rotation_errors.iter().copied()).collect();
             let ext: Vec<f64> =
                 frames.iter().flat_map(|f| f.external_errors.iter().copied()).collect();
+            let ext_past: Vec<f64> = frames
+                .iter()
+                .flat_map(|f| f.external_errors_at_sample_time.iter().copied())
+                .collect();
+            let fused_ext: Vec<f64> =
+                frames.iter().flat_map(|f| f.fused_on_external.iter().copied()).collect();
             pos.sort_by(f64::total_cmp);
             FusionReport {
                 joints: self.joint_count,
                 mean_error_mm: mean(&pos).map(|m| m * 1e3),
                 p95_error_mm: percentile_sorted(&pos, 0.95).map(|m| m * 1e3),
                 external_only_mean_error_mm: mean(&ext).map(|m| m * 1e3),
+                external_only_at_sample_time_mean_error_mm: mean(&ext_past).map(|m| m * 1e3),
+                fused_on_external_joints_mean_error_mm: mean(&fused_ext).map(|m| m * 1e3),
                 runtime_only_mean_error_mm: None,
                 mean_rotation_error_deg: mean(&rot).map(f64::to_degrees),
             }

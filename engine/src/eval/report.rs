@@ -93,7 +93,14 @@ pub struct FusionReport {
     pub joints: Option<usize>,
     pub mean_error_mm: Option<f64>,
     pub p95_error_mm: Option<f64>,
+    /// The newest calibrated external samples against the truth now (see [`crate::eval`]).
     pub external_only_mean_error_mm: Option<f64>,
+    /// The same samples against the truth at their own (past) times: the noise floor.
+    #[serde(default)]
+    pub external_only_at_sample_time_mean_error_mm: Option<f64>,
+    /// The fused joints of only the segments the external baseline covers.
+    #[serde(default)]
+    pub fused_on_external_joints_mean_error_mm: Option<f64>,
     pub runtime_only_mean_error_mm: Option<f64>,
     pub mean_rotation_error_deg: Option<f64>,
 }
@@ -201,12 +208,15 @@ impl Report {
         let fu = &self.fusion;
         let _ = writeln!(
             s,
-            "fusion: {} joints, mean {} mm, p95 {} mm, rotation {} deg; external only {} mm",
+            "fusion: {} joints, mean {} mm, p95 {} mm, rotation {} deg; external only {} mm now \
+             ({} mm at sample time), fused on the same joints {} mm",
             n(fu.joints),
             opt(fu.mean_error_mm, 1),
             opt(fu.p95_error_mm, 1),
             opt(fu.mean_rotation_error_deg, 2),
-            opt(fu.external_only_mean_error_mm, 1)
+            opt(fu.external_only_mean_error_mm, 1),
+            opt(fu.external_only_at_sample_time_mean_error_mm, 1),
+            opt(fu.fused_on_external_joints_mean_error_mm, 1)
         );
         let t = &self.timing;
         let _ = writeln!(

@@ -75,6 +75,7 @@ impl Simulation {
                     (s.decoy.is_none()).then(|| SensorObservation {
                         measured: ls.sample.value,
                         true_point_in_stage: self.sensor_stage_truth(s, true_s).translation.vector,
+                        true_point_now_in_stage: self.sensor_stage_truth(s, t_s).translation.vector,
                         segment,
                     })
                 });

@@ -1,0 +1,236 @@
+//! Per-joint breakdown of the fusion error with the whole pipeline (the diagnostic behind the
+//! README's fusion numbers):
+//!
+//! ```sh
+//! cargo run --release -p xrfusion-engine --example fusion_breakdown -- SCENARIO.toml [SEED]
+//! ```
+//!
+//! For every body segment, over the frames after 10 s: the fused error at the output time
+//! (mean, the mean error vector's norm = bias, the rest = noise), the fused error against the
+//! truth one system latency earlier (to tell lag from bias), and the raw external sample of
+//! the same segment scored at the present and at its own (past) time; plus the largest
+//! frame-to-frame jump beyond the true motion and when it happened.
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use nalgebra::Vector3;
+use xrfusion_engine::motion::{Segment, SegmentPoses, SEGMENT_COUNT};
+use xrfusion_engine::pipeline::{CalibrationState, Snapshot, Stages};
+use xrfusion_engine::scenario::Scenario;
+use xrfusion_engine::sim::{RunHooks, SimSample, Simulation};
+use xrfusion_engine::stream::Measurement;
+
+#[derive(Default, Clone)]
+struct Acc {
+    n: f64,
+    sum: f64,
+    vec: Vector3<f64>,
+    past: f64,
+    ext_now: f64,
+    ext_past: f64,
+    ext_n: f64,
+    jump: f64,
+    jump_t: f64,
+    rot: f64,
+}
+
+/// Fused and true joint positions of one frame, by segment index.
+type Frame = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
+
+struct Hooks {
+    sim: Arc<Simulation>,
+    latest: HashMap<u32, SimSample>,
+    acc: Vec<Acc>,
+    prev: Option<Frame>,
+    start_s: f64,
+}
+
+impl RunHooks for Hooks {
+    fn sample(&mut self, s: &SimSample) {
+        self.latest.insert(s.sample.stream.0, *s);
+    }
+    fn frame_end(&mut self, snap: &Snapshot) {
+        let t = snap.time.as_secs_f64();
+        let Some(sk) = &snap.skeleton else {
+            self.prev = None;
+            return;
+        };
+        let lat = self.sim.systems.iter().map(|s| s.latency_s).fold(0.0, f64::max);
+        let mut now = SegmentPoses::new();
+        let mut past = SegmentPoses::new();
+        self.sim.motion.all_segment_poses(t, &mut now);
+        self.sim.motion.all_segment_poses(t - lat, &mut past);
+        let mut fused_r = vec![nalgebra::UnitQuaternion::identity(); SEGMENT_COUNT];
+        let mut fused = vec![Vector3::zeros(); SEGMENT_COUNT];
+        let mut real = vec![Vector3::zeros(); SEGMENT_COUNT];
+        for j in &sk.joints {
+            let Some(seg) = j.body_segment() else { continue };
+            fused[seg.index()] = j.stage_from_joint.translation.vector;
+            fused_r[seg.index()] = j.stage_from_joint.rotation;
+            real[seg.index()] = now[seg].translation.vector;
+        }
+        let scoring = t >= self.start_s;
+        if let Some((pf, pr)) = &self.prev {
+            for i in 0..SEGMENT_COUNT {
+                if std::env::var("TRACE").is_ok() && (real[i] - pr[i]).norm() > 0.05 {
+                    eprintln!(
+                        "t={t:.3} TRUTH {} step {:.0} mm",
+                        Segment::ALL[i].name(),
+                        (real[i] - pr[i]).norm() * 1e3
+                    );
+                }
+                let jmp = ((fused[i] - pf[i]) - (real[i] - pr[i])).norm();
+                let win = std::env::var("WIN").ok().and_then(|w| w.parse::<f64>().ok());
+                if win.is_some_and(|w| (t - w).abs() < 0.15) && (i == 12 || i == 11) {
+                    let e = (fused[i] - real[i]).norm();
+                    eprintln!(
+                        "W t={t:.3} {} jump {:.0} err {:.0} fused {:?}",
+                        Segment::ALL[i].name(),
+                        jmp * 1e3,
+                        e * 1e3,
+                        fused[i]
+                    );
+                }
+                if scoring && jmp > 0.1 && std::env::var("TRACE").is_ok() {
+                    let e = (fused[i] - real[i]).norm();
+                    eprintln!(
+                        "t={t:.3} {} jump {:.0} mm err {:.0} mm",
+                        Segment::ALL[i].name(),
+                        jmp * 1e3,
+                        e * 1e3
+                    );
+                }
+                if scoring && jmp > self.acc[i].jump {
+                    self.acc[i].jump = jmp;
+                    self.acc[i].jump_t = t;
+                }
+            }
+        }
+        if scoring {
+            for s in Segment::ALL {
+                let i = s.index();
+                let tn = now[s];
+                let e = fused[i] - tn.translation.vector;
+                let a = &mut self.acc[i];
+                a.n += 1.0;
+                a.sum += e.norm();
+                a.rot += (tn.rotation.inverse() * fused_r[i]).angle().to_degrees();
+                a.vec += tn.rotation.inverse() * e;
+                a.past += (fused[i] - past[s].translation.vector).norm();
+            }
+            // Raw external samples of sensors named after segments (identity offsets).
+            for sys in &self.sim.systems {
+                let Some(cal) = snap
+                    .calibration_of(sys.id)
+                    .filter(|c| c.state != CalibrationState::Uncalibrated)
+                else {
+                    continue;
+                };
+                for sen in &sys.sensors {
+                    if sen.decoy.is_some() {
+                        continue;
+                    }
+                    let Some(ls) = self.latest.get(&sen.stream.0) else { continue };
+                    let p = match ls.sample.value {
+                        Measurement::Pose { pose, .. } => pose.translation.vector,
+                        Measurement::Position { position, .. } => position,
+                        Measurement::Orientation { .. } => continue,
+                    };
+                    let ts = ls.true_time.as_secs_f64();
+                    let Some(m) = sen.mount_at(ts) else { continue };
+                    let Some(seg) =
+                        xrfusion_engine::sim::segment_of_joint(&self.sim.motion, m.joint)
+                    else {
+                        continue;
+                    };
+                    let ps = cal.stage_from_ext.transform_point(&p.into()).coords;
+                    let truth_past = self.sim.sensor_stage_truth(sen, ts).translation.vector;
+                    let truth_now = self.sim.sensor_stage_truth(sen, t).translation.vector;
+                    let a = &mut self.acc[seg.index()];
+                    a.ext_n += 1.0;
+                    a.ext_past += (ps - truth_past).norm();
+                    a.ext_now += (ps - truth_now).norm();
+                }
+            }
+        }
+        self.prev = Some((fused, real));
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let path = args.get(1).expect("usage: fusion_breakdown SCENARIO.toml [SEED]");
+    let seed = args.get(2).and_then(|s| s.parse().ok());
+    let text = std::fs::read_to_string(path).expect("read scenario");
+    let sc = Scenario::parse(&text, Path::new(path)).expect("scenario");
+    let sim = Arc::new(Simulation::new(&sc, seed.unwrap_or(sc.seed)).expect("simulation"));
+    let mut h = Hooks {
+        sim: sim.clone(),
+        latest: HashMap::new(),
+        acc: vec![Acc::default(); SEGMENT_COUNT],
+        prev: None,
+        start_s: 10.0,
+    };
+    if std::env::var("BONES").is_ok() {
+        let mut ps = SegmentPoses::new();
+        for t in [0.0, 5.0, 10.0] {
+            sim.motion.all_segment_poses(t, &mut ps);
+            for s in Segment::ALL {
+                if let Some(p) = s.parent() {
+                    let v = ps[p].inverse_transform_point(&ps[s].translation.vector.into());
+                    eprintln!("t={t} {} in {}: {:.3?}", s.name(), p.name(), v.coords.as_slice());
+                }
+            }
+        }
+    }
+    if std::env::var("TRACE").is_ok() {
+        for sys in &sim.systems {
+            for sen in &sys.sensors {
+                if !sen.gaps.is_empty() {
+                    eprintln!("GAP {} {:?}", sen.name, sen.gaps);
+                }
+            }
+        }
+    }
+    let report = sim.run(Stages::standard(), &mut h);
+    println!(
+        "{:<18} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>8} {:>6}",
+        "segment", "mean", "bias", "noise", "vs past", "ext now", "ext pst", "jump", "at s"
+    );
+    println!("(rotation error deg in the last column)");
+    let (mut tot, mut n) = (0.0, 0.0);
+    for s in Segment::ALL {
+        let a = &h.acc[s.index()];
+        if a.n == 0.0 {
+            continue;
+        }
+        let mean = a.sum / a.n * 1e3;
+        let bias = (a.vec / a.n).norm() * 1e3;
+        tot += mean;
+        n += 1.0;
+        let ext = |v: f64| {
+            if a.ext_n > 0.0 {
+                format!("{:8.1}", v / a.ext_n * 1e3)
+            } else {
+                format!("{:>8}", "-")
+            }
+        };
+        println!(
+            "{:<18} {:7.1} {:7.1} {:7.1} {:8.1} {} {} {:8.1} {:6.2} {:5.1}",
+            s.name(),
+            mean,
+            bias,
+            (mean * mean - bias * bias).max(0.0).sqrt(),
+            a.past / a.n * 1e3,
+            ext(a.ext_now),
+            ext(a.ext_past),
+            a.jump * 1e3,
+            a.jump_t,
+            a.rot / a.n
+        );
+    }
+    println!("mean over segments {:.1} mm", tot / n);
+    println!("report fusion: {}", serde_json::to_string(&report.fusion).unwrap_or_default());
+}
