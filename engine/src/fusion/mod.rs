@@ -35,6 +35,7 @@
 pub mod filter;
 pub mod one_euro;
 pub mod points;
+pub mod smooth;
 
 #[cfg(test)]
 mod tests;
@@ -86,6 +87,11 @@ pub struct FusionConfig {
     pub anchor_depth: usize,
     /// How long to wait for every external stream's first sample before starting (s).
     pub start_wait_s: f64,
+    /// Extrapolate the filter's velocities from its time to the output time (see
+    /// [`SkeletonFusion::output_body`]; off by default).
+    pub extrapolate_output: bool,
+    /// How corrections are blended into the output.
+    pub blend: smooth::BlendConfig,
 }
 
 impl Default for FusionConfig {
@@ -101,6 +107,8 @@ impl Default for FusionConfig {
             external_depth: 2,
             anchor_depth: 5,
             start_wait_s: 1.0,
+            extrapolate_output: false,
+            blend: smooth::BlendConfig::default(),
         }
     }
 }
@@ -203,6 +211,11 @@ pub struct SkeletonFusion {
     last_head: Option<Vector3<f64>>,
     /// External samples true before this time are ignored (they predate a restart).
     reset_at: Option<Timestamp>,
+    /// Bounded-rate blending of the filter's corrections into the output.
+    blend: smooth::OutputBlend,
+    /// Systems whose calibration is in a fault state (the calibrator believes the system was
+    /// moved and is building a new answer): their samples are not fused meanwhile.
+    faulted: Vec<SystemId>,
 }
 
 fn segment_of_role(role: DeviceRole) -> Option<Segment> {
@@ -250,7 +263,6 @@ impl Default for SkeletonFusion {
 impl SkeletonFusion {
     pub fn new(config: FusionConfig) -> Self {
         SkeletonFusion {
-            config,
             body: None,
             t_f: Timestamp::ZERO,
             template: None,
@@ -268,6 +280,9 @@ impl SkeletonFusion {
             named_stream: [None; SEGMENT_COUNT],
             last_head: None,
             reset_at: None,
+            blend: smooth::OutputBlend::new(config.blend),
+            faulted: Vec::new(),
+            config,
         }
     }
 
@@ -553,6 +568,7 @@ impl SkeletonFusion {
         ]);
         self.template = Some(template);
         self.body = Some(body);
+        self.blend.reset();
         self.t_f = ctx.now;
         for s in Segment::ALL {
             self.apply_learned_bone(s.index());
@@ -760,13 +776,39 @@ impl SkeletonFusion {
         self.t_f = t;
     }
 
-    /// The output: the filter predicted to `t`, pulled onto the anchors at `t`.
-    fn output(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Skeleton> {
+    /// The filter predicted to `t` and pulled onto the anchors at `t` (a copy).
+    fn output_body(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Body> {
         let mut body = self.body.clone()?;
-        let template = self.template.as_ref()?;
+        // The filter's velocities are not extrapolated over the latency: measured with the
+        // whole pipeline, constant-velocity extrapolation of bones seen only by a 30 Hz,
+        // 15 mm skeleton stream over its 65-75 ms latency raised the mean error (kinect-skeleton
+        // 46 mm with it, 39 without; kinect-bumped 114 against 96) and caused most of the large
+        // frame-to-frame steps: those velocities are mostly noise. The present comes from the
+        // runtime anchors at `t`, which pull the chains they reach.
+        if !self.config.extrapolate_output {
+            for b in &mut body.bones {
+                b.w = Vector3::zeros();
+            }
+            body.v = Vector3::zeros();
+        }
         body.predict((t - self.t_f).as_secs_f64());
+        if !self.config.extrapolate_output {
+            if let Some(src) = self.body.as_ref() {
+                for (b, s) in body.bones.iter_mut().zip(src.bones.iter()) {
+                    b.w = s.w;
+                }
+                body.v = src.v;
+            }
+        }
         // Anchors on the copy only: the filter itself keeps its own time.
         apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
+        Some(body)
+    }
+
+    /// The output: the filter predicted to `t`, pulled onto the anchors at `t`.
+    fn output(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Skeleton> {
+        let body = self.output_body(ctx, t)?;
+        let template = self.template.as_ref()?;
         let mut joints = Vec::with_capacity(SEGMENT_COUNT + 52);
         // Stage angular and linear velocities down the tree.
         let mut wg = [Vector3::zeros(); SEGMENT_COUNT];
@@ -870,16 +912,40 @@ impl SkeletonFusion {
         t_out: Timestamp,
     ) -> Option<Skeleton> {
         self.ensure_anchors(ctx);
+        // A system whose calibration is in a fault state (bumped, moved, origin reset) maps its
+        // samples through an answer the calibrator no longer believes: they are not fused until
+        // the fault clears (the joints only it sees coast and lose `tracked`). Its samples still
+        // waiting were mapped through that answer too and are dropped; its streams' gating
+        // counts restart, so the wrong samples never force their way in.
+        for c in cals {
+            let was = self.faulted.contains(&c.system);
+            if c.fault && !was {
+                self.faulted.push(c.system);
+                let sources = &self.sources;
+                self.pending.retain(|p| {
+                    sources
+                        .get(&p.stream)
+                        .and_then(|s| s.as_ref())
+                        .is_none_or(|s| s.system != c.system)
+                });
+            } else if !c.fault && was {
+                self.faulted.retain(|s| *s != c.system);
+            }
+            if c.fault != was {
+                for s in self.sources.values_mut().flatten().filter(|s| s.system == c.system) {
+                    s.gated_in_a_row = 0;
+                }
+            }
+        }
         // Collect fresh external samples first (even before start, so none is lost).
         for s in ctx.fresh {
             let Some(st) = ctx.streams.get(s.stream) else { continue };
             let StreamOrigin::External { system } = st.info.origin else { continue };
             self.last_arrival.insert(system, s.arrival);
             let Some(src) = self.source_for(ctx, links, s.stream) else { continue };
-            let Some(cal) = cals
-                .iter()
-                .find(|c| c.system == src.system && c.state != CalibrationState::Uncalibrated)
-            else {
+            let Some(cal) = cals.iter().find(|c| {
+                c.system == src.system && c.state != CalibrationState::Uncalibrated && !c.fault
+            }) else {
                 continue;
             };
             let lat =
@@ -912,6 +978,7 @@ impl SkeletonFusion {
         if let (Some(h), Some(l)) = (head_now, self.last_head) {
             if (h - l).norm() > 0.4 {
                 self.body = None;
+                self.blend.reset();
                 self.pending.clear();
                 self.reset_at = Some(ctx.now);
                 self.first_head = None;
@@ -926,6 +993,9 @@ impl SkeletonFusion {
             self.pending.retain(|p| ctx.now - p.t < Duration::from_millis(500));
             return None;
         }
+        // The output as it would be without this step's information, to blend the step's
+        // corrections in (`smooth`).
+        let before = self.output_body(ctx, t_out).map(|b| b.world);
         // How far the filter may advance: behind every active system's latency.
         let mut lag = Duration::ZERO;
         for (sys, arr) in &self.last_arrival {
@@ -970,7 +1040,27 @@ impl SkeletonFusion {
             self.apply_anchors(ctx, t_adv);
             self.last_anchor_t = Some(t_adv);
         }
-        self.output(ctx, t_out)
+        let mut sk = self.output(ctx, t_out)?;
+        let unblended: Vec<(Segment, Isometry3<f64>)> = sk
+            .joints
+            .iter()
+            .filter_map(|j| j.body_segment().map(|s| (s, j.stage_from_joint)))
+            .collect();
+        self.blend.apply(t_out, &mut sk.joints, before.as_deref());
+        // Hand joints move with their (blended) hand segment.
+        let moved: Vec<(Segment, Isometry3<f64>)> = sk
+            .joints
+            .iter()
+            .filter_map(|j| j.body_segment().map(|s| (s, j.stage_from_joint)))
+            .zip(unblended.iter())
+            .map(|((s, after), (_, b))| (s, after * b.inverse()))
+            .collect();
+        for j in sk.joints.iter_mut().filter(|j| j.body_segment().is_none()) {
+            if let Some((_, d)) = moved.iter().find(|(s, _)| *s == j.segment) {
+                j.stage_from_joint = d * j.stage_from_joint;
+            }
+        }
+        Some(sk)
     }
 }
 

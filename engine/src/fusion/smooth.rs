@@ -1,0 +1,246 @@
+//! Output blending: the filter's corrections reach the output gradually and at a bounded rate,
+//! so no measurement (a 30 Hz update amplified by the prediction over the latency, a joint
+//! reacquired after a dropout, a calibration that was re-solved after a bump, a system that
+//! stopped) can make an output joint jump.
+//!
+//! # Frames, units, time
+//! Stage space, metres, radians; times are the output times passed in (host clock, seconds
+//! between calls). Velocities are the stage-frame velocities the filter reports with each joint.
+//!
+//! # Model
+//! The output is the filter's pose plus an offset, `y = o ⊕ x`, per body joint. Each step, the
+//! caller gives the filter's output pose both *before* this step's new information (the old
+//! state predicted to the output time) and after it; the difference is the step's correction.
+//! Up to `free_m` / `free_rad` of it passes through at once (ordinary filtering); the rest is
+//! absorbed into the offset, which then decays with time constant `τ`, never faster than
+//! `max_speed` (m/s) or `max_rate` (rad/s). The filter's predicted motion passes through
+//! without lag, only its corrections are spread over time, so a frame-to-frame step of the
+//! output differs from the filter's own predicted motion by at most `free + max_speed·dt`.
+//! Joints copied from the runtime (head, controllers) pass through untouched: they are the
+//! anchors the user sees.
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use crate::math::so3;
+use crate::motion::SEGMENT_COUNT;
+use crate::pipeline::{FusedJoint, JointSource};
+use crate::time::Timestamp;
+
+/// Tunables of the blending.
+#[derive(Clone, Copy, Debug)]
+pub struct BlendConfig {
+    /// Time constant of the correction (s).
+    pub tau_s: f64,
+    /// Largest correction speed beyond the joint's own motion (m/s).
+    pub max_speed: f64,
+    /// Largest correction rate of the joint's rotation (rad/s).
+    pub max_rate: f64,
+    /// The part of a correction that passes through at once, per output (m, rad).
+    pub free_m: f64,
+    pub free_rad: f64,
+    /// Largest offset kept (m, rad): beyond it a correction passes through, so the output never
+    /// strays far from the filter.
+    pub max_offset_m: f64,
+    pub max_offset_rad: f64,
+    /// Gaps longer than this restart the blending from the filter's pose (s).
+    pub restart_after_s: f64,
+}
+
+impl Default for BlendConfig {
+    fn default() -> Self {
+        // 1 m/s is a brisk walk: a correction slides a joint no faster than that (11 mm per
+        // frame at 90 Hz), well under the 20 mm per frame a user notices as a snap.
+        BlendConfig {
+            tau_s: 0.06,
+            max_speed: 0.9,
+            max_rate: 4.0,
+            free_m: 0.008,
+            free_rad: 0.05,
+            max_offset_m: 0.5,
+            max_offset_rad: 0.8,
+            restart_after_s: 0.5,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+struct JointBlend {
+    /// Offset: output = (translation o_p + x.p, rotation Exp(o_r) · x.r).
+    o_p: Vector3<f64>,
+    o_r: Vector3<f64>,
+}
+
+/// The blending state of every body segment.
+#[derive(Clone, Debug)]
+pub struct OutputBlend {
+    pub config: BlendConfig,
+    last: Option<Timestamp>,
+    joints: [JointBlend; SEGMENT_COUNT],
+}
+
+impl Default for OutputBlend {
+    fn default() -> Self {
+        Self::new(BlendConfig::default())
+    }
+}
+
+fn limit(v: Vector3<f64>, max: f64) -> Vector3<f64> {
+    let n = v.norm();
+    if n > max {
+        v * (max / n)
+    } else {
+        v
+    }
+}
+
+impl OutputBlend {
+    pub fn new(config: BlendConfig) -> Self {
+        OutputBlend { config, last: None, joints: [JointBlend::default(); SEGMENT_COUNT] }
+    }
+
+    /// Forgets the offsets: the next output is the filter's (a restarted body).
+    pub fn reset(&mut self) {
+        self.last = None;
+        self.joints = [JointBlend::default(); SEGMENT_COUNT];
+    }
+
+    /// The largest position offset of any joint (m): how far the output is from the filter.
+    pub fn max_offset(&self) -> f64 {
+        self.joints.iter().map(|j| j.o_p.norm()).fold(0.0, f64::max)
+    }
+
+    /// Blends the body joints of `joints` (in place, the filter's poses after this step) at
+    /// output time `t`; `before[segment]` is the filter's pose at `t` before this step's
+    /// information (`None`: nothing to blend from, e.g. a restarted body).
+    pub fn apply(
+        &mut self,
+        t: Timestamp,
+        joints: &mut [FusedJoint],
+        before: Option<&[Isometry3<f64>]>,
+    ) {
+        let dt = self.last.map(|l| (t - l).as_secs_f64());
+        let Some(before) =
+            before.filter(|_| dt.is_some_and(|d| (0.0..=self.config.restart_after_s).contains(&d)))
+        else {
+            self.reset();
+            self.last = Some(t);
+            return;
+        };
+        let dt = dt.unwrap_or(0.0);
+        let c = self.config;
+        let decay = if c.tau_s > 0.0 { (-dt / c.tau_s).exp() } else { 0.0 };
+        for j in joints.iter_mut() {
+            let Some(seg) = j.body_segment() else { continue };
+            let i = seg.index();
+            if j.source == JointSource::Runtime {
+                self.joints[i] = JointBlend::default();
+                continue;
+            }
+            let (Some(x0), x) = (before.get(i), j.stage_from_joint) else { continue };
+            let prev = self.joints[i];
+            // The correction, less what passes through at once.
+            let e_p = x.translation.vector - x0.translation.vector;
+            let e_r = so3::log(&(x.rotation * x0.rotation.inverse()));
+            let e_p = e_p - limit(e_p, c.free_m);
+            let e_r = e_r - limit(e_r, c.free_rad);
+            let o_p = limit(prev.o_p - e_p, c.max_offset_m);
+            let o_r = limit(so3::log(&(so3::exp(&prev.o_r) * so3::exp(&(-e_r)))), c.max_offset_rad);
+            // Decay, at a bounded rate.
+            let b = JointBlend {
+                o_p: o_p - limit(o_p * (1.0 - decay), c.max_speed * dt),
+                o_r: o_r - limit(o_r * (1.0 - decay), c.max_rate * dt),
+            };
+            j.stage_from_joint = Isometry3::from_parts(
+                Translation3::from(x.translation.vector + b.o_p),
+                so3::exp(&b.o_r) * x.rotation,
+            );
+            self.joints[i] = b;
+        }
+        self.last = Some(t);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::Segment;
+    use crate::pipeline::JointId;
+
+    fn joint(p: Vector3<f64>, v: Vector3<f64>) -> FusedJoint {
+        FusedJoint {
+            id: JointId::Body { segment: Segment::LeftFoot },
+            segment: Segment::LeftFoot,
+            stage_from_joint: Isometry3::from_parts(Translation3::from(p), Default::default()),
+            linear_velocity: v,
+            angular_velocity: Vector3::zeros(),
+            position_sigma: 0.01,
+            rotation_sigma: 0.01,
+            valid: true,
+            tracked: true,
+            source: JointSource::Fused,
+            radius: 0.0,
+        }
+    }
+
+    /// A joint moving at 1 m/s whose filter estimate steps by 0.4 m at once (a calibration
+    /// re-solved after a bump, a joint reacquired after a dropout): the output's step beyond the
+    /// motion stays under 20 mm per 90 Hz frame, and it reaches the new estimate within 1 s.
+    #[test]
+    fn a_step_in_the_filter_reaches_the_output_gradually() {
+        let mut b = OutputBlend::default();
+        let idx = Segment::LeftFoot.index();
+        let v = Vector3::new(1.0, 0.0, 0.0);
+        let step = Vector3::new(0.0, 0.24, 0.32);
+        let mut prev_out: Option<Vector3<f64>> = None;
+        let mut worst: f64 = 0.0;
+        for k in 0..200 {
+            let t = k as f64 / 90.0;
+            let pos =
+                |k: usize| v * (k as f64 / 90.0) + if k >= 45 { step } else { Vector3::zeros() };
+            // Before this step's information the filter would have said the old estimate.
+            let mut before = vec![Isometry3::identity(); SEGMENT_COUNT];
+            let x0 = if k == 45 { pos(k) - step } else { pos(k) };
+            before[idx] = Isometry3::from_parts(Translation3::from(x0), Default::default());
+            let mut js = [joint(pos(k), v)];
+            b.apply(Timestamp::from_secs_f64(t), &mut js, (k > 0).then_some(&before[..]));
+            let y = js[0].stage_from_joint.translation.vector;
+            if let Some(p) = prev_out {
+                worst = worst.max(((y - p) - v / 90.0).norm());
+            }
+            prev_out = Some(y);
+            if t > 1.5 {
+                assert!((y - pos(k)).norm() < 1e-3, "{t}: {}", (y - pos(k)).norm());
+            }
+        }
+        assert!(worst < 0.02, "{worst}");
+        assert!(worst > 0.005, "the step was blended, not hidden: {worst}");
+    }
+
+    /// Ordinary motion the filter predicts passes through without lag, and runtime joints are
+    /// never changed.
+    #[test]
+    fn predicted_motion_and_runtime_joints_pass_through() {
+        let mut b = OutputBlend::default();
+        let v = Vector3::new(0.0, 2.0, 0.0);
+        for k in 0..50 {
+            let t = k as f64 / 90.0;
+            let p = v * t;
+            let before: Vec<_> = (0..SEGMENT_COUNT)
+                .map(|_| Isometry3::from_parts(Translation3::from(p), Default::default()))
+                .collect();
+            let mut rt = joint(p + Vector3::new(0.1, 0.0, 0.0), v);
+            rt.source = JointSource::Runtime;
+            rt.id = JointId::Body { segment: Segment::Head };
+            rt.segment = Segment::Head;
+            let mut js = [joint(p, v), rt];
+            b.apply(Timestamp::from_secs_f64(t), &mut js, (k > 0).then_some(&before[..]));
+            assert!((js[0].stage_from_joint.translation.vector - p).norm() < 1e-12);
+            assert!(
+                (js[1].stage_from_joint.translation.vector
+                    - rt.stage_from_joint.translation.vector)
+                    .norm()
+                    < 1e-15
+            );
+        }
+    }
+}
