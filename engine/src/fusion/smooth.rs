@@ -1,7 +1,8 @@
 //! Output blending: the filter's corrections reach the output gradually and at a bounded rate,
-//! so no measurement (a 30 Hz update amplified by the prediction over the latency, a joint
+//! so no measurement (a large 30 Hz update, a joint
 //! reacquired after a dropout, a calibration that was re-solved after a bump, a system that
-//! stopped) can make an output joint jump.
+//! stopped) can make an output joint jump, and the noise of a 30 Hz skeleton stream is smoothed
+//! at rest.
 //!
 //! # Frames, units, time
 //! Stage space, metres, radians; times are the output times passed in (host clock, seconds
@@ -12,8 +13,10 @@
 //! caller gives the filter's output pose both *before* this step's new information (the old
 //! state predicted to the output time) and after it; the difference is the step's correction.
 //! Up to `free_m` / `free_rad` of it passes through at once (ordinary filtering); the rest is
-//! absorbed into the offset, which then decays with time constant `τ`, never faster than
-//! `max_speed` (m/s) or `max_rate` (rad/s). The filter's predicted motion passes through
+//! absorbed into the offset, which then decays with time constant `τ / (1 + speed /
+//! speed_scale)` (the joint's speed low-passed at 1 Hz: One Euro's idea, applied to the
+//! corrections, which at rest are mostly noise and in motion mostly catching up), never faster
+//! than `max_speed` (m/s) or `max_rate` (rad/s). The filter's predicted motion passes through
 //! without lag, only its corrections are spread over time, so a frame-to-frame step of the
 //! output differs from the filter's own predicted motion by at most `free + max_speed·dt`.
 //! Joints copied from the runtime (head, controllers) pass through untouched: they are the
@@ -31,6 +34,8 @@ use crate::time::Timestamp;
 pub struct BlendConfig {
     /// Time constant of the correction (s).
     pub tau_s: f64,
+    /// Joint speed at which the time constant is halved (m/s).
+    pub speed_scale: f64,
     /// Largest correction speed beyond the joint's own motion (m/s).
     pub max_speed: f64,
     /// Largest correction rate of the joint's rotation (rad/s).
@@ -48,16 +53,19 @@ pub struct BlendConfig {
 
 impl Default for BlendConfig {
     fn default() -> Self {
-        // 1 m/s is a brisk walk: a correction slides a joint no faster than that (11 mm per
-        // frame at 90 Hz), well under the 20 mm per frame a user notices as a snap.
+        // At rest corrections are blended with the time constant of One Euro's 1 Hz minimum
+        // cutoff (the baseline's own rest setting); at 0.3 m/s twice as fast, and so on. A
+        // correction never slides a joint faster than 1.5 m/s beyond its motion (17 mm per
+        // frame at 90 Hz), under the 20 mm per frame a user notices as a snap.
         BlendConfig {
-            tau_s: 0.06,
-            max_speed: 0.9,
+            tau_s: 0.16,
+            max_speed: 1.5,
+            speed_scale: 0.3,
             max_rate: 4.0,
-            free_m: 0.008,
-            free_rad: 0.05,
-            max_offset_m: 0.5,
-            max_offset_rad: 0.8,
+            free_m: 0.0,
+            free_rad: 0.0,
+            max_offset_m: 1.0,
+            max_offset_rad: 1.5,
             restart_after_s: 0.5,
         }
     }
@@ -68,6 +76,8 @@ struct JointBlend {
     /// Offset: output = (translation o_p + x.p, rotation Exp(o_r) · x.r).
     o_p: Vector3<f64>,
     o_r: Vector3<f64>,
+    /// The joint's speed, low-passed at 1 Hz (m/s).
+    speed: f64,
 }
 
 /// The blending state of every body segment.
@@ -128,7 +138,6 @@ impl OutputBlend {
         };
         let dt = dt.unwrap_or(0.0);
         let c = self.config;
-        let decay = if c.tau_s > 0.0 { (-dt / c.tau_s).exp() } else { 0.0 };
         for j in joints.iter_mut() {
             let Some(seg) = j.body_segment() else { continue };
             let i = seg.index();
@@ -145,10 +154,18 @@ impl OutputBlend {
             let e_r = e_r - limit(e_r, c.free_rad);
             let o_p = limit(prev.o_p - e_p, c.max_offset_m);
             let o_r = limit(so3::log(&(so3::exp(&prev.o_r) * so3::exp(&(-e_r)))), c.max_offset_rad);
-            // Decay, at a bounded rate.
+            // Decay, faster the faster the joint moves (One Euro's idea applied to the
+            // corrections: at rest they are mostly noise, in motion mostly catching up), at a
+            // bounded rate.
+            // The joint's speed (the filter's), low-passed at 1 Hz like One Euro's derivative.
+            let a = 1.0 - (-dt * 2.0 * std::f64::consts::PI).exp();
+            let speed = prev.speed + a * (j.linear_velocity.norm() - prev.speed);
+            let tau = c.tau_s / (1.0 + speed / c.speed_scale);
+            let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
             let b = JointBlend {
                 o_p: o_p - limit(o_p * (1.0 - decay), c.max_speed * dt),
                 o_r: o_r - limit(o_r * (1.0 - decay), c.max_rate * dt),
+                speed,
             };
             j.stage_from_joint = Isometry3::from_parts(
                 Translation3::from(x.translation.vector + b.o_p),
