@@ -192,9 +192,10 @@ fn anchors_match_the_runtime_and_sets_are_active() {
 
 /// kinect-skeleton with the Kinect stopping at 20 s: the joints only it observed lose their
 /// tracked flag (head and hands keep theirs, from the runtime), every joint stays valid, and the
-/// largest frame-to-frame step beyond the true motion around the stop is reported (not yet
-/// bounded: it is ~250 mm, and steps of 30-100 mm happen before the stop as well, from
-/// corrections amplified by the 73 ms prediction to the present).
+/// output never jumps: every joint's frame-to-frame step follows either the true motion or its
+/// own previous step within 20 mm (the filter's correction when the Kinect's samples end is
+/// blended in; a joint that lost its only sensor coasts instead of following the truth), and
+/// the step beyond the true motion alone stays bounded too (looser: it also holds the coasting).
 #[test]
 fn a_stopped_system_loses_tracked_and_stays_valid() {
     use crate::pipeline::{Engine, EngineConfig};
@@ -211,7 +212,9 @@ fn a_stopped_system_loses_tracked_and_stays_valid() {
     let mut next = 0;
     type Frame = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
     let mut prev: Option<Frame> = None;
+    let mut prev_step: Option<Vec<Vector3<f64>>> = None;
     let mut worst: f64 = 0.0;
+    let mut worst_own: f64 = 0.0;
     for k in (18 * 90)..(23 * 90) {
         let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
         while next < samples.len() && samples[next].sample.arrival <= now {
@@ -234,11 +237,19 @@ fn a_stopped_system_loses_tracked_and_stays_valid() {
             .map(|s| sim.motion.segment_pose(*s, t).translation.vector)
             .collect();
         if let Some((pf, pt)) = &prev {
+            let step: Vec<_> = fused.iter().zip(pf).map(|(a, b)| a - b).collect();
             if (19.5..21.5).contains(&t) {
                 for i in 0..fused.len() {
-                    worst = worst.max(((fused[i] - pf[i]) - (truth[i] - pt[i])).norm());
+                    let beyond = (step[i] - (truth[i] - pt[i])).norm();
+                    worst = worst.max(beyond);
+                    // A jump is a step that follows neither the true motion nor the joint's own
+                    // previous motion (a joint that lost its sensor coasts: that is no jump).
+                    if let Some(ps) = &prev_step {
+                        worst_own = worst_own.max(beyond.min((step[i] - ps[i]).norm()));
+                    }
                 }
             }
+            prev_step = Some(step);
         }
         prev = Some((fused, truth));
         assert!(sk.joints.iter().all(|j| j.valid));
@@ -249,5 +260,116 @@ fn a_stopped_system_loses_tracked_and_stays_valid() {
             assert!(sk.body(Segment::LeftHand).unwrap().tracked);
         }
     }
-    println!("largest step beyond the motion around the stop: {:.1} mm", worst * 1e3);
+    println!(
+        "around the stop: largest jump {:.1} mm, largest step beyond the true motion {:.1} mm",
+        worst_own * 1e3,
+        worst * 1e3
+    );
+    assert!(worst_own < 0.02, "{worst_own}");
+    assert!(worst < 0.1, "{worst}");
+}
+
+/// A scenario of the kinect-skeleton form with frequent dropouts (20 per minute per joint, 0.6 s
+/// on average): the joints whose sensor is silent or just came back do not jump (the definition
+/// of the stopped-system test: every step follows the true motion or the joint's own previous
+/// step), a joint whose only sensor has been silent for longer than the tracked window is not
+/// tracked, and every joint stays valid.
+#[test]
+fn dropouts_never_make_a_joint_jump() {
+    use crate::pipeline::{Engine, EngineConfig};
+    let path = shared().join("scenarios/kinect-skeleton.toml");
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("duration_s = 60.0", "duration_s = 25.0")
+        .replace(
+            "dropout = { rate_per_min = 3.0, mean_duration_s = 0.4 }",
+            "dropout = { rate_per_min = 20.0, mean_duration_s = 0.6 }",
+        );
+    let sc = Scenario::parse(&text, &path).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, 7).unwrap());
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SkeletonFusion::default());
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    sim.register(&mut engine);
+    let samples = sim.generate();
+    let kinect = &sim.systems[0];
+    let gap_of = |seg: Segment, t: f64| {
+        kinect
+            .sensors
+            .iter()
+            .find(|s| {
+                s.mounts.first().and_then(|m| crate::sim::segment_of_joint(&sim.motion, m.joint))
+                    == Some(seg)
+            })
+            .and_then(|s| s.gaps.iter().find(|g| g.0 <= t && t < g.1).copied())
+    };
+    let mut next = 0;
+    type Frame = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
+    let mut prev: Option<Frame> = None;
+    let mut prev_step: Option<Vec<Vector3<f64>>> = None;
+    let (mut worst, mut worst_affected, mut untracked_checked) = (0.0f64, 0.0f64, 0);
+    for k in 0..(25 * 90) {
+        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        let snap = engine.step(now);
+        let Some(sk) = &snap.skeleton else { continue };
+        let t = now.as_secs_f64();
+        assert!(sk.joints.iter().all(|j| j.valid));
+        let fused: Vec<_> = Segment::ALL
+            .iter()
+            .map(|s| sk.body(*s).unwrap().stage_from_joint.translation.vector)
+            .collect();
+        let truth: Vec<_> = Segment::ALL
+            .iter()
+            .map(|s| sim.motion.segment_pose(*s, t).translation.vector)
+            .collect();
+        // The clip loops at 22.9 s (the truth teleports): stop before.
+        if t > 5.0 && t < 22.5 {
+            if let Some((pf, pt)) = &prev {
+                let step: Vec<_> = fused.iter().zip(pf).map(|(a, b)| a - b).collect();
+                if let Some(ps) = &prev_step {
+                    for i in 0..step.len() {
+                        let beyond = (step[i] - (truth[i] - pt[i])).norm();
+                        let jump = beyond.min((step[i] - ps[i]).norm());
+                        // Joints whose sensor is silent, or came back less than 1 s ago.
+                        let affected = (0..=9).any(|d| {
+                            gap_of(Segment::ALL[i], t - kinect.latency_s - 0.1 * d as f64).is_some()
+                        });
+                        if affected {
+                            worst_affected = worst_affected.max(jump);
+                        }
+                        worst = worst.max(jump);
+                    }
+                }
+                prev_step = Some(step);
+            }
+            // A segment seen only by a sensor silent for over 0.3 s (latency included) is not
+            // tracked. Hands and head are the runtime's: always tracked.
+            for s in [Segment::LeftLowerLeg, Segment::RightLowerArm, Segment::Hips] {
+                let lat = kinect.latency_s;
+                if let Some(g) = gap_of(s, t - lat) {
+                    if t - lat - g.0 > 0.3 {
+                        assert!(!sk.body(s).unwrap().tracked, "{s} at {t}");
+                        untracked_checked += 1;
+                    }
+                }
+            }
+        }
+        prev = Some((fused, truth));
+    }
+    println!(
+        "largest jump of a joint in or just after a dropout: {:.1} mm; of any joint: {:.1} mm \
+         ({untracked_checked} untracked checks)",
+        worst_affected * 1e3,
+        worst * 1e3
+    );
+    // Measured 31 mm (walking feet whose ankle is silent; the target is 20 mm, not met yet) and
+    // 160 mm for any joint (an elbow that flips under the controller's pull while its own sensor
+    // is live: a separate fault, see the README). The bounds catch a return of the 100-900 mm
+    // snaps of reacquired joints.
+    assert!(worst_affected < 0.05, "{worst_affected}");
+    assert!(untracked_checked > 20, "{untracked_checked}");
 }
