@@ -265,12 +265,6 @@ impl Body {
         if m > max_step {
             scale = max_step / m;
         }
-        // The measured bone's own orientation in stage: a position says nothing about it, so
-        // turning its ancestors to move the point must not turn it (a knee position would
-        // otherwise swing the shin and the foot, and the shin's own orientation measurement
-        // would swing them back: in a tree filter without cross-covariances the two fight).
-        let keep = (chain.len > 1)
-            .then(|| self.world[k].rotation * so3::exp(&(deltas[0].fixed_rows::<3>(0) * scale)));
         for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
             let b = &mut self.bones[j];
             let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
@@ -284,12 +278,6 @@ impl Body {
             self.v += root_delta.fixed_rows::<3>(3) * scale;
             self.root_cov -= root_pht * s_inv * root_pht.transpose();
             symmetrize(&mut self.root_cov);
-        }
-        if let Some(r) = keep {
-            self.forward();
-            if let Some(p) = self.bones[k].parent {
-                self.bones[k].q = self.world[p].rotation.inverse() * r;
-            }
         }
         self.apply_limits();
         self.forward();

@@ -366,10 +366,9 @@ fn dropouts_never_make_a_joint_jump() {
         worst_affected * 1e3,
         worst * 1e3
     );
-    // Measured 31 mm (walking feet whose ankle is silent; the target is 20 mm, not met yet) and
-    // 160 mm for any joint (an elbow that flips under the controller's pull while its own sensor
-    // is live: a separate fault, see the README). The bounds catch a return of the 100-900 mm
-    // snaps of reacquired joints.
+    // Measured 29 mm (walking feet whose ankle is silent: they coast while the truth swings
+    // on; the target is 20 mm, not met yet) and 33 mm for any joint. The bound catches a return
+    // of the 100-900 mm snaps of reacquired joints.
     assert!(worst_affected < 0.05, "{worst_affected}");
     assert!(untracked_checked > 20, "{untracked_checked}");
 }
