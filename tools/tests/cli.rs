@@ -63,6 +63,8 @@ fn simulate_prints_every_schema_field() {
         "mean_error_mm",
         "p95_error_mm",
         "external_only_mean_error_mm",
+        "external_only_at_sample_time_mean_error_mm",
+        "fused_on_external_joints_mean_error_mm",
         "runtime_only_mean_error_mm",
         "mean_rotation_error_deg",
     ] {
