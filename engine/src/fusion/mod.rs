@@ -15,10 +15,13 @@
 //!   in time order, with the runtime's poses at those same times taken from their histories.
 //!   Samples that still arrive behind the filter (jitter, reordering) are fused at the filter's
 //!   time with their noise inflated by how stale they are.
-//! - The output is a copy of the filter predicted to the asked-for time (constant angular
-//!   velocity), then pulled onto the runtime's own head and hand poses at that time, the anchors;
-//!   head and hands are then reported as exactly the runtime's poses composed with the learned
-//!   device-to-segment offsets, so they match the runtime to rounding.
+//! - The output is a copy of the filter brought to the asked-for time without extrapolating its
+//!   velocities (see `SkeletonFusion::output_body`), pulled onto the runtime's own head and hand
+//!   poses at that time, the anchors; head and hands are then reported as exactly the runtime's
+//!   poses composed with the learned device-to-segment offsets, so they match the runtime to
+//!   rounding. The other joints' corrections reach the output through [`smooth`] (bounded-rate
+//!   blending), so no update, reacquired joint or re-solved calibration makes them jump.
+//! - A system whose calibration is in a fault state is not fused until the fault clears.
 //! - Each external stream is put on a segment by its link (a tracker on a runtime device) or by
 //!   its name (Kinect joints, VMC bones, IMU body parts; [`crate::skeleton::segment_for_name`]).
 //!   Named skeleton joints define their segment's frame; orientation-only IMUs define theirs
@@ -88,7 +91,7 @@ pub struct FusionConfig {
     /// How long to wait for every external stream's first sample before starting (s).
     pub start_wait_s: f64,
     /// Extrapolate the filter's velocities from its time to the output time (see
-    /// [`SkeletonFusion::output_body`]; off by default).
+    /// `SkeletonFusion::output_body`; off by default).
     pub extrapolate_output: bool,
     /// How corrections are blended into the output.
     pub blend: smooth::BlendConfig,
@@ -776,7 +779,8 @@ impl SkeletonFusion {
         self.t_f = t;
     }
 
-    /// The filter predicted to `t` and pulled onto the anchors at `t` (a copy).
+    /// The filter brought to `t` (its velocities kept but not extrapolated, unless
+    /// [`FusionConfig::extrapolate_output`]) and pulled onto the anchors at `t` (a copy).
     fn output_body(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Body> {
         let mut body = self.body.clone()?;
         // The filter's velocities are not extrapolated over the latency: measured with the
