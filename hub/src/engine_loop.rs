@@ -351,21 +351,7 @@ pub(crate) fn to_shared(s: &Snapshot, systems: &[SystemInfo]) -> SnapshotData {
         | flag(p.calibration, layout::STAGE_CALIBRATION)
         | flag(p.fusion, layout::STAGE_FUSION);
     if let Some(sk) = &s.skeleton {
-        d.stages |= layout::HAS_SKELETON;
-        d.skeleton_time_ns = sk.time.nanos();
-        for (j, f) in d.joints.iter_mut().zip(&sk.joints) {
-            let t = f.stage_from_joint.translation.vector;
-            let q = f.stage_from_joint.rotation.coords;
-            j.segment = f.segment.index() as u32;
-            j.flags = flag(f.valid, layout::JOINT_VALID) | flag(f.tracked, layout::JOINT_TRACKED);
-            j.position = [t.x, t.y, t.z];
-            j.orientation = [q.x, q.y, q.z, q.w];
-            j.linear_velocity = [f.linear_velocity.x, f.linear_velocity.y, f.linear_velocity.z];
-            j.angular_velocity = [f.angular_velocity.x, f.angular_velocity.y, f.angular_velocity.z];
-            j.position_sigma = f.position_sigma;
-            j.rotation_sigma = f.rotation_sigma;
-        }
-        d.joint_count = sk.joints.len().min(layout::MAX_JOINTS) as u32;
+        xrfusion_ipc::skeleton::write_skeleton(sk, &mut d);
     }
     let mut n = 0;
     for c in s.calibrations.iter().take(layout::MAX_SYSTEMS) {

@@ -18,13 +18,25 @@ use bytemuck::{Pod, Zeroable};
 /// `b"XRFUSHM\0"` as a little-endian u64.
 pub const MAGIC: u64 = u64::from_le_bytes(*b"XRFUSHM\0");
 /// Bumped on any change of this file's layout.
-pub const LAYOUT_VERSION: u32 = 1;
-/// Joints a snapshot can hold (the canonical skeleton has 22; room for hands later).
-pub const MAX_JOINTS: usize = 64;
+pub const LAYOUT_VERSION: u32 = 2;
+/// Joints a snapshot can hold: the canonical skeleton's 22 body joints and two 26-joint hands
+/// (74), with room to grow.
+pub const MAX_JOINTS: usize = 128;
 /// External systems a snapshot can describe.
 pub const MAX_SYSTEMS: usize = 16;
 pub const HEARTBEAT_PERIOD_MS: i64 = 100;
 pub const STALE_AFTER_MS: i64 = 500;
+
+/// [`Joint::id`] of a hand joint: this base plus the `XrHandJointEXT` index (0..26). A body
+/// joint's id is its canonical segment's index (0..22).
+pub const JOINT_ID_LEFT_HAND: u32 = 0x100;
+pub const JOINT_ID_RIGHT_HAND: u32 = 0x200;
+
+/// [`Joint::source`]: where the pose comes from.
+pub const SOURCE_RUNTIME: u32 = 0;
+pub const SOURCE_FUSED: u32 = 1;
+pub const SOURCE_MODEL: u32 = 2;
+pub const SOURCE_CONTROLLER: u32 = 3;
 
 /// Joint flags (OpenXR's meaning).
 pub const JOINT_VALID: u32 = 1;
@@ -69,13 +81,17 @@ pub struct Header {
 }
 
 /// One fused joint in stage space at `SnapshotData::skeleton_time_ns`.
+///
+/// Body joints use the segment frame (X to the user's left, Y up, Z forward in the rest pose);
+/// hand joints the XR_EXT_hand_tracking joint frame.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
 pub struct Joint {
-    /// The canonical segment's index (`xrfusion_engine::motion::Segment::ALL` order: 0 hips,
-    /// 1 spine, 2 chest, 3 upper_chest, 4 neck, 5 head, 6..=9 left shoulder..hand, 10..=13 left
-    /// upper leg..toes, 14..=17 right arm, 18..=21 right leg).
-    pub segment: u32,
+    /// Which joint: a body joint's canonical segment index (`xrfusion_engine::motion::Segment::ALL`
+    /// order: 0 hips, 1 spine, 2 chest, 3 upper_chest, 4 neck, 5 head, 6..=9 left
+    /// shoulder..hand, 10..=13 left upper leg..toes, 14..=17 right arm, 18..=21 right leg), or
+    /// [`JOINT_ID_LEFT_HAND`] / [`JOINT_ID_RIGHT_HAND`] plus an `XrHandJointEXT` index.
+    pub id: u32,
     /// [`JOINT_VALID`] | [`JOINT_TRACKED`].
     pub flags: u32,
     pub position: [f64; 3],
@@ -86,6 +102,11 @@ pub struct Joint {
     /// 1σ, metres and radians.
     pub position_sigma: f64,
     pub rotation_sigma: f64,
+    /// `SOURCE_*`.
+    pub source: u32,
+    pub _pad: u32,
+    /// Joint-to-skin distance (m), as XR_EXT_hand_tracking reports it; 0 for body joints.
+    pub radius: f64,
 }
 
 /// One external system's calibration and latency.
@@ -147,7 +168,7 @@ pub const HEARTBEAT_WORD: usize = 6;
 
 const _: () = {
     assert!(std::mem::size_of::<Header>() == 80);
-    assert!(std::mem::size_of::<Joint>() == 128);
+    assert!(std::mem::size_of::<Joint>() == 144);
     assert!(std::mem::size_of::<Calibration>() == 136);
     assert!(std::mem::size_of::<SnapshotData>() & 7 == 0);
     assert!(std::mem::offset_of!(Header, seq) == SEQ_WORD * 8);

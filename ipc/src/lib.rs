@@ -13,6 +13,9 @@
 //!   stays pass-through), then pushes its native device poses with their host times; tools ask
 //!   for the hub's status.
 //!
+//! [`skeleton`] converts the engine's fused skeleton to and from the layout and predicts it to
+//! a consumer's frame time.
+//!
 //! [`client::Consumer`] wraps both for the layer, the driver and tools: it never blocks its
 //! caller, counts what it drops, and reconnects to a restarted hub by itself.
 //!
@@ -28,6 +31,7 @@ pub mod client;
 pub mod control;
 pub mod layout;
 pub mod shm;
+pub mod skeleton;
 pub mod transport;
 
 pub use abi::host_now_ns;

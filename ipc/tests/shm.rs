@@ -24,7 +24,7 @@ fn data(k: u64) -> SnapshotData {
     d.joint_count = 22;
     d.calibration_count = 2;
     for j in 0..22 {
-        d.joints[j].segment = j as u32;
+        d.joints[j].id = j as u32;
         d.joints[j].position = [k as f64; 3];
         d.joints[j].orientation = [0.0, 0.0, 0.0, 1.0];
         d.joints[j].position_sigma = k as f64;

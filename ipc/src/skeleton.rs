@@ -1,0 +1,314 @@
+//! The fused skeleton in and out of the shared layout, and its prediction to the time a consumer
+//! asks for.
+//!
+//! The hub writes an engine [`Skeleton`] with [`write_skeleton`]; the layer and the driver read it
+//! back with [`read_skeleton`], which drops (and counts) joints with an unknown id or
+//! non-finite values instead of trusting the bytes, then [`predict`] it to their frame's time.
+//! Frames and units are the layout's (stage space, metres, host-clock nanoseconds).
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use xrfusion_engine::motion::{Segment, SEGMENT_COUNT};
+use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
+use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
+use xrfusion_engine::time::Timestamp;
+
+use crate::layout::{self, Joint, SnapshotData};
+
+/// The layout's code of a joint id ([`Joint::id`]).
+pub fn joint_id_code(id: JointId) -> u32 {
+    match id {
+        JointId::Body { segment } => segment.index() as u32,
+        JointId::Hand { side: Side::Left, joint } => {
+            layout::JOINT_ID_LEFT_HAND + joint.index() as u32
+        }
+        JointId::Hand { side: Side::Right, joint } => {
+            layout::JOINT_ID_RIGHT_HAND + joint.index() as u32
+        }
+    }
+}
+
+/// The joint id of a layout code, `None` for a code no joint has.
+pub fn joint_id_from_code(code: u32) -> Option<JointId> {
+    let hand =
+        |side, i: u32| HandJoint::ALL.get(i as usize).map(|&joint| JointId::Hand { side, joint });
+    match code {
+        c if (c as usize) < SEGMENT_COUNT => {
+            Some(JointId::Body { segment: Segment::ALL[c as usize] })
+        }
+        c if (layout::JOINT_ID_LEFT_HAND..layout::JOINT_ID_LEFT_HAND + HAND_JOINT_COUNT as u32)
+            .contains(&c) =>
+        {
+            hand(Side::Left, c - layout::JOINT_ID_LEFT_HAND)
+        }
+        c if (layout::JOINT_ID_RIGHT_HAND
+            ..layout::JOINT_ID_RIGHT_HAND + HAND_JOINT_COUNT as u32)
+            .contains(&c) =>
+        {
+            hand(Side::Right, c - layout::JOINT_ID_RIGHT_HAND)
+        }
+        _ => None,
+    }
+}
+
+fn source_code(s: JointSource) -> u32 {
+    match s {
+        JointSource::Runtime => layout::SOURCE_RUNTIME,
+        JointSource::Fused => layout::SOURCE_FUSED,
+        JointSource::Model => layout::SOURCE_MODEL,
+        JointSource::Controller => layout::SOURCE_CONTROLLER,
+    }
+}
+
+fn source_from_code(c: u32) -> Option<JointSource> {
+    Some(match c {
+        layout::SOURCE_RUNTIME => JointSource::Runtime,
+        layout::SOURCE_FUSED => JointSource::Fused,
+        layout::SOURCE_MODEL => JointSource::Model,
+        layout::SOURCE_CONTROLLER => JointSource::Controller,
+        _ => return None,
+    })
+}
+
+/// Writes `sk` into the snapshot's joints (at most [`layout::MAX_JOINTS`]) and sets
+/// `skeleton_time_ns`, `joint_count` and [`layout::HAS_SKELETON`].
+pub fn write_skeleton(sk: &Skeleton, d: &mut SnapshotData) {
+    d.stages |= layout::HAS_SKELETON;
+    d.skeleton_time_ns = sk.time.nanos();
+    for (j, f) in d.joints.iter_mut().zip(&sk.joints) {
+        let t = f.stage_from_joint.translation.vector;
+        let q = f.stage_from_joint.rotation.coords;
+        *j = Joint {
+            id: joint_id_code(f.id),
+            flags: flag(f.valid, layout::JOINT_VALID) | flag(f.tracked, layout::JOINT_TRACKED),
+            position: [t.x, t.y, t.z],
+            orientation: [q.x, q.y, q.z, q.w],
+            linear_velocity: [f.linear_velocity.x, f.linear_velocity.y, f.linear_velocity.z],
+            angular_velocity: [f.angular_velocity.x, f.angular_velocity.y, f.angular_velocity.z],
+            position_sigma: f.position_sigma,
+            rotation_sigma: f.rotation_sigma,
+            source: source_code(f.source),
+            _pad: 0,
+            radius: f.radius,
+        };
+    }
+    d.joint_count = sk.joints.len().min(layout::MAX_JOINTS) as u32;
+}
+
+fn flag(b: bool, f: u32) -> u32 {
+    if b {
+        f
+    } else {
+        0
+    }
+}
+
+/// What [`read_skeleton`] found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReadSkeleton {
+    pub skeleton: Skeleton,
+    /// Joints dropped: unknown id or source, non-finite values, a zero quaternion, a duplicate.
+    pub dropped: usize,
+}
+
+/// The snapshot's skeleton, `None` when it has none. Joints that do not decode are dropped and
+/// counted, never trusted.
+pub fn read_skeleton(d: &SnapshotData) -> Option<ReadSkeleton> {
+    if !d.has_skeleton() {
+        return None;
+    }
+    let mut joints = Vec::with_capacity(d.joints().len());
+    let mut seen = [false; 3 * 0x100];
+    let mut dropped = 0;
+    for j in d.joints() {
+        match decode(j) {
+            Some(f) if !std::mem::replace(&mut seen[slot(j.id)], true) => joints.push(f),
+            _ => dropped += 1,
+        }
+    }
+    Some(ReadSkeleton {
+        skeleton: Skeleton { time: Timestamp(d.skeleton_time_ns), joints },
+        dropped,
+    })
+}
+
+/// A unique slot per valid code (codes are < 0x300 once decoded).
+fn slot(code: u32) -> usize {
+    (code as usize).min(3 * 0x100 - 1)
+}
+
+fn decode(j: &Joint) -> Option<FusedJoint> {
+    let id = joint_id_from_code(j.id)?;
+    let source = source_from_code(j.source)?;
+    let finite = j
+        .position
+        .iter()
+        .chain(&j.orientation)
+        .chain(&j.linear_velocity)
+        .chain(&j.angular_velocity)
+        .chain([&j.position_sigma, &j.rotation_sigma, &j.radius])
+        .all(|v| v.is_finite());
+    if !finite {
+        return None;
+    }
+    let [x, y, z, w] = j.orientation;
+    let q = Quaternion::new(w, x, y, z);
+    if q.norm() < 0.5 {
+        return None;
+    }
+    let segment = match id {
+        JointId::Body { segment } => segment,
+        JointId::Hand { side, .. } => side.hand_segment(),
+    };
+    Some(FusedJoint {
+        id,
+        segment,
+        stage_from_joint: Isometry3::from_parts(
+            Translation3::new(j.position[0], j.position[1], j.position[2]),
+            UnitQuaternion::from_quaternion(q),
+        ),
+        linear_velocity: Vector3::from(j.linear_velocity),
+        angular_velocity: Vector3::from(j.angular_velocity),
+        position_sigma: j.position_sigma,
+        rotation_sigma: j.rotation_sigma,
+        valid: j.flags & layout::JOINT_VALID != 0,
+        tracked: j.flags & layout::JOINT_TRACKED != 0,
+        source,
+        radius: j.radius,
+    })
+}
+
+/// The longest a consumer extrapolates a snapshot: past this the hub is late and the pose is
+/// held rather than flung along its last velocity.
+pub const MAX_PREDICTION_NS: i64 = 100_000_000;
+
+/// `sk` predicted to `to` (host ns) at constant stage-frame velocities, the horizon clamped to
+/// ±[`MAX_PREDICTION_NS`]. Velocities, flags and uncertainties are carried unchanged.
+pub fn predict(sk: &Skeleton, to: Timestamp) -> Skeleton {
+    let dt =
+        (to.nanos() - sk.time.nanos()).clamp(-MAX_PREDICTION_NS, MAX_PREDICTION_NS) as f64 * 1e-9;
+    let joints = sk
+        .joints
+        .iter()
+        .map(|j| {
+            let mut p = *j;
+            let r = UnitQuaternion::from_scaled_axis(j.angular_velocity * dt)
+                * j.stage_from_joint.rotation;
+            let t = j.stage_from_joint.translation.vector + j.linear_velocity * dt;
+            p.stage_from_joint = Isometry3::from_parts(Translation3::from(t), r);
+            p
+        })
+        .collect();
+    Skeleton { time: Timestamp(sk.time.nanos() + (dt * 1e9).round() as i64), joints }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn joint(id: JointId, x: f64) -> FusedJoint {
+        FusedJoint {
+            id,
+            segment: match id {
+                JointId::Body { segment } => segment,
+                JointId::Hand { side, .. } => side.hand_segment(),
+            },
+            stage_from_joint: Isometry3::from_parts(
+                Translation3::new(x, 1.0, -2.0),
+                UnitQuaternion::from_euler_angles(0.1, x, 0.3),
+            ),
+            linear_velocity: Vector3::new(1.0, 0.0, 0.0),
+            angular_velocity: Vector3::new(0.0, 2.0, 0.0),
+            position_sigma: 0.01,
+            rotation_sigma: 0.02,
+            valid: true,
+            tracked: x > 0.5,
+            source: JointSource::Fused,
+            radius: 0.005,
+        }
+    }
+
+    fn full() -> Skeleton {
+        let mut joints: Vec<FusedJoint> = Segment::ALL
+            .iter()
+            .enumerate()
+            .map(|(i, &segment)| joint(JointId::Body { segment }, i as f64 * 0.1))
+            .collect();
+        for side in Side::BOTH {
+            for joint_ in HandJoint::ALL {
+                joints.push(joint(JointId::Hand { side, joint: joint_ }, 0.7));
+            }
+        }
+        Skeleton { time: Timestamp(5_000_000_000), joints }
+    }
+
+    #[test]
+    fn every_joint_id_round_trips_and_other_codes_are_refused() {
+        let sk = full();
+        assert_eq!(sk.joints.len(), SEGMENT_COUNT + 2 * HAND_JOINT_COUNT);
+        for j in &sk.joints {
+            assert_eq!(joint_id_from_code(joint_id_code(j.id)), Some(j.id));
+        }
+        for bad in [SEGMENT_COUNT as u32, 0xff, 0x100 + 26, 0x200 + 26, 0x300, u32::MAX] {
+            assert_eq!(joint_id_from_code(bad), None, "{bad:#x}");
+        }
+    }
+
+    #[test]
+    fn a_full_skeleton_with_hands_round_trips_through_the_layout() {
+        let sk = full();
+        let mut d: SnapshotData = bytemuck::Zeroable::zeroed();
+        write_skeleton(&sk, &mut d);
+        let back = read_skeleton(&d).unwrap();
+        assert_eq!(back.dropped, 0);
+        assert_eq!(back.skeleton.time, sk.time);
+        assert_eq!(back.skeleton.joints.len(), sk.joints.len());
+        for (a, b) in sk.joints.iter().zip(&back.skeleton.joints) {
+            assert_eq!(a.id, b.id);
+            assert_eq!(
+                (a.valid, a.tracked, a.source, a.radius),
+                (b.valid, b.tracked, b.source, b.radius)
+            );
+            assert!(
+                (a.stage_from_joint.translation.vector - b.stage_from_joint.translation.vector)
+                    .norm()
+                    < 1e-12
+            );
+            assert!(a.stage_from_joint.rotation.angle_to(&b.stage_from_joint.rotation) < 1e-9);
+        }
+    }
+
+    #[test]
+    fn corrupt_joints_are_dropped_and_counted() {
+        let mut d: SnapshotData = bytemuck::Zeroable::zeroed();
+        write_skeleton(&full(), &mut d);
+        d.joints[0].position[1] = f64::NAN;
+        d.joints[1].id = 0xdead;
+        d.joints[2].orientation = [0.0; 4];
+        d.joints[3].source = 99;
+        d.joints[4].id = d.joints[5].id;
+        let back = read_skeleton(&d).unwrap();
+        assert_eq!(back.dropped, 5);
+        assert_eq!(back.skeleton.joints.len(), SEGMENT_COUNT + 2 * HAND_JOINT_COUNT - 5);
+        let empty: SnapshotData = bytemuck::Zeroable::zeroed();
+        assert!(read_skeleton(&empty).is_none());
+    }
+
+    #[test]
+    fn prediction_follows_the_velocities_and_stops_at_the_horizon() {
+        let sk = full();
+        let j = &sk.joints[3];
+        let p = predict(&sk, Timestamp(sk.time.nanos() + 20_000_000));
+        let q = &p.joints[3];
+        let moved = q.stage_from_joint.translation.vector - j.stage_from_joint.translation.vector;
+        assert!((moved - Vector3::new(0.02, 0.0, 0.0)).norm() < 1e-9, "{moved:?}");
+        assert!(
+            (j.stage_from_joint.rotation.angle_to(&q.stage_from_joint.rotation) - 0.04).abs()
+                < 1e-9
+        );
+        let far = predict(&sk, Timestamp(sk.time.nanos() + 10_000_000_000));
+        let moved = far.joints[3].stage_from_joint.translation.vector
+            - j.stage_from_joint.translation.vector;
+        assert!((moved.x - 0.1).abs() < 1e-9, "clamped to 100 ms: {moved:?}");
+        assert_eq!(far.time.nanos(), sk.time.nanos() + MAX_PREDICTION_NS);
+    }
+}
