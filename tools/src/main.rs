@@ -34,6 +34,10 @@ enum Command {
     Replay(commands::replay::Args),
     /// Calibrate, fuse and score the real Leap Motion + Perception Neuron recordings.
     EvaluateSpookyHands(commands::spooky::Args),
+    /// Register the OpenXR layer (or with --steamvr the SteamVR driver) for this user.
+    Install(commands::install::Args),
+    /// Remove what `install` registered.
+    Uninstall(commands::install::Args),
 }
 
 fn main() -> ExitCode {
@@ -46,6 +50,8 @@ fn main() -> ExitCode {
         Command::Status(args) => commands::status::run(args),
         Command::Replay(args) => commands::replay::run(args),
         Command::EvaluateSpookyHands(args) => commands::spooky::run(args),
+        Command::Install(args) => commands::install::install(args),
+        Command::Uninstall(args) => commands::install::uninstall(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

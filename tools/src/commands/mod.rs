@@ -2,6 +2,9 @@
 
 pub mod calibration_bench;
 pub mod demo;
+pub mod install;
+pub mod install_openxr;
+pub mod install_steamvr;
 pub mod replay;
 pub mod serve;
 pub mod simulate;
