@@ -35,6 +35,9 @@ pub struct SourceConfig {
     pub rotation_sigma_rad: f64,
     /// Streams this source may create; more names are dropped and counted.
     pub max_streams: usize,
+    /// The UDP receive buffer asked of the kernel (it caps the answer at `net.core.rmem_max`;
+    /// status shows what was granted). Bursts larger than this are dropped by the kernel.
+    pub recv_buffer_bytes: usize,
 }
 
 impl SourceConfig {
@@ -50,6 +53,7 @@ impl SourceConfig {
             position_sigma_m: 0.02,
             rotation_sigma_rad: 3f64.to_radians(),
             max_streams: 128,
+            recv_buffer_bytes: 4 << 20,
         }
     }
 }
@@ -361,6 +365,7 @@ impl HubConfig {
                     "position_sigma_mm",
                     "rotation_sigma_deg",
                     "max_streams",
+                    "recv_buffer_kb",
                 ])?;
                 let Some((p, line)) = s.string("protocol")? else {
                     return Err(cx.err(
@@ -418,6 +423,10 @@ impl HubConfig {
                     .num("rotation_sigma_deg", src.rotation_sigma_rad.to_degrees(), 0.0)?
                     .to_radians();
                 src.max_streams = s.int("max_streams", src.max_streams as i64, 1, 4096)? as usize;
+                src.recv_buffer_bytes =
+                    s.int("recv_buffer_kb", (src.recv_buffer_bytes >> 10) as i64, 16, 1 << 20)?
+                        as usize
+                        * 1024;
                 if cfg.sources.iter().any(|o| o.name == src.name) {
                     return Err(cx.err(
                         s.line,
@@ -452,6 +461,12 @@ mod tests {
         assert_eq!(c.step_hz_max, 500.0);
         assert_eq!(c.sources.len(), 1);
         assert_eq!(c.sources[0].name, "kinect");
+        assert_eq!(c.sources[0].recv_buffer_bytes, 4 << 20);
+        let c = parse("[[sources]]\nprotocol = \"vmc\"\nrecv_buffer_kb = 256\n").unwrap();
+        assert_eq!(c.sources[0].recv_buffer_bytes, 256 * 1024);
+        assert!(parse("[[sources]]\nprotocol = \"vmc\"\nrecv_buffer_kb = 1\n")
+            .unwrap_err()
+            .starts_with("hub.toml:3: `sources[0].recv_buffer_kb`"));
         assert_eq!(
             parse("[hub]\nstepz = 1\n").unwrap_err().split(" (known").next().unwrap(),
             "hub.toml:2: `hub.stepz`: unknown key"

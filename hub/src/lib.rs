@@ -73,6 +73,19 @@ impl std::fmt::Debug for Hub {
     }
 }
 
+/// A source's UDP socket with the receive buffer it asks for; returns the socket and the buffer
+/// size the kernel granted (Linux reports twice the usable size, capped by `net.core.rmem_max`).
+fn bind_udp(s: &SourceConfig) -> std::io::Result<(std::net::UdpSocket, usize)> {
+    use socket2::{Domain, Protocol, Socket, Type};
+    let addr = SocketAddr::new(s.bind, s.port);
+    let sock = Socket::new(Domain::for_address(addr), Type::DGRAM, Some(Protocol::UDP))?;
+    // Best effort: a refused size leaves the default, which only costs kernel drops (counted).
+    let _ = sock.set_recv_buffer_size(s.recv_buffer_bytes);
+    sock.bind(&addr.into())?;
+    let granted = sock.recv_buffer_size().unwrap_or(0);
+    Ok((sock.into(), granted))
+}
+
 /// Runs `f`, counting a panic instead of unwinding past a thread boundary.
 pub(crate) fn guarded(shared: &Shared, what: &str, f: impl FnOnce()) {
     if std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).is_err() {
@@ -118,7 +131,7 @@ impl Hub {
         let mut sockets = Vec::new();
         let mut sources = Vec::new();
         for s in &cfg.sources {
-            let sock = std::net::UdpSocket::bind((s.bind, s.port)).map_err(|e| {
+            let (sock, granted) = bind_udp(s).map_err(|e| {
                 format!(
                     "source {:?} ({}) cannot listen on {}:{}: {e}",
                     s.name,
@@ -128,7 +141,7 @@ impl Hub {
                 )
             })?;
             let addr = sock.local_addr().map_err(|e| e.to_string())?;
-            sources.push(source::SourceRuntime::new(s.clone(), addr));
+            sources.push(source::SourceRuntime::new(s.clone(), addr, granted));
             sockets.push(sock);
         }
         let store = cfg.store.clone().map(store::Store::open);

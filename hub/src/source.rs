@@ -32,12 +32,14 @@ pub(crate) struct SourceStats {
 pub(crate) struct SourceRuntime {
     pub cfg: SourceConfig,
     pub addr: SocketAddr,
+    /// The receive buffer the kernel granted (bytes).
+    pub recv_buffer_bytes: usize,
     pub stats: SourceStats,
 }
 
 impl SourceRuntime {
-    pub fn new(cfg: SourceConfig, addr: SocketAddr) -> Self {
-        SourceRuntime { cfg, addr, stats: SourceStats::default() }
+    pub fn new(cfg: SourceConfig, addr: SocketAddr, recv_buffer_bytes: usize) -> Self {
+        SourceRuntime { cfg, addr, recv_buffer_bytes, stats: SourceStats::default() }
     }
 }
 

@@ -143,6 +143,7 @@ pub(crate) fn build(sh: &Shared) -> Value {
             });
             json!({
                 "name": s.cfg.name, "protocol": s.cfg.protocol.name(), "listen": s.addr.to_string(),
+                "recv_buffer_bytes": s.recv_buffer_bytes,
                 "packets": st.packets.load(Ordering::Relaxed),
                 "packets_per_s": (rate * 10.0).round() / 10.0,
                 "last_seen_s_ago": ago(now, st.last_seen_ns.load(Ordering::Relaxed)),

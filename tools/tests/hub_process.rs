@@ -159,6 +159,39 @@ fn a_consumer_survives_kill_9_of_the_hub_and_finds_the_next_one() {
 }
 
 #[test]
+fn sigterm_stops_the_hub_cleanly_and_consumers_notice_at_once() {
+    let dir = temp("sigterm");
+    let port = free_udp_port();
+    let mut hub = serve(&dir, port);
+    let st = status_json(&dir);
+    let granted = st["sources"][0]["recv_buffer_bytes"].as_u64().unwrap();
+    assert!(granted > 0, "{st}");
+    let mut cfg = ConsumerConfig::new(ConsumerKind::Layer, "mock", "sigterm test");
+    cfg.dir = Some(dir.join("run"));
+    let mut c = Consumer::start(cfg);
+    let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
+    let t = Instant::now();
+    while c.read(&mut out) != ReadStatus::Fresh {
+        assert!(t.elapsed() < Duration::from_secs(5), "no snapshot");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let killed = Command::new("kill").args(["-TERM", &hub.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    let t = Instant::now();
+    let code = loop {
+        if let Some(code) = hub.try_wait().unwrap() {
+            break code;
+        }
+        assert!(t.elapsed() < Duration::from_secs(5), "the hub ignored SIGTERM");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(code.success(), "exit status {code:?}");
+    // The snapshot was marked dead on the way out: no waiting for the staleness timeout.
+    assert_ne!(c.read(&mut out), ReadStatus::Fresh);
+    assert!(!xrfusion_ipc::transport::socket_path(&dir.join("run")).exists());
+}
+
+#[test]
 fn config_errors_name_the_key_and_line() {
     let dir = temp("cfg");
     let cfg = dir.join("bad.toml");
