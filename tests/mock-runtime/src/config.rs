@@ -1,0 +1,117 @@
+//! The mock runtime's configuration, read once from the environment at `xrCreateInstance`
+//! (the variables are listed in the crate documentation).
+
+use std::path::PathBuf;
+
+/// Default frame rate of `xrWaitFrame`.
+pub const DEFAULT_RATE_HZ: f64 = 90.0;
+
+/// Everything the environment can set.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Config {
+    /// `XRFUSION_MOCK_SCENARIO`: a scenario TOML; `None` = the built-in demo scenario.
+    pub scenario: Option<PathBuf>,
+    /// `XRFUSION_MOCK_SEED` (default 1).
+    pub seed: u64,
+    /// `XRFUSION_MOCK_EPOCH_NS`: host CLOCK_MONOTONIC ns of scenario time 0 (default: instance creation).
+    pub epoch_ns: Option<i64>,
+    /// `XRFUSION_MOCK_EXIT_AFTER_FRAMES`: after this many `xrEndFrame`s the session is stopped.
+    pub exit_after_frames: Option<u64>,
+    /// `XRFUSION_MOCK_NATIVE_HAND_TRACKING=1`: offer XR_EXT_hand_tracking.
+    pub native_hand_tracking: bool,
+    /// `XRFUSION_MOCK_REPORT`: where to write the JSON counters at `xrDestroyInstance`.
+    pub report: Option<PathBuf>,
+    /// `XRFUSION_MOCK_RATE_HZ` (default 90): display rate that `xrWaitFrame` paces to.
+    pub rate_hz: f64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            scenario: None,
+            seed: 1,
+            epoch_ns: None,
+            exit_after_frames: None,
+            native_hand_tracking: false,
+            report: None,
+            rate_hz: DEFAULT_RATE_HZ,
+        }
+    }
+}
+
+impl Config {
+    /// Reads the process environment.
+    pub fn from_env() -> Result<Config, String> {
+        Config::from_lookup(|k| std::env::var(k).ok())
+    }
+
+    /// Reads variables through `get` (testable without touching the process environment).
+    pub fn from_lookup(get: impl Fn(&str) -> Option<String>) -> Result<Config, String> {
+        fn num<T: std::str::FromStr>(k: &str, v: Option<String>) -> Result<Option<T>, String> {
+            match v.as_deref().map(str::trim) {
+                None | Some("") => Ok(None),
+                Some(s) => s.parse().map(Some).map_err(|_| format!("{k}={s:?} is not a number")),
+            }
+        }
+        let mut c = Config {
+            scenario: get("XRFUSION_MOCK_SCENARIO").filter(|s| !s.is_empty()).map(PathBuf::from),
+            ..Config::default()
+        };
+        if let Some(s) = num("XRFUSION_MOCK_SEED", get("XRFUSION_MOCK_SEED"))? {
+            c.seed = s;
+        }
+        c.epoch_ns = num("XRFUSION_MOCK_EPOCH_NS", get("XRFUSION_MOCK_EPOCH_NS"))?;
+        c.exit_after_frames =
+            num("XRFUSION_MOCK_EXIT_AFTER_FRAMES", get("XRFUSION_MOCK_EXIT_AFTER_FRAMES"))?;
+        c.native_hand_tracking = matches!(
+            get("XRFUSION_MOCK_NATIVE_HAND_TRACKING").as_deref().map(str::trim),
+            Some("1" | "true" | "yes" | "on")
+        );
+        c.report = get("XRFUSION_MOCK_REPORT").filter(|s| !s.is_empty()).map(PathBuf::from);
+        if let Some(r) = num::<f64>("XRFUSION_MOCK_RATE_HZ", get("XRFUSION_MOCK_RATE_HZ"))? {
+            if !(r.is_finite() && (1.0..=1000.0).contains(&r)) {
+                return Err(format!("XRFUSION_MOCK_RATE_HZ={r} is outside 1..1000"));
+            }
+            c.rate_hz = r;
+        }
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    fn cfg(pairs: &[(&str, &str)]) -> Result<Config, String> {
+        let m: HashMap<String, String> =
+            pairs.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+        Config::from_lookup(|k| m.get(k).cloned())
+    }
+
+    #[test]
+    fn defaults_and_every_variable() {
+        assert_eq!(cfg(&[]).unwrap(), Config::default());
+        let c = cfg(&[
+            ("XRFUSION_MOCK_SCENARIO", "/x/s.toml"),
+            ("XRFUSION_MOCK_SEED", "7"),
+            ("XRFUSION_MOCK_EPOCH_NS", "123"),
+            ("XRFUSION_MOCK_EXIT_AFTER_FRAMES", "300"),
+            ("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "1"),
+            ("XRFUSION_MOCK_REPORT", "/tmp/r.json"),
+            ("XRFUSION_MOCK_RATE_HZ", "120"),
+        ])
+        .unwrap();
+        assert_eq!(c.scenario.as_deref(), Some(std::path::Path::new("/x/s.toml")));
+        assert_eq!((c.seed, c.epoch_ns, c.exit_after_frames), (7, Some(123), Some(300)));
+        assert!(c.native_hand_tracking);
+        assert_eq!(c.rate_hz, 120.0);
+        assert!(!cfg(&[("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "0")]).unwrap().native_hand_tracking);
+    }
+
+    #[test]
+    fn bad_numbers_are_errors() {
+        assert!(cfg(&[("XRFUSION_MOCK_SEED", "x")]).unwrap_err().contains("XRFUSION_MOCK_SEED"));
+        assert!(cfg(&[("XRFUSION_MOCK_RATE_HZ", "0")]).is_err());
+    }
+}
