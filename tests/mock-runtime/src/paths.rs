@@ -31,7 +31,7 @@ pub fn well_formed(s: &str) -> bool {
 
 /// Whether `s` is a valid action or action set name (a single well-formed path component).
 pub fn valid_name(s: &str) -> bool {
-    !s.is_empty() && well_formed(&format!("/{s}"))
+    !s.is_empty() && !s.contains('/') && well_formed(&format!("/{s}"))
 }
 
 /// The component paths of one hand of a profile, relative to `/user/hand/<side>`.

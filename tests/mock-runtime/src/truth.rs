@@ -175,14 +175,18 @@ mod tests {
     }
 
     #[test]
-    fn the_user_faces_stage_minus_z_at_the_start_in_openxr_terms() {
-        // The procedural figure starts facing stage +Z; an OpenXR view looks along its -Z, so a
-        // view's forward (-Z) points to stage +Z. Checked so a sign flip cannot slip in.
+    fn the_head_is_at_eye_height_and_the_right_eye_side_is_the_users_right() {
         let t = truth();
+        let sim = t.simulation();
         let head = t.device_pose(DeviceRole::Head, t.epoch_ns()).unwrap();
-        let fwd = head.rotation * -Vector3::z();
-        assert!(fwd.z > 0.7, "forward {fwd}");
         assert!(head.translation.y > 1.3 && head.translation.y < 2.0, "{}", head.translation);
+        // The user's right is the simulated body's -X (BVH: +X is the left); OpenXR's +X must
+        // point there, so the right eye (view +X) sits on the right shoulder's side.
+        let t_s = 0.0;
+        let r = sim.motion.segment_pose(Segment::RightShoulder, t_s).translation.vector;
+        let l = sim.motion.segment_pose(Segment::LeftShoulder, t_s).translation.vector;
+        let right_dir = head.rotation * Vector3::x();
+        assert!(right_dir.dot(&(r - l).normalize()) > 0.5, "view +X {right_dir} vs shoulders");
     }
 
     #[test]
