@@ -103,18 +103,30 @@ pub fn cargo_build(package: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// The built `libxrfusion_mock_runtime.so` (built if missing).
-pub fn mock_runtime_library() -> PathBuf {
-    let lib = xrfusion_mock_runtime::manifest::LIBRARY_FILE;
+/// A built artifact of a workspace package (`file` in `target/<profile>/` or its `deps/`, the
+/// newest of the two), built with [`cargo_build`] if missing. Layer tests use it for
+/// `libxrfusion_layer.so`.
+pub fn built_artifact(package: &str, file: &str) -> PathBuf {
     let dir = profile_dir();
-    let candidates = [dir.join(lib), dir.join("deps").join(lib)];
+    let candidates = [dir.join(file), dir.join("deps").join(file)];
     if let Some(p) = newest(&candidates) {
         return p;
     }
-    if let Err(e) = cargo_build("xrfusion-mock-runtime") {
+    if let Err(e) = cargo_build(package) {
         panic!("{e}");
     }
-    newest(&candidates).unwrap_or_else(|| panic!("{lib} not found in {}", dir.display()))
+    newest(&candidates).unwrap_or_else(|| panic!("{file} not found in {}", dir.display()))
+}
+
+/// The built `libxrfusion_mock_runtime.so` (built if missing).
+pub fn mock_runtime_library() -> PathBuf {
+    built_artifact("xrfusion-mock-runtime", xrfusion_mock_runtime::manifest::LIBRARY_FILE)
+}
+
+/// The built `xrfusion-probe` binary (built if missing; inside this package's tests
+/// `env!("CARGO_BIN_EXE_xrfusion-probe")` is the same file).
+pub fn probe_binary() -> PathBuf {
+    built_artifact("xrfusion-harness", "xrfusion-probe")
 }
 
 /// The result of a run.

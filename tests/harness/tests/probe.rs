@@ -149,3 +149,47 @@ fn the_core_validation_layer_catches_a_deliberately_bad_call_before_the_runtime(
     let report = r.env.report().unwrap();
     assert!(!report.errors.contains_key("xrLocateSpace"), "{:?}", report.errors);
 }
+
+#[test]
+fn an_implicit_layer_manifest_in_the_temp_data_home_is_loaded_and_its_disable_variable_works() {
+    // The harness's implicit-layer path, exercised with a real layer: Debian's core validation
+    // layer declared as an implicit layer of our own.
+    let lib = "/usr/lib/x86_64-linux-gnu/openxr/1/api_layers/libXrApiLayer_core_validation.so";
+    for disabled in [false, true] {
+        let mut env = XrEnv::new();
+        let manifest = xrfusion_harness::implicit_layer_manifest(
+            "XR_APILAYER_LUNARG_core_validation",
+            std::path::Path::new(lib),
+            "DISABLE_XRFUSION_TEST_LAYER",
+            &[],
+        );
+        let path = env.add_implicit_layer("test_layer.json", &manifest);
+        assert!(path.starts_with(env.dir()));
+        env.set("XR_CORE_VALIDATION_EXPORT_TYPE", "text");
+        env.set("XR_CORE_VALIDATION_FILE_NAME", env.validation_file().to_string_lossy());
+        if disabled {
+            env.set("DISABLE_XRFUSION_TEST_LAYER", "1");
+        }
+        let mut cmd = env.command(PROBE);
+        cmd.args(["--duration", "0.3", "--provoke-validation-error", "--out"])
+            .arg(env.dir().join("p.json"));
+        let out = env.run(cmd, Duration::from_secs(60));
+        assert!(out.status.success(), "{}", out.log());
+        let j: Value =
+            serde_json::from_str(&std::fs::read_to_string(env.dir().join("p.json")).unwrap())
+                .unwrap();
+        let caught = !env.validation_errors().is_empty();
+        assert_eq!(
+            caught,
+            !disabled,
+            "layer loaded = {caught}, disabled = {disabled}\n{}",
+            out.log()
+        );
+        assert_eq!(
+            j["provoked_result"], "XR_ERROR_VALIDATION_FAILURE",
+            "runtime or layer rejects it"
+        );
+        let runtime_saw_it = env.report().unwrap().errors.contains_key("xrLocateSpace");
+        assert_eq!(runtime_saw_it, disabled);
+    }
+}
