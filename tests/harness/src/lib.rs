@@ -292,11 +292,12 @@ impl XrEnv {
         std::fs::read_to_string(self.validation_file()).unwrap_or_default()
     }
 
-    /// Error records in the core validation output (`VALID_ERROR` severity lines).
+    /// Error records in the core validation output: its text format starts each record with
+    /// `[VALID_ERROR | VUID-... | xrFunction]: message` (warnings say `VALID_WARNING`).
     pub fn validation_errors(&self) -> Vec<String> {
         self.validation_output()
             .lines()
-            .filter(|l| l.contains("VALID_ERROR") || l.contains("VUID-"))
+            .filter(|l| l.trim_start().starts_with("[VALID_ERROR"))
             .map(str::to_string)
             .collect()
     }

@@ -45,8 +45,8 @@ fn check_clean_run(r: &Run, loader: &str) {
     assert_eq!(j["runtime_name"], "xrfusion mock runtime");
     assert_eq!(j["errors_total"], 0, "errors: {}", j["errors"]);
     let frames = j["frames"].as_u64().unwrap();
-    // 2 s at 90 Hz.
-    assert!((150..=200).contains(&frames), "{frames} frames");
+    // 2 s at 90 Hz is 180 frames: never more (the runtime paces), fewer only if starved.
+    assert!((120..=195).contains(&frames), "{frames} frames");
     let states = strings(&j["session_states"]);
     assert_eq!(states.first().map(String::as_str), Some("IDLE"));
     assert_eq!(states.last().map(String::as_str), Some("EXITING"), "{states:?}");
@@ -144,7 +144,11 @@ fn the_core_validation_layer_catches_a_deliberately_bad_call_before_the_runtime(
     assert_eq!(r.json["provoked_result"], "XR_ERROR_VALIDATION_FAILURE");
     let errors = r.env.validation_errors();
     assert!(!errors.is_empty(), "no validation error recorded:\n{}", r.env.validation_output());
-    assert!(r.env.validation_output().contains("XrSpaceLocation"), "{}", r.env.validation_output());
+    assert!(
+        errors.iter().any(|e| e.contains("VUID-XrSpaceLocation-type-type")),
+        "{}",
+        r.env.validation_output()
+    );
     // The layer stopped the call: the runtime never saw a bad xrLocateSpace.
     let report = r.env.report().unwrap();
     assert!(!report.errors.contains_key("xrLocateSpace"), "{:?}", report.errors);
