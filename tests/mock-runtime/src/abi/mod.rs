@@ -1806,3 +1806,151 @@ unsafe extern "system" fn locate_hand_joints(
         OK
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn loader_info() -> XrNegotiateLoaderInfo {
+        XrNegotiateLoaderInfo {
+            ty: LoaderTy::LOADER_INFO,
+            struct_version: XrNegotiateLoaderInfo::VERSION,
+            struct_size: std::mem::size_of::<XrNegotiateLoaderInfo>(),
+            min_interface_version: 1,
+            max_interface_version: 1,
+            min_api_version: xr::Version::new(1, 0, 0),
+            max_api_version: xr::Version::new(1, 0x3ff, 0xfff),
+        }
+    }
+
+    fn request() -> XrNegotiateRuntimeRequest {
+        XrNegotiateRuntimeRequest {
+            ty: LoaderTy::RUNTIME_REQUEST,
+            struct_version: XrNegotiateRuntimeRequest::VERSION,
+            struct_size: std::mem::size_of::<XrNegotiateRuntimeRequest>(),
+            runtime_interface_version: 0,
+            runtime_api_version: xr::Version::new(0, 0, 0),
+            get_instance_proc_addr: None,
+        }
+    }
+
+    fn negotiate(info: &XrNegotiateLoaderInfo, req: &mut XrNegotiateRuntimeRequest) -> xr::Result {
+        // SAFETY: valid pointers to live structs.
+        unsafe { xrNegotiateLoaderRuntimeInterface(info, req) }
+    }
+
+    #[test]
+    fn negotiation_accepts_exactly_the_version_1_interface() {
+        let mut req = request();
+        assert_eq!(negotiate(&loader_info(), &mut req), xr::Result::SUCCESS);
+        assert_eq!(req.runtime_interface_version, 1);
+        assert_eq!(req.runtime_api_version.major(), 1);
+        assert!(req.get_instance_proc_addr.is_some());
+        // A 1.0-only loader (Debian 1.0.20 style) gets a 1.0 runtime.
+        let mut info = loader_info();
+        info.max_api_version = xr::Version::new(1, 0, 0xfff);
+        let mut req = request();
+        assert_eq!(negotiate(&info, &mut req), xr::Result::SUCCESS);
+        assert_eq!((req.runtime_api_version.major(), req.runtime_api_version.minor()), (1, 0));
+
+        let bad_infos: [fn(&mut XrNegotiateLoaderInfo); 5] = [
+            |i| i.ty = LoaderTy::RUNTIME_REQUEST,
+            |i| i.struct_version = 2,
+            |i| i.struct_size -= 8,
+            |i| i.min_interface_version = 2,
+            |i| i.max_api_version = xr::Version::new(0, 9, 0),
+        ];
+        for f in bad_infos {
+            let mut info = loader_info();
+            f(&mut info);
+            let mut req = request();
+            assert_eq!(negotiate(&info, &mut req), xr::Result::ERROR_INITIALIZATION_FAILED);
+            assert!(req.get_instance_proc_addr.is_none(), "nothing handed out on failure");
+        }
+        let bad_reqs: [fn(&mut XrNegotiateRuntimeRequest); 3] = [
+            |r| r.ty = LoaderTy::API_LAYER_REQUEST,
+            |r| r.struct_version = 0,
+            |r| r.struct_size = 0,
+        ];
+        for f in bad_reqs {
+            let mut req = request();
+            f(&mut req);
+            assert_eq!(
+                negotiate(&loader_info(), &mut req),
+                xr::Result::ERROR_INITIALIZATION_FAILED
+            );
+        }
+        // SAFETY: NULL pointers are what is being tested.
+        let r =
+            unsafe { xrNegotiateLoaderRuntimeInterface(std::ptr::null(), std::ptr::null_mut()) };
+        assert_eq!(r, xr::Result::ERROR_INITIALIZATION_FAILED);
+    }
+
+    fn gipa(instance: u64, name: &CStr) -> (xr::Result, bool) {
+        let mut f = None;
+        // SAFETY: a valid name and output pointer.
+        let r = unsafe {
+            get_instance_proc_addr(xr::Instance::from_raw(instance), name.as_ptr(), &mut f)
+        };
+        (r, f.is_some())
+    }
+
+    #[test]
+    fn get_instance_proc_addr_follows_the_instance_and_the_enabled_extensions() {
+        assert_eq!(gipa(0, c"xrCreateInstance"), (xr::Result::SUCCESS, true));
+        assert_eq!(gipa(0, c"xrEnumerateInstanceExtensionProperties"), (xr::Result::SUCCESS, true));
+        assert_eq!(gipa(0, c"xrCreateSession"), (xr::Result::ERROR_HANDLE_INVALID, false));
+        assert_eq!(gipa(0, c"xrNoSuchFunction"), (xr::Result::ERROR_FUNCTION_UNSUPPORTED, false));
+        let info = InstanceInfo {
+            application_name: "gipa".into(),
+            api_version: xr::Version::new(1, 0, 0),
+            extensions: vec!["XR_KHR_vulkan_enable".into()],
+        };
+        let inst = with(|rt| rt.create_instance(&info, Config::default())).unwrap();
+        assert_eq!(gipa(inst, c"xrCreateSession"), (xr::Result::SUCCESS, true));
+        assert_eq!(gipa(inst, c"xrGetVulkanGraphicsDeviceKHR"), (xr::Result::SUCCESS, true));
+        assert_eq!(
+            gipa(inst, c"xrCreateVulkanInstanceKHR"),
+            (xr::Result::ERROR_FUNCTION_UNSUPPORTED, false),
+            "XR_KHR_vulkan_enable2 was not enabled"
+        );
+        assert_eq!(
+            gipa(inst, c"xrLocateHandJointsEXT"),
+            (xr::Result::ERROR_FUNCTION_UNSUPPORTED, false)
+        );
+        assert_eq!(gipa(inst + 1, c"xrCreateSession"), (xr::Result::ERROR_HANDLE_INVALID, false));
+        with(|rt| rt.destroy_instance(inst)).unwrap();
+        assert_eq!(gipa(inst, c"xrCreateSession"), (xr::Result::ERROR_HANDLE_INVALID, false));
+    }
+
+    #[test]
+    fn panics_become_runtime_failure_and_are_counted() {
+        let before = with(|rt| rt.report.panics);
+        let r = guard("xrTestPanic", || panic!("boom"));
+        assert_eq!(r, xr::Result::ERROR_RUNTIME_FAILURE);
+        with(|rt| {
+            assert_eq!(rt.report.panics, before + 1);
+            assert_eq!(rt.report.errors["xrTestPanic"]["XR_ERROR_RUNTIME_FAILURE"], 1);
+        });
+    }
+
+    #[test]
+    fn the_two_call_idiom_reports_counts_and_insufficient_capacity() {
+        let mut count = 0u32;
+        let mut buf = [0 as c_char; 4];
+        // SAFETY: valid count pointer, NULL buffer with capacity 0.
+        let r = unsafe { two_call_str("abc", 0, &mut count, std::ptr::null_mut()) };
+        assert_eq!((r, count), (OK, 4));
+        // SAFETY: a 4-char buffer with capacity 3: too small.
+        let r = unsafe { two_call_str("abc", 3, &mut count, buf.as_mut_ptr()) };
+        assert_eq!(r, Err(xr::Result::ERROR_SIZE_INSUFFICIENT));
+        // SAFETY: a 4-char buffer with capacity 4.
+        let r = unsafe { two_call_str("abc", 4, &mut count, buf.as_mut_ptr()) };
+        assert_eq!(r, OK);
+        assert_eq!(buf.map(|c| c as u8), *b"abc\0");
+        // SAFETY: NULL count pointer is what is being tested.
+        let r = unsafe { two_call_str("abc", 4, std::ptr::null_mut(), buf.as_mut_ptr()) };
+        assert_eq!(r, Err(INVALID));
+        assert_eq!(fixed_string(&[b'a' as c_char, b'b' as c_char]), Err(INVALID), "no NUL");
+    }
+}
