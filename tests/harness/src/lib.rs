@@ -26,6 +26,30 @@
 //!
 //! stdin: `hello_xr` quits on any key *or EOF* on stdin, so [`XrEnv::run`] gives the child a pipe
 //! that stays open and is never written to.
+//!
+//! # A layer test, in outline
+//! ```no_run
+//! use std::time::Duration;
+//! use xrfusion_harness::{built_artifact, implicit_layer_manifest, probe_binary, XrEnv};
+//!
+//! let mut env = XrEnv::new();
+//! let lib = built_artifact("xrfusion-layer", "libxrfusion_layer.so");
+//! let manifest = implicit_layer_manifest(
+//!     "XR_APILAYER_XRFUSION_fusion",
+//!     &lib,
+//!     "DISABLE_XR_APILAYER_XRFUSION_FUSION",
+//!     &[("XR_EXT_hand_tracking", 4), ("XR_FB_body_tracking", 1)],
+//! );
+//! env.add_implicit_layer("xrfusion_layer.json", &manifest);
+//! env.enable_core_validation(); // below the implicit layer
+//! env.set("XRFUSION_MOCK_EPOCH_NS", xrfusion_ipc::host_now_ns().to_string());
+//! // A hub for the layer: its IPC directory is [`XrEnv::xrfusion_runtime_dir`].
+//! let mut cmd = env.command(probe_binary());
+//! cmd.args(["--duration", "5", "--out"]).arg(env.dir().join("probe.json"));
+//! let out = env.run(cmd, Duration::from_secs(60));
+//! assert!(out.status.success(), "{}", out.log());
+//! assert!(env.validation_errors().is_empty());
+//! ```
 
 use std::collections::BTreeMap;
 use std::io::Read;
@@ -215,6 +239,13 @@ impl XrEnv {
             dir.path().join("mock-report.json").to_string_lossy().into_owned(),
         );
         XrEnv { dir, vars, enabled_layers: Vec::new(), explicit_dir: None }
+    }
+
+    /// The xrfusion IPC directory the runs see (`$XDG_RUNTIME_DIR/xrfusion`, as
+    /// `xrfusion_ipc::transport::runtime_dir` resolves it): start a test hub there so the layer
+    /// inside the app finds it, and never a hub of the user's.
+    pub fn xrfusion_runtime_dir(&self) -> PathBuf {
+        Path::new(&self.vars["XDG_RUNTIME_DIR"]).join("xrfusion")
     }
 
     /// The temporary directory.
