@@ -47,6 +47,11 @@ fn check_clean_run(r: &Run, loader: &str) {
     let frames = j["frames"].as_u64().unwrap();
     // 2 s at 90 Hz is 180 frames: never more (the runtime paces), fewer only if starved.
     assert!((120..=195).contains(&frames), "{frames} frames");
+    // The head through the loader is the scenario's head, in OpenXR's frame convention.
+    let head = &j["sets"]["head"];
+    assert_eq!(head["frames_active"], head["frames_located"], "{head}");
+    assert!(head["frames_active"].as_u64().unwrap() >= 100, "{head}");
+    assert!(head["max_mm"].as_f64().unwrap() < 0.1, "{head}");
     let states = strings(&j["session_states"]);
     assert_eq!(states.first().map(String::as_str), Some("IDLE"));
     assert_eq!(states.last().map(String::as_str), Some("EXITING"), "{states:?}");
@@ -84,7 +89,8 @@ fn probe_through_both_loaders_sees_no_hand_or_body_tracking_without_a_layer() {
             assert!(!offered.iter().any(|o| o == e), "{e} offered without a layer: {offered:?}");
         }
         assert_eq!(strings(&r.json["extensions_enabled"]), ["XR_MND_headless"]);
-        assert!(r.json["sets"].as_object().unwrap().is_empty(), "{}", r.json["sets"]);
+        let sets = r.json["sets"].as_object().unwrap();
+        assert_eq!(sets.keys().collect::<Vec<_>>(), ["head"], "no hand or body set");
     }
 }
 
@@ -132,9 +138,9 @@ fn the_hand_error_is_measured_not_assumed() {
     assert!(out.status.success(), "{}", out.log());
     let j: Value = serde_json::from_str(&std::fs::read_to_string(&out_file).unwrap()).unwrap();
     assert_eq!(j["epoch_ns"].as_i64(), Some(epoch - 300_000_000));
-    for hand in ["hand_left", "hand_right"] {
-        let mean = j["sets"][hand]["mean_mm"].as_f64().unwrap();
-        assert!(mean > 10.0, "{hand}: {mean} mm with the truth 0.3 s off");
+    for set in ["hand_left", "hand_right", "head"] {
+        let mean = j["sets"][set]["mean_mm"].as_f64().unwrap();
+        assert!(mean > 10.0, "{set}: {mean} mm with the truth 0.3 s off");
     }
 }
 

@@ -20,7 +20,8 @@
 //!   epoch, the probe's own `xrCreateInstance` time; `--epoch-ns` overrides it for the probe
 //!   only), mapped to each joint set by
 //!   `xrfusion_engine::skeleton::joint_sets` exactly as the layer maps the fused skeleton; hands
-//!   are the hand segment plus the engine's relaxed hand.
+//!   are the hand segment plus the engine's relaxed hand. The set `head` is the runtime's VIEW
+//!   space against the scenario's head device.
 //! - Output (JSON, stdout or `--out`): extensions offered and enabled, per-set first-active time
 //!   (seconds after the first frame, and in scenario time), per-set mean/p95/max position error
 //!   in mm of active joints, frames, session states, errors returned per function.
@@ -41,6 +42,7 @@ use openxr as xr;
 use serde::Serialize;
 use xrfusion_engine::skeleton::joint_sets::{locate_body, locate_hand, JointSet};
 use xrfusion_engine::skeleton::Side;
+use xrfusion_engine::stream::DeviceRole;
 use xrfusion_mock_runtime::config::Config;
 use xrfusion_mock_runtime::result_name;
 use xrfusion_mock_runtime::truth::{load_scenario, Truth};
@@ -233,6 +235,18 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
         .create_reference_space(xr::ReferenceSpaceType::STAGE, xr::Posef::IDENTITY)
         .map_err(|e| format!("xrCreateReferenceSpace: {e}"))?;
 
+    // The head (VIEW in STAGE): the runtime's own pose, compared with the truth too, so a layer
+    // that disturbs native poses shows up.
+    let view = session
+        .create_reference_space(xr::ReferenceSpaceType::VIEW, xr::Posef::IDENTITY)
+        .map_err(|e| format!("xrCreateReferenceSpace: {e}"))?;
+    let has_head = truth.has_device(DeviceRole::Head);
+    if has_head {
+        let set = rep.sets.entry("head".into()).or_default();
+        set.joint_count = 1;
+        set.created = true;
+    }
+
     // Trackers.
     let mut hands = Vec::new();
     if want.ext_hand_tracking {
@@ -335,6 +349,22 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
                 Some(result_name(ffi::provoke_validation_error(&instance, &stage, t)));
         }
         let sk = truth.skeleton(t_ns);
+        if has_head {
+            if let Some(loc) = rep.check("xrLocateSpace", view.locate(&stage, t)) {
+                let set = rep.sets.get_mut("head").expect("set");
+                set.frames_located += 1;
+                if loc.location_flags.contains(xr::SpaceLocationFlags::POSITION_VALID) {
+                    set.frames_active += 1;
+                    if set.first_active_s.is_none() {
+                        set.first_active_s = Some(since);
+                        set.first_active_scenario_s = Some(truth.scenario_s(t_ns));
+                    }
+                    if let Some(want) = truth.device_pose(DeviceRole::Head, t_ns) {
+                        set.errors_mm.push(position_error_mm(&loc.pose, &want.translation.vector));
+                    }
+                }
+            }
+        }
         for (name, side, tracker) in &hands {
             let r = stage.locate_hand_joints(tracker, t);
             let Some(loc) = rep.check("xrLocateHandJointsEXT", r) else { continue };
@@ -388,6 +418,7 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
         rep.check("xrDestroyBodyTracker", r);
     }
     drop(hands);
+    drop(view);
     drop(stage);
     drop(stream);
     drop(waiter);
