@@ -34,6 +34,16 @@ fn hello_xr(graphics: &str) {
     assert!(r.frames_with_layers >= FRAMES, "{} frames rendered", r.frames_with_layers);
     assert!(r.images_released >= 2 * FRAMES, "{} images rendered", r.images_released);
     assert_eq!(r.panics, 0);
+    for f in [
+        "xrCreateInstance",
+        "xrCreateSession",
+        "xrEndSession",
+        "xrDestroySession",
+        "xrDestroyInstance",
+    ] {
+        assert_eq!(r.calls_to(f), 1, "{f}: {:?}", r.calls);
+    }
+    assert_eq!(r.calls_to("xrEndFrame"), r.frames, "every xrEndFrame succeeded");
     // The only errors the mock returned: the loader asking for extension functions of
     // extensions hello_xr did not enable.
     let other: Vec<_> = r.errors.iter().filter(|(f, _)| *f != "xrGetInstanceProcAddr").collect();

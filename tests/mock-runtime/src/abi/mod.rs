@@ -30,25 +30,34 @@ type R = XrResult<xr::Result>;
 const OK: R = Ok(xr::Result::SUCCESS);
 const INVALID: xr::Result = xr::Result::ERROR_VALIDATION_FAILURE;
 
-/// Runs one entry point: catches panics and counts the call and any error code.
+/// Runs one entry point: counts the call (before it runs, so `xrDestroyInstance` is in the
+/// report it writes), catches panics, and counts any error code.
 fn guard(name: &'static str, f: impl FnOnce() -> R) -> xr::Result {
+    let count = |code: Option<xr::Result>, panicked: bool| {
+        catch_unwind(AssertUnwindSafe(|| {
+            with(|rt| match code {
+                None => rt.report.call(name),
+                Some(code) => {
+                    if panicked {
+                        rt.report.panics += 1;
+                    }
+                    if code.into_raw() < 0 {
+                        rt.report.error(name, &result_name(code));
+                    }
+                }
+            })
+        }))
+        .is_ok()
+    };
+    if !count(None, false) {
+        return xr::Result::ERROR_RUNTIME_FAILURE;
+    }
     let (code, panicked) = match catch_unwind(AssertUnwindSafe(f)) {
         Ok(Ok(c)) => (c, false),
         Ok(Err(e)) => (e, false),
         Err(_) => (xr::Result::ERROR_RUNTIME_FAILURE, true),
     };
-    let counted = catch_unwind(AssertUnwindSafe(|| {
-        with(|rt| {
-            rt.report.call(name);
-            if panicked {
-                rt.report.panics += 1;
-            }
-            if code.into_raw() < 0 {
-                rt.report.error(name, &result_name(code));
-            }
-        })
-    }));
-    if counted.is_err() {
+    if !count(Some(code), panicked) {
         return xr::Result::ERROR_RUNTIME_FAILURE;
     }
     code
@@ -572,21 +581,8 @@ unsafe extern "system" fn create_instance(
 
 unsafe extern "system" fn destroy_instance(instance: xr::Instance) -> xr::Result {
     guard("xrDestroyInstance", || {
-        let raw = h(instance.into_raw())?;
-        // Count this call before the report is written.
-        with(|rt| {
-            if rt.instance_valid(raw) {
-                rt.report.call("xrDestroyInstance");
-            }
-        });
-        let r = with(|rt| rt.destroy_instance(raw));
-        // Undo the early count (guard counts again).
-        with(|rt| {
-            if let Some(c) = rt.report.calls.get_mut("xrDestroyInstance") {
-                *c = c.saturating_sub(u64::from(r.is_ok()));
-            }
-        });
-        r.map(|_| xr::Result::SUCCESS)
+        with(|rt| rt.destroy_instance(h(instance.into_raw())?))?;
+        OK
     })
 }
 
