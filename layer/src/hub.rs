@@ -1,0 +1,114 @@
+//! The layer's link to the hub: one [`xrfusion_ipc::Consumer`] per instance, the newest fused
+//! skeleton decoded once per published snapshot and predicted to each query's time, native poses
+//! pushed without blocking, and one stderr line whenever the joints become unavailable (no hub,
+//! a dead hub, a refused protocol) or available again.
+//!
+//! Frames and units are the snapshot's: stage space, metres, host `CLOCK_MONOTONIC` ns.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Mutex;
+
+use xrfusion_engine::pipeline::Skeleton;
+use xrfusion_engine::time::Timestamp;
+use xrfusion_ipc::{
+    skeleton, Consumer, ConsumerConfig, ConsumerKind, ConsumerState, DevicePose, ReadStatus,
+    SnapshotData,
+};
+
+/// Environment variable naming the hub's directory (tests); unset = the IPC's default
+/// (`XRFUSION_RUNTIME_DIR`, then `$XDG_RUNTIME_DIR/xrfusion`).
+pub const HUB_DIR_ENV: &str = "XRFUSION_HUB_DIR";
+
+#[derive(Debug)]
+struct Cache {
+    consumer: Consumer,
+    data: Box<SnapshotData>,
+    /// `(hub start, publish count)` of the decoded skeleton.
+    key: (i64, u64),
+    skeleton: Option<Skeleton>,
+}
+
+/// One instance's hub connection.
+#[derive(Debug)]
+pub struct HubLink {
+    cache: Mutex<Cache>,
+    /// Joints at the last query: 0 never queried, 1 available, 2 unavailable (drives the
+    /// transition log lines: one line per change, never one per frame).
+    available: AtomicU8,
+}
+
+impl HubLink {
+    /// Starts the consumer (never blocks, never fails).
+    pub fn start(runtime: &str, app: &str) -> HubLink {
+        let mut cfg = ConsumerConfig::new(ConsumerKind::Layer, runtime, app);
+        cfg.dir = std::env::var_os(HUB_DIR_ENV).filter(|d| !d.is_empty()).map(PathBuf::from);
+        HubLink::with_config(cfg)
+    }
+
+    pub fn with_config(cfg: ConsumerConfig) -> HubLink {
+        HubLink {
+            cache: Mutex::new(Cache {
+                consumer: Consumer::start(cfg),
+                data: Box::new(bytemuck_zeroed()),
+                key: (0, 0),
+                skeleton: None,
+            }),
+            available: AtomicU8::new(0),
+        }
+    }
+
+    /// The newest fused skeleton predicted to `host_ns`; `None` when there is no live hub or it
+    /// has no skeleton (the joints are then inactive).
+    pub fn skeleton_at(&self, host_ns: i64) -> Option<Skeleton> {
+        let mut c = self.cache.lock().unwrap_or_else(|p| p.into_inner());
+        let c = &mut *c;
+        let status = c.consumer.read(&mut c.data);
+        let out = if status == ReadStatus::Fresh {
+            let key = (c.data.snapshot_time_ns ^ c.data.publish_ns, c.data.publish_count);
+            if key != c.key || c.skeleton.is_none() {
+                c.key = key;
+                c.skeleton = skeleton::read_skeleton(&c.data).map(|r| r.skeleton);
+            }
+            c.skeleton.as_ref().map(|s| skeleton::predict(s, Timestamp(host_ns)))
+        } else {
+            c.skeleton = None;
+            None
+        };
+        self.note(out.is_some(), status, &c.consumer);
+        out
+    }
+
+    /// Queues native poses for the hub; never blocks (dropped and counted when disconnected).
+    pub fn push(&self, poses: Vec<DevicePose>) -> bool {
+        match self.cache.try_lock() {
+            Ok(c) => c.consumer.push(poses),
+            // A query holds the lock for microseconds: drop this batch rather than wait.
+            Err(_) => false,
+        }
+    }
+
+    fn note(&self, ok: bool, status: ReadStatus, consumer: &Consumer) {
+        let now = if ok { 1 } else { 2 };
+        let before = self.available.swap(now, Ordering::Relaxed);
+        if before == now {
+            return;
+        }
+        if ok {
+            crate::log("hub available: hand and body joints active");
+        } else {
+            let why = match (status, consumer.state()) {
+                (_, ConsumerState::PassThrough { reason }) => format!("hub refused us: {reason}"),
+                (ReadStatus::NoHub, _) => "no hub running".to_string(),
+                (ReadStatus::Stale, _) => "the hub stopped responding".to_string(),
+                (ReadStatus::Fresh, _) => "the hub has no skeleton yet".to_string(),
+            };
+            crate::log(&format!("{why}; hand and body joints inactive, layer passing through"));
+        }
+    }
+}
+
+fn bytemuck_zeroed() -> SnapshotData {
+    // Plain old data: all-zero is its empty value.
+    bytemuck::Zeroable::zeroed()
+}

@@ -1,0 +1,258 @@
+//! Filling the emulated extensions' joint arrays from the fused skeleton (safe code: the ABI
+//! module turns the app's pointers into slices and calls these).
+//!
+//! The skeleton arrives already predicted to the query's time and in stage space (metres); each
+//! pose is moved into the app's base space with `base_from_stage` (from `xrLocateSpace(stage,
+//! base)` at the same time), velocities rotated with it (the base space's own motion is not
+//! added). Mapping from the skeleton and the flags come from
+//! [`xrfusion_engine::skeleton::joint_sets`]: while a set is active every joint has both VALID
+//! bits and TRACKED only where the fused joint is tracked; while inactive every flag is clear.
+
+use std::cell::RefCell;
+
+use nalgebra::Isometry3;
+use openxr_sys as sys;
+#[allow(unused_imports)]
+use sys::Handle as _;
+use xrfusion_engine::pipeline::{JointSource, Skeleton};
+use xrfusion_engine::skeleton::joint_sets::{
+    locate_body, locate_hand, locate_joint, JointLocation, JointSet, BD_BODY,
+};
+use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
+
+use crate::convert::{pose_to_xr, vec_to_xr, IDENTITY};
+
+thread_local! {
+    static SCRATCH: RefCell<Vec<JointLocation>> = const { RefCell::new(Vec::new()) };
+}
+
+fn in_base(l: &JointLocation, base_from_stage: &Isometry3<f64>) -> sys::Posef {
+    pose_to_xr(&(base_from_stage * l.pose))
+}
+
+fn flags(l: &JointLocation) -> sys::SpaceLocationFlags {
+    sys::SpaceLocationFlags::from_raw(l.location_flags())
+}
+
+/// What a hand query found.
+#[derive(Clone, Copy, PartialEq, Debug)]
+pub struct HandResult {
+    pub active: bool,
+    /// XR_EXT_hand_tracking_data_source's source of the data (meaningful when active).
+    pub data_source: sys::HandTrackingDataSourceEXT,
+}
+
+/// Fills one hand (26 joints, and the velocities if given). `sk = None` or a missing base
+/// space gives an inactive hand. `allowed` is the data-source filter: a hand whose source is
+/// not among them is reported inactive.
+pub fn fill_hand(
+    sk: Option<&Skeleton>,
+    side: Side,
+    base_from_stage: Option<&Isometry3<f64>>,
+    allowed: Option<&[i32]>,
+    out: &mut [sys::HandJointLocationEXT],
+    vel: Option<&mut [sys::HandJointVelocityEXT]>,
+) -> HandResult {
+    debug_assert_eq!(out.len(), HAND_JOINT_COUNT);
+    let (mut active, locs) = match base_from_stage {
+        Some(_) => locate_hand(sk, side),
+        None => (false, [JointLocation::inactive(); HAND_JOINT_COUNT]),
+    };
+    // A hand modelled from a held controller is "controller" data; anything else is the fused,
+    // unobstructed hand.
+    let source = if locs[HandJoint::Wrist.index()].source == JointSource::Controller {
+        sys::HandTrackingDataSourceEXT::CONTROLLER
+    } else {
+        sys::HandTrackingDataSourceEXT::UNOBSTRUCTED
+    };
+    if let Some(allowed) = allowed {
+        active &= allowed.contains(&source.into_raw());
+    }
+    let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
+    for (o, l) in out.iter_mut().zip(&locs) {
+        if active {
+            *o = sys::HandJointLocationEXT {
+                location_flags: flags(l),
+                pose: in_base(l, &b),
+                radius: l.radius as f32,
+            };
+        } else {
+            *o = sys::HandJointLocationEXT {
+                location_flags: sys::SpaceLocationFlags::EMPTY,
+                pose: IDENTITY,
+                radius: 0.0,
+            };
+        }
+    }
+    if let Some(vel) = vel {
+        for (v, l) in vel.iter_mut().zip(&locs) {
+            let ok = active && l.velocity_valid;
+            *v = sys::HandJointVelocityEXT {
+                velocity_flags: if ok {
+                    sys::SpaceVelocityFlags::LINEAR_VALID | sys::SpaceVelocityFlags::ANGULAR_VALID
+                } else {
+                    sys::SpaceVelocityFlags::EMPTY
+                },
+                linear_velocity: vec_to_xr(&(b.rotation * l.linear_velocity)),
+                angular_velocity: vec_to_xr(&(b.rotation * l.angular_velocity)),
+            };
+            if !ok {
+                v.linear_velocity = sys::Vector3f::default();
+                v.angular_velocity = sys::Vector3f::default();
+            }
+        }
+    }
+    HandResult { active, data_source: source }
+}
+
+/// Locates a body set of `count` joints into the thread's scratch and hands each located joint
+/// (or the inactive placeholder) to `put`. Returns `(active, all joints tracked)`.
+fn body(
+    sk: Option<&Skeleton>,
+    set: JointSet,
+    count: usize,
+    base_from_stage: Option<&Isometry3<f64>>,
+    mut put: impl FnMut(usize, sys::SpaceLocationFlags, sys::Posef),
+) -> (bool, bool) {
+    SCRATCH.with(|s| {
+        let mut v = s.borrow_mut();
+        let sk = if base_from_stage.is_some() { sk } else { None };
+        let active = if count == set.count() {
+            locate_body(sk, set, &mut v)
+        } else {
+            // A prefix of a set (BD's 16-joint BODY_WITHOUT_ARM is the first 16 of its 24).
+            v.clear();
+            if let Some(sk) = sk {
+                for d in &BD_BODY[..count] {
+                    match locate_joint(sk, d.source) {
+                        Some(l) if l.orientation_valid => v.push(l),
+                        _ => break,
+                    }
+                }
+            }
+            let ok = v.len() == count;
+            if !ok {
+                v.clear();
+                v.resize(count, JointLocation::inactive());
+            }
+            ok
+        };
+        let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
+        let mut all_tracked = active;
+        for (i, l) in v.iter().take(count).enumerate() {
+            if active {
+                all_tracked &= l.orientation_tracked && l.position_tracked;
+                put(i, flags(l), in_base(l, &b));
+            } else {
+                put(i, sys::SpaceLocationFlags::EMPTY, IDENTITY);
+            }
+        }
+        (active, all_tracked)
+    })
+}
+
+/// XR_FB_body_tracking / XR_META_body_tracking_full_body. Returns `active`.
+pub fn fill_fb(
+    sk: Option<&Skeleton>,
+    set: JointSet,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationFB],
+) -> bool {
+    body(sk, set, out.len(), base_from_stage, |i, f, p| {
+        out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
+    })
+    .0
+}
+
+/// XR_HTC_body_tracking: returns `(active, combined flags, confidence)`.
+pub fn fill_htc(
+    sk: Option<&Skeleton>,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationHTC],
+) -> (bool, sys::SpaceLocationFlags, sys::BodyJointConfidenceHTC) {
+    let mut combined = 0u64;
+    let (active, all_tracked) =
+        body(sk, JointSet::HtcBody, out.len(), base_from_stage, |i, f, p| {
+            combined |= f.into_raw();
+            out[i] = sys::BodyJointLocationHTC { location_flags: f, pose: p };
+        });
+    let confidence = match (active, all_tracked) {
+        (false, _) => sys::BodyJointConfidenceHTC::NONE,
+        (true, false) => sys::BodyJointConfidenceHTC::LOW,
+        (true, true) => sys::BodyJointConfidenceHTC::HIGH,
+    };
+    (active, sys::SpaceLocationFlags::from_raw(combined), confidence)
+}
+
+/// XR_BD_body_tracking (16 or 24 joints): returns `allJointPosesTracked`.
+pub fn fill_bd(
+    sk: Option<&Skeleton>,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationBD],
+) -> bool {
+    body(sk, JointSet::BdBody, out.len(), base_from_stage, |i, f, p| {
+        out[i] = sys::BodyJointLocationBD { location_flags: f, pose: p };
+    })
+    .1
+}
+
+/// Parent of each XrFullBodyJointMETA joint (the first 70 are XrBodyJointFB's); -1 = none.
+pub fn fb_parent(joint: usize) -> i32 {
+    const HIPS: i32 = 1;
+    const CHEST: i32 = 5;
+    match joint {
+        0 => -1,
+        1 => 0,
+        2..=7 => joint as i32 - 1,
+        8 | 13 => CHEST,
+        9..=12 | 14..=17 => joint as i32 - 1,
+        18..=69 => {
+            // 26 hand joints per side, XrHandJointEXT order: palm, wrist, 4 thumb, 4 x 5 fingers.
+            let (first, forearm) = if joint < 44 { (18, 11) } else { (44, 16) };
+            let h = joint - first;
+            let wrist = (first + 1) as i32;
+            match h {
+                0 => wrist,
+                1 => forearm,
+                2 | 6 | 11 | 16 | 21 => wrist,
+                _ => joint as i32 - 1,
+            }
+        }
+        70 | 77 => HIPS,
+        71..=76 | 78..=83 => joint as i32 - 1,
+        _ => -1,
+    }
+}
+
+/// The joints of `set` for `xrGetBodySkeletonFB`: the fused skeleton's current proportions in
+/// stage space when there is one, identity poses otherwise.
+pub fn fill_fb_skeleton(
+    sk: Option<&Skeleton>,
+    set: JointSet,
+    out: &mut [sys::BodySkeletonJointFB],
+) {
+    let id = Isometry3::identity();
+    body(sk, set, out.len(), Some(&id), |i, _, p| {
+        out[i] = sys::BodySkeletonJointFB { joint: i as i32, parent_joint: fb_parent(i), pose: p };
+    });
+}
+
+/// The joints for `xrGetBodySkeletonHTC` in the base space.
+pub fn fill_htc_skeleton(
+    sk: Option<&Skeleton>,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodySkeletonJointHTC],
+) {
+    body(sk, JointSet::HtcBody, out.len(), base_from_stage, |i, _, p| {
+        out[i] = sys::BodySkeletonJointHTC { pose: p };
+    });
+}
+
+/// Which hand a `XrHandEXT` names.
+pub fn side_of(hand: sys::HandEXT) -> Option<Side> {
+    match hand {
+        sys::HandEXT::LEFT => Some(Side::Left),
+        sys::HandEXT::RIGHT => Some(Side::Right),
+        _ => None,
+    }
+}
