@@ -22,6 +22,7 @@ pub mod convert;
 pub mod ext;
 pub mod hub;
 pub mod joints;
+pub mod manifest;
 pub mod state;
 pub mod testing;
 
