@@ -1,1 +1,266 @@
-fn main() {}
+//! What the layer adds to the app's hot calls, measured on the in-process fake runtime:
+//! `xrLocateSpace`, `xrLocateViews` and `xrSyncActions` called directly on the fake vs through
+//! the pointers the layer hands out, and the full cost of `xrLocateHandJointsEXT` and
+//! `xrLocateBodyJointsFB` answered from a live snapshot (a test writer kept alive by a
+//! heartbeat thread).
+//!
+//! `cargo bench -p xrfusion-layer --bench layer`
+#![allow(unsafe_code)]
+
+#[path = "../tests/fake/mod.rs"]
+mod fake;
+
+use std::ffi::CString;
+use std::hint::black_box;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use fake::harness::App;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use openxr_sys as sys;
+use sys::pfn;
+#[allow(unused_imports)]
+use sys::Handle as _;
+use xrfusion_engine::motion::Segment;
+use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
+use xrfusion_engine::skeleton::{HandJoint, Side};
+use xrfusion_engine::time::Timestamp;
+
+fn fake_fn<T: Copy>(instance: sys::Instance, name: &str) -> T {
+    let c = CString::new(name).unwrap();
+    let mut f = None;
+    // SAFETY: valid pointers; `T` is the pfn type of `name`.
+    unsafe {
+        fake::gipa(instance, c.as_ptr(), &mut f);
+        std::mem::transmute_copy(&f.unwrap())
+    }
+}
+
+fn skeleton(t: i64) -> Skeleton {
+    let j = |id: JointId, p: Vector3<f64>| FusedJoint {
+        id,
+        segment: match id {
+            JointId::Body { segment } => segment,
+            JointId::Hand { side, .. } => side.hand_segment(),
+        },
+        stage_from_joint: Isometry3::from_parts(Translation3::from(p), UnitQuaternion::identity()),
+        linear_velocity: Vector3::new(0.1, 0.0, 0.0),
+        angular_velocity: Vector3::new(0.0, 0.5, 0.0),
+        position_sigma: 0.01,
+        rotation_sigma: 0.01,
+        valid: true,
+        tracked: true,
+        source: JointSource::Fused,
+        radius: 0.01,
+    };
+    let mut joints: Vec<FusedJoint> = Segment::ALL
+        .iter()
+        .enumerate()
+        .map(|(i, &segment)| j(JointId::Body { segment }, Vector3::new(0.01 * i as f64, 1.0, 0.0)))
+        .collect();
+    for side in Side::BOTH {
+        for joint in HandJoint::ALL {
+            joints.push(j(JointId::Hand { side, joint }, Vector3::new(0.2, 1.2, -0.3)));
+        }
+    }
+    Skeleton { time: Timestamp(t), joints }
+}
+
+fn bench(c: &mut Criterion) {
+    let dir = tempfile::tempdir().unwrap();
+    xrfusion_ipc::transport::ensure_private_dir(dir.path()).unwrap();
+    let mut w =
+        xrfusion_ipc::SnapshotWriter::create(&xrfusion_ipc::transport::snapshot_path(dir.path()))
+            .unwrap();
+    let mut d: xrfusion_ipc::SnapshotData = bytemuck::Zeroable::zeroed();
+    xrfusion_ipc::skeleton::write_skeleton(&skeleton(xrfusion_ipc::host_now_ns()), &mut d);
+    w.publish(&d);
+    let stop = Arc::new(AtomicBool::new(false));
+    let hb = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                w.heartbeat();
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        })
+    };
+    std::env::set_var(xrfusion_layer::hub::HUB_DIR_ENV, dir.path());
+    let app = App::new(&["XR_EXT_hand_tracking", "XR_FB_body_tracking"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let view = app.reference_space(sys::ReferenceSpaceType::VIEW);
+
+    // xrLocateSpace
+    let direct: pfn::LocateSpace = fake_fn(app.instance, "xrLocateSpace");
+    let layered: pfn::LocateSpace = app.f("xrLocateSpace");
+    let mut loc = sys::SpaceLocation {
+        ty: sys::SpaceLocation::TYPE,
+        next: std::ptr::null_mut(),
+        location_flags: sys::SpaceLocationFlags::EMPTY,
+        pose: xrfusion_layer::convert::IDENTITY,
+    };
+    let t = sys::Time::from_nanos(xrfusion_ipc::host_now_ns());
+    for (name, f) in [("xrLocateSpace/runtime", direct), ("xrLocateSpace/through_layer", layered)] {
+        // SAFETY: valid handles and out struct.
+        c.bench_function(name, |b| b.iter(|| unsafe { f(view, stage, t, black_box(&mut loc)) }));
+    }
+
+    // xrLocateViews
+    let direct: pfn::LocateViews = fake_fn(app.instance, "xrLocateViews");
+    let layered: pfn::LocateViews = app.f("xrLocateViews");
+    let info = sys::ViewLocateInfo {
+        ty: sys::ViewLocateInfo::TYPE,
+        next: std::ptr::null(),
+        view_configuration_type: sys::ViewConfigurationType::PRIMARY_STEREO,
+        display_time: t,
+        space: stage,
+    };
+    // SAFETY: plain data.
+    let mut st: sys::ViewState = unsafe { std::mem::zeroed() };
+    // SAFETY: plain data.
+    let mut views: [sys::View; 2] = unsafe { std::mem::zeroed() };
+    let mut n = 0;
+    for (name, f) in [("xrLocateViews/runtime", direct), ("xrLocateViews/through_layer", layered)] {
+        // SAFETY: valid pointers.
+        c.bench_function(name, |b| {
+            b.iter(|| unsafe { f(app.session, &info, &mut st, 2, &mut n, views.as_mut_ptr()) })
+        });
+    }
+
+    // xrSyncActions: the app's set attached with the layer's appended.
+    let cs: pfn::CreateActionSet = app.f("xrCreateActionSet");
+    // SAFETY: plain data; the fake ignores the names.
+    let mut si: sys::ActionSetCreateInfo = unsafe { std::mem::zeroed() };
+    si.ty = sys::ActionSetCreateInfo::TYPE;
+    let mut set = sys::ActionSet::NULL;
+    // SAFETY: valid pointers.
+    unsafe { cs(app.instance, &si, &mut set) };
+    let attach: pfn::AttachSessionActionSets = app.f("xrAttachSessionActionSets");
+    let sets = [set];
+    let ai = sys::SessionActionSetsAttachInfo {
+        ty: sys::SessionActionSetsAttachInfo::TYPE,
+        next: std::ptr::null(),
+        count_action_sets: 1,
+        action_sets: sets.as_ptr(),
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { attach(app.session, &ai) }, sys::Result::SUCCESS);
+    let ours = fake::attached(app.session).unwrap();
+    assert_eq!(ours.len(), 2);
+    let direct: pfn::SyncActions = fake_fn(app.instance, "xrSyncActions");
+    let layered: pfn::SyncActions = app.f("xrSyncActions");
+    let app_sets = [sys::ActiveActionSet { action_set: set, subaction_path: sys::Path::NULL }];
+    let both = [
+        app_sets[0],
+        sys::ActiveActionSet {
+            action_set: sys::ActionSet::from_raw(ours[1]),
+            subaction_path: sys::Path::NULL,
+        },
+    ];
+    let si1 = sys::ActionsSyncInfo {
+        ty: sys::ActionsSyncInfo::TYPE,
+        next: std::ptr::null(),
+        count_active_action_sets: 1,
+        active_action_sets: app_sets.as_ptr(),
+    };
+    let si2 = sys::ActionsSyncInfo {
+        active_action_sets: both.as_ptr(),
+        count_active_action_sets: 2,
+        ..si1
+    };
+    // The runtime doing the same work (two sets) directly, and the app's one set through us.
+    // SAFETY: valid pointers.
+    c.bench_function("xrSyncActions/runtime", |b| {
+        b.iter(|| unsafe { direct(app.session, black_box(&si2)) })
+    });
+    // SAFETY: valid pointers.
+    c.bench_function("xrSyncActions/through_layer", |b| {
+        b.iter(|| unsafe { layered(app.session, black_box(&si1)) })
+    });
+
+    // Joints.
+    let (_, hand) = app.hand_tracker(sys::HandEXT::LEFT);
+    let lh: pfn::LocateHandJointsEXT = app.f("xrLocateHandJointsEXT");
+    let mut joints = fake::harness::empty_hand_joints();
+    let mut vels = vec![
+        sys::HandJointVelocityEXT {
+            velocity_flags: sys::SpaceVelocityFlags::EMPTY,
+            linear_velocity: Default::default(),
+            angular_velocity: Default::default()
+        };
+        26
+    ];
+    let mut v = sys::HandJointVelocitiesEXT {
+        ty: sys::HandJointVelocitiesEXT::TYPE,
+        next: std::ptr::null_mut(),
+        joint_count: 26,
+        joint_velocities: vels.as_mut_ptr(),
+    };
+    let mut hl = fake::harness::hand_locations(&mut joints);
+    hl.next = (&mut v as *mut sys::HandJointVelocitiesEXT).cast();
+    let li = sys::HandJointsLocateInfoEXT {
+        ty: sys::HandJointsLocateInfoEXT::TYPE,
+        next: std::ptr::null(),
+        base_space: stage,
+        time: t,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { lh(hand, &li, &mut hl) }, sys::Result::SUCCESS);
+    assert_eq!(hl.is_active, sys::TRUE, "the bench must measure the active path");
+    // SAFETY: valid pointers.
+    c.bench_function("xrLocateHandJointsEXT (26 + velocities)", |b| {
+        b.iter(|| unsafe { lh(hand, &li, black_box(&mut hl)) })
+    });
+
+    let cfb: pfn::CreateBodyTrackerFB = app.f("xrCreateBodyTrackerFB");
+    let lfb: pfn::LocateBodyJointsFB = app.f("xrLocateBodyJointsFB");
+    let ci = sys::BodyTrackerCreateInfoFB {
+        ty: sys::BodyTrackerCreateInfoFB::TYPE,
+        next: std::ptr::null(),
+        body_joint_set: sys::BodyJointSetFB::DEFAULT,
+    };
+    let mut bt = sys::BodyTrackerFB::NULL;
+    // SAFETY: valid pointers.
+    unsafe { cfb(app.session, &ci, &mut bt) };
+    let mut bj = vec![
+        sys::BodyJointLocationFB {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: xrfusion_layer::convert::IDENTITY
+        };
+        70
+    ];
+    let mut bl = sys::BodyJointLocationsFB {
+        ty: sys::BodyJointLocationsFB::TYPE,
+        next: std::ptr::null_mut(),
+        is_active: sys::FALSE,
+        confidence: 0.0,
+        joint_count: 70,
+        joint_locations: bj.as_mut_ptr(),
+        skeleton_changed_count: 0,
+        time: t,
+    };
+    let bli = sys::BodyJointsLocateInfoFB {
+        ty: sys::BodyJointsLocateInfoFB::TYPE,
+        next: std::ptr::null(),
+        base_space: stage,
+        time: t,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { lfb(bt, &bli, &mut bl) }, sys::Result::SUCCESS);
+    assert_eq!(bl.is_active, sys::TRUE);
+    // SAFETY: valid pointers.
+    c.bench_function("xrLocateBodyJointsFB (70)", |b| {
+        b.iter(|| unsafe { lfb(bt, &bli, black_box(&mut bl)) })
+    });
+
+    stop.store(true, Ordering::Relaxed);
+    let _ = hb.join();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
+    targets = bench
+}
+criterion_main!(benches);

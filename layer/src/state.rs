@@ -29,18 +29,23 @@ pub struct LayerActions {
 }
 
 /// Interaction profiles known to have `/user/hand/{left,right}/input/grip/pose`; the layer adds
-/// its bindings only to these (a binding a profile lacks would fail the app's whole call).
+/// its bindings only to these (a binding a profile lacks would fail the app's whole call). The
+/// first [`CORE_PROFILES`] are core OpenXR 1.0; the rest need an extension, so the layer only
+/// appends to an app's own suggestion for them, never suggests them alone.
 pub const PROFILES: [&str; 9] = [
     "/interaction_profiles/khr/simple_controller",
     "/interaction_profiles/oculus/touch_controller",
-    "/interaction_profiles/meta/touch_controller_plus",
     "/interaction_profiles/valve/index_controller",
     "/interaction_profiles/htc/vive_controller",
+    "/interaction_profiles/microsoft/motion_controller",
+    "/interaction_profiles/meta/touch_controller_plus",
     "/interaction_profiles/htc/vive_cosmos_controller",
     "/interaction_profiles/htc/vive_focus3_controller",
-    "/interaction_profiles/microsoft/motion_controller",
     "/interaction_profiles/bytedance/pico4_controller",
 ];
+
+/// How many of [`PROFILES`] are core OpenXR 1.0 profiles.
+pub const CORE_PROFILES: usize = 5;
 
 /// One instance.
 #[derive(Debug)]

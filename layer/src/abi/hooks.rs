@@ -27,7 +27,9 @@ use xrfusion_ipc::{DevicePose, Role};
 use super::{catch, entry, write_fixed};
 use crate::convert::{self, IDENTITY};
 use crate::ext::Ext;
-use crate::state::{self, Attach, InstanceState, LayerActions, SessionState, PROFILES};
+use crate::state::{
+    self, Attach, InstanceState, LayerActions, SessionState, CORE_PROFILES, PROFILES,
+};
 
 pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
     macro_rules! f {
@@ -584,7 +586,7 @@ unsafe extern "system" fn attach_session_action_sets(
 /// suggestion replaces earlier ones for its profile, so never for the app's own profiles).
 fn suggest_missing_profiles(inst: &InstanceState, a: &LayerActions) {
     let app = inst.app_profiles.lock().unwrap_or_else(|e| e.into_inner()).clone();
-    for (p, paths) in a.profiles {
+    for (p, paths) in a.profiles.into_iter().take(CORE_PROFILES) {
         if !app.contains(&p.into_raw()) {
             suggest_alone(inst, a, p, paths);
         }

@@ -161,10 +161,22 @@ unsafe fn lower_extensions(
     gipa: pfn::GetInstanceProcAddr,
     layer: *const c_char,
 ) -> Result<Vec<sys::ExtensionProperties>, sys::Result> {
+    // SAFETY: forwarded contract.
+    unsafe { lower_extensions_of(gipa, sys::Instance::NULL, layer) }
+}
+
+/// As [`lower_extensions`], resolving the function for `instance`.
+///
+/// # Safety
+/// `gipa` must be a valid `xrGetInstanceProcAddr` and `instance` NULL or one it created.
+unsafe fn lower_extensions_of(
+    gipa: pfn::GetInstanceProcAddr,
+    instance: sys::Instance,
+    layer: *const c_char,
+) -> Result<Vec<sys::ExtensionProperties>, sys::Result> {
     // SAFETY: forwarded contract; the name is the type's.
-    let f: Option<pfn::EnumerateInstanceExtensionProperties> = unsafe {
-        next::resolve(gipa, sys::Instance::NULL, b"xrEnumerateInstanceExtensionProperties\0")
-    };
+    let f: Option<pfn::EnumerateInstanceExtensionProperties> =
+        unsafe { next::resolve(gipa, instance, b"xrEnumerateInstanceExtensionProperties\0") };
     let f = f.ok_or(sys::Result::ERROR_FUNCTION_UNSUPPORTED)?;
     for _ in 0..4 {
         let mut n = 0u32;
@@ -312,8 +324,16 @@ pub unsafe extern "system" fn create_api_layer_instance(
         else {
             return sys::Result::ERROR_VALIDATION_FAILURE;
         };
+        let mut li2 = *li;
+        li2.next_info = ni.next;
         // SAFETY: the next layer's gipa, valid while the layer chain exists.
-        let lower = unsafe { lower_extensions(gipa, std::ptr::null()) };
+        let lower = unsafe { lower_extensions(gipa, std::ptr::null()) }.or_else(|_| {
+            // Layers below (Debian's core validation layer) may not answer an instance-less
+            // query: ask through a throw-away instance instead (mbucchia's template does the
+            // same).
+            // SAFETY: the chain below us, with a minimal copy of the app's create info.
+            unsafe { lower_extensions_via_instance(ni, &li2, ci) }
+        });
         let lower_names: Option<Vec<String>> = match &lower {
             Ok(v) => Some(v.iter().map(|p| fixed_str(&p.extension_name)).collect()),
             Err(e) => {
@@ -324,9 +344,6 @@ pub unsafe extern "system" fn create_api_layer_instance(
             }
         };
         let mut plan = ext::plan(&requested, lower_names.as_deref());
-
-        let mut li2 = *li;
-        li2.next_info = ni.next;
         let mut r = sys::Result::ERROR_RUNTIME_FAILURE;
         for attempt in 0..2 {
             let c_names: Vec<CString> =
@@ -386,6 +403,40 @@ pub unsafe extern "system" fn create_api_layer_instance(
         });
         r
     })
+}
+
+/// Creates an instance below us with no extensions, lists the extensions through it, and
+/// destroys it.
+///
+/// # Safety
+/// `ni` and `li` are the loader's next info and our advanced copy of its create info; `ci` the
+/// app's create info.
+unsafe fn lower_extensions_via_instance(
+    ni: &XrApiLayerNextInfo,
+    li: &ApiLayerCreateInfo,
+    ci: &sys::InstanceCreateInfo,
+) -> Result<Vec<sys::ExtensionProperties>, sys::Result> {
+    let mut tmp_ci = *ci;
+    tmp_ci.next = std::ptr::null();
+    tmp_ci.enabled_extension_count = 0;
+    tmp_ci.enabled_extension_names = std::ptr::null();
+    let mut tmp = sys::Instance::NULL;
+    // SAFETY: the next layer's create function with valid structs.
+    let r = unsafe { (ni.next_create_api_layer_instance)(&tmp_ci, li, &mut tmp) };
+    if r.into_raw() < 0 {
+        return Err(r);
+    }
+    let gipa = ni.next_get_instance_proc_addr;
+    // SAFETY: the instance was just created through `gipa`'s chain.
+    let list = unsafe { lower_extensions_of(gipa, tmp, std::ptr::null()) };
+    // SAFETY: as above; the name is the type's.
+    let destroy: Option<pfn::DestroyInstance> =
+        unsafe { next::resolve(gipa, tmp, b"xrDestroyInstance\0") };
+    if let Some(d) = destroy {
+        // SAFETY: destroying the throw-away instance we created.
+        let _ = unsafe { d(tmp) };
+    }
+    list
 }
 
 fn runtime_name(next: &next::Next, instance: sys::Instance) -> String {
