@@ -212,6 +212,15 @@ fn bench(c: &mut Criterion) {
     c.bench_function("xrLocateHandJointsEXT (26 + velocities)", |b| {
         b.iter(|| unsafe { lh(hand, &li, black_box(&mut hl)) })
     });
+    // Each call at a new time: no shared prediction (the worst case).
+    let mut lt = li;
+    c.bench_function("xrLocateHandJointsEXT (26 + velocities, new time each call)", |b| {
+        b.iter(|| {
+            lt.time = sys::Time::from_nanos(lt.time.as_nanos() + 1);
+            // SAFETY: valid pointers.
+            unsafe { lh(hand, &lt, black_box(&mut hl)) }
+        })
+    });
 
     let cfb: pfn::CreateBodyTrackerFB = app.f("xrCreateBodyTrackerFB");
     let lfb: pfn::LocateBodyJointsFB = app.f("xrLocateBodyJointsFB");
@@ -252,6 +261,14 @@ fn bench(c: &mut Criterion) {
     // SAFETY: valid pointers.
     c.bench_function("xrLocateBodyJointsFB (70)", |b| {
         b.iter(|| unsafe { lfb(bt, &bli, black_box(&mut bl)) })
+    });
+    let mut blt = bli;
+    c.bench_function("xrLocateBodyJointsFB (70, new time each call)", |b| {
+        b.iter(|| {
+            blt.time = sys::Time::from_nanos(blt.time.as_nanos() + 1);
+            // SAFETY: valid pointers.
+            unsafe { lfb(bt, &blt, black_box(&mut bl)) }
+        })
     });
 
     stop.store(true, Ordering::Relaxed);

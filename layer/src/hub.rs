@@ -27,6 +27,10 @@ struct Cache {
     /// `(hub start, publish count)` of the decoded skeleton.
     key: (i64, u64),
     skeleton: Option<Skeleton>,
+    /// The decoded skeleton predicted to `predicted_ns` (an app asks for both hands and the
+    /// body at the same display time: one prediction serves them all).
+    predicted: Option<Skeleton>,
+    predicted_ns: i64,
 }
 
 /// One instance's hub connection.
@@ -53,6 +57,8 @@ impl HubLink {
                 data: Box::new(bytemuck_zeroed()),
                 key: (0, 0),
                 skeleton: None,
+                predicted: None,
+                predicted_ns: 0,
             }),
             available: AtomicU8::new(0),
         }
@@ -61,22 +67,39 @@ impl HubLink {
     /// The newest fused skeleton predicted to `host_ns`; `None` when there is no live hub or it
     /// has no skeleton (the joints are then inactive).
     pub fn skeleton_at(&self, host_ns: i64) -> Option<Skeleton> {
+        self.with_skeleton_at(host_ns, |s| s.cloned())
+    }
+
+    /// Runs `f` on the newest fused skeleton predicted to `host_ns` (`None`: no live hub, or
+    /// no skeleton), without copying it.
+    pub fn with_skeleton_at<R>(&self, host_ns: i64, f: impl FnOnce(Option<&Skeleton>) -> R) -> R {
         let mut c = self.cache.lock().unwrap_or_else(|p| p.into_inner());
         let c = &mut *c;
         let status = c.consumer.read(&mut c.data);
-        let out = if status == ReadStatus::Fresh {
+        let ok = if status == ReadStatus::Fresh {
             let key = (c.data.snapshot_time_ns ^ c.data.publish_ns, c.data.publish_count);
             if key != c.key || c.skeleton.is_none() {
                 c.key = key;
                 c.skeleton = skeleton::read_skeleton(&c.data).map(|r| r.skeleton);
+                c.predicted = None;
             }
-            c.skeleton.as_ref().map(|s| skeleton::predict(s, Timestamp(host_ns)))
+            match &c.skeleton {
+                Some(sk) => {
+                    if c.predicted.is_none() || c.predicted_ns != host_ns {
+                        c.predicted = Some(skeleton::predict(sk, Timestamp(host_ns)));
+                        c.predicted_ns = host_ns;
+                    }
+                    true
+                }
+                None => false,
+            }
         } else {
             c.skeleton = None;
-            None
+            c.predicted = None;
+            false
         };
-        self.note(out.is_some(), status, &c.consumer);
-        out
+        self.note(ok, status, &c.consumer);
+        f(if ok { c.predicted.as_ref() } else { None })
     }
 
     /// Queues native poses for the hub; never blocks (dropped and counted when disconnected).

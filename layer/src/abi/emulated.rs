@@ -104,13 +104,14 @@ fn session_for(
     Ok(s)
 }
 
-/// The skeleton at `time` in the base space: `(skeleton, base_from_stage)`, each `None` when
-/// unavailable (no hub, bypass, a base space the runtime cannot locate now).
-fn query(
+/// Runs `f` on the skeleton at `time` and `base_from_stage`, each `None` when unavailable (no
+/// hub, bypass, a base space the runtime cannot locate now).
+fn query<R>(
     t: &TrackerState,
     base: sys::Space,
     time: sys::Time,
-) -> Result<(Option<Skeleton>, Option<nalgebra::Isometry3<f64>>), sys::Result> {
+    f: impl FnOnce(Option<&Skeleton>, Option<&nalgebra::Isometry3<f64>>) -> R,
+) -> Result<R, sys::Result> {
     let inst = &t.session.instance;
     if time.as_nanos() <= 0 {
         return Err(sys::Result::ERROR_TIME_INVALID);
@@ -119,14 +120,12 @@ fn query(
         return Err(HANDLE);
     }
     if inst.bypassed() || t.session.stage == sys::Space::NULL {
-        return Ok((None, None));
+        return Ok(f(None, None));
     }
-    let base_from_stage = locate(inst, t.session.stage, base, time)?.map(|(p, _)| p);
-    if base_from_stage.is_none() {
-        return Ok((None, None));
-    }
-    let sk = inst.hub.skeleton_at(xr_to_host(inst, time));
-    Ok((sk, base_from_stage))
+    let Some(base_from_stage) = locate(inst, t.session.stage, base, time)?.map(|(p, _)| p) else {
+        return Ok(f(None, None));
+    };
+    Ok(inst.hub.with_skeleton_at(xr_to_host(inst, time), |sk| f(sk, Some(&base_from_stage))))
 }
 
 /// The current time as XrTime (for skeleton calls that take none).
@@ -257,21 +256,16 @@ unsafe extern "system" fn locate_hand_joints(
             } else {
                 None
             };
-            let (sk, base) = match query(&t, i.base_space, i.time) {
-                Ok(q) => q,
-                Err(e) => return e,
-            };
             // SAFETY: the app's array of 26 joints (count checked).
             let out =
                 unsafe { std::slice::from_raw_parts_mut(l.joint_locations, HAND_JOINT_COUNT) };
-            let r = joints::fill_hand(
-                sk.as_ref(),
-                side,
-                base.as_ref(),
-                t.data_sources.as_deref(),
-                out,
-                vel_slice,
-            );
+            let sources = t.data_sources.as_deref();
+            let r = match query(&t, i.base_space, i.time, |sk, base| {
+                joints::fill_hand(sk, side, base, sources, out, vel_slice)
+            }) {
+                Ok(r) => r,
+                Err(e) => return e,
+            };
             l.is_active = r.active.into();
             if let Some(st) = source_state {
                 // SAFETY: the node's type says it is this struct.
@@ -361,13 +355,13 @@ unsafe extern "system" fn locate_body_joints_fb(
             {
                 return VALIDATION;
             }
-            let (sk, base) = match query(&t, i.base_space, i.time) {
-                Ok(q) => q,
-                Err(e) => return e,
-            };
             // SAFETY: the app's array of `n` joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
-            let active = joints::fill_fb(sk.as_ref(), set, base.as_ref(), out);
+            let active =
+                match query(&t, i.base_space, i.time, |sk, b| joints::fill_fb(sk, set, b, out)) {
+                    Ok(a) => a,
+                    Err(e) => return e,
+                };
             l.is_active = active.into();
             l.confidence = if active { 1.0 } else { 0.0 };
             // The skeleton's proportions are re-learnt continuously; scale changes are not
@@ -479,14 +473,14 @@ unsafe extern "system" fn locate_body_joints_htc(
             {
                 return VALIDATION;
             }
-            let (sk, base) = match query(&t, i.base_space, i.time) {
-                Ok(q) => q,
-                Err(e) => return e,
-            };
             // SAFETY: the app's array of 26 joints (count checked).
             let out =
                 unsafe { std::slice::from_raw_parts_mut(l.joint_locations, HTC_BODY_JOINT_COUNT) };
-            let (_, combined, confidence) = joints::fill_htc(sk.as_ref(), base.as_ref(), out);
+            let (_, combined, confidence) =
+                match query(&t, i.base_space, i.time, |sk, b| joints::fill_htc(sk, b, out)) {
+                    Ok(r) => r,
+                    Err(e) => return e,
+                };
             l.combined_location_flags = combined;
             l.confidence_level = confidence;
             l.skeleton_generation_id = HTC_GENERATION;
@@ -516,13 +510,13 @@ unsafe extern "system" fn get_body_skeleton_htc(
             {
                 return VALIDATION;
             }
-            let (sk, base) = match query(&t, base_space, now(&inst)) {
-                Ok(q) => q,
-                Err(e) => return e,
-            };
             // SAFETY: the app's array of 26 joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(s.joints, HTC_BODY_JOINT_COUNT) };
-            joints::fill_htc_skeleton(sk.as_ref(), base.as_ref(), out);
+            if let Err(e) =
+                query(&t, base_space, now(&inst), |sk, b| joints::fill_htc_skeleton(sk, b, out))
+            {
+                return e;
+            }
             sys::Result::SUCCESS
         })
     })
@@ -593,13 +587,13 @@ unsafe extern "system" fn locate_body_joints_bd(
             {
                 return VALIDATION;
             }
-            let (sk, base) = match query(&t, i.base_space, i.time) {
-                Ok(q) => q,
-                Err(e) => return e,
-            };
             // SAFETY: the app's array of `n` joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
-            l.all_joint_poses_tracked = joints::fill_bd(sk.as_ref(), base.as_ref(), out).into();
+            let all = match query(&t, i.base_space, i.time, |sk, b| joints::fill_bd(sk, b, out)) {
+                Ok(a) => a,
+                Err(e) => return e,
+            };
+            l.all_joint_poses_tracked = all.into();
             sys::Result::SUCCESS
         })
     })
