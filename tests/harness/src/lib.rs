@@ -26,6 +26,30 @@
 //!
 //! stdin: `hello_xr` quits on any key *or EOF* on stdin, so [`XrEnv::run`] gives the child a pipe
 //! that stays open and is never written to.
+//!
+//! # A layer test, in outline
+//! ```no_run
+//! use std::time::Duration;
+//! use xrfusion_harness::{built_artifact, implicit_layer_manifest, probe_binary, XrEnv};
+//!
+//! let mut env = XrEnv::new();
+//! let lib = built_artifact("xrfusion-layer", "libxrfusion_layer.so");
+//! let manifest = implicit_layer_manifest(
+//!     "XR_APILAYER_XRFUSION_fusion",
+//!     &lib,
+//!     "DISABLE_XR_APILAYER_XRFUSION_FUSION",
+//!     &[("XR_EXT_hand_tracking", 4), ("XR_FB_body_tracking", 1)],
+//! );
+//! env.add_implicit_layer("xrfusion_layer.json", &manifest);
+//! env.enable_core_validation(); // below the implicit layer
+//! env.set("XRFUSION_MOCK_EPOCH_NS", xrfusion_ipc::host_now_ns().to_string());
+//! // A hub for the layer: its IPC directory is [`XrEnv::xrfusion_runtime_dir`].
+//! let mut cmd = env.command(probe_binary());
+//! cmd.args(["--duration", "5", "--out"]).arg(env.dir().join("probe.json"));
+//! let out = env.run(cmd, Duration::from_secs(60));
+//! assert!(out.status.success(), "{}", out.log());
+//! assert!(env.validation_errors().is_empty());
+//! ```
 
 use std::collections::BTreeMap;
 use std::io::Read;
@@ -103,18 +127,30 @@ pub fn cargo_build(package: &str) -> Result<(), String> {
     Ok(())
 }
 
-/// The built `libxrfusion_mock_runtime.so` (built if missing).
-pub fn mock_runtime_library() -> PathBuf {
-    let lib = xrfusion_mock_runtime::manifest::LIBRARY_FILE;
+/// A built artifact of a workspace package (`file` in `target/<profile>/` or its `deps/`, the
+/// newest of the two), built with [`cargo_build`] if missing. Layer tests use it for
+/// `libxrfusion_layer.so`.
+pub fn built_artifact(package: &str, file: &str) -> PathBuf {
     let dir = profile_dir();
-    let candidates = [dir.join(lib), dir.join("deps").join(lib)];
+    let candidates = [dir.join(file), dir.join("deps").join(file)];
     if let Some(p) = newest(&candidates) {
         return p;
     }
-    if let Err(e) = cargo_build("xrfusion-mock-runtime") {
+    if let Err(e) = cargo_build(package) {
         panic!("{e}");
     }
-    newest(&candidates).unwrap_or_else(|| panic!("{lib} not found in {}", dir.display()))
+    newest(&candidates).unwrap_or_else(|| panic!("{file} not found in {}", dir.display()))
+}
+
+/// The built `libxrfusion_mock_runtime.so` (built if missing).
+pub fn mock_runtime_library() -> PathBuf {
+    built_artifact("xrfusion-mock-runtime", xrfusion_mock_runtime::manifest::LIBRARY_FILE)
+}
+
+/// The built `xrfusion-probe` binary (built if missing; inside this package's tests
+/// `env!("CARGO_BIN_EXE_xrfusion-probe")` is the same file).
+pub fn probe_binary() -> PathBuf {
+    built_artifact("xrfusion-harness", "xrfusion-probe")
 }
 
 /// The result of a run.
@@ -205,6 +241,13 @@ impl XrEnv {
         XrEnv { dir, vars, enabled_layers: Vec::new(), explicit_dir: None }
     }
 
+    /// The xrfusion IPC directory the runs see (`$XDG_RUNTIME_DIR/xrfusion`, as
+    /// `xrfusion_ipc::transport::runtime_dir` resolves it): start a test hub there so the layer
+    /// inside the app finds it, and never a hub of the user's.
+    pub fn xrfusion_runtime_dir(&self) -> PathBuf {
+        Path::new(&self.vars["XDG_RUNTIME_DIR"]).join("xrfusion")
+    }
+
     /// The temporary directory.
     pub fn dir(&self) -> &Path {
         self.dir.path()
@@ -280,11 +323,12 @@ impl XrEnv {
         std::fs::read_to_string(self.validation_file()).unwrap_or_default()
     }
 
-    /// Error records in the core validation output (`VALID_ERROR` severity lines).
+    /// Error records in the core validation output: its text format starts each record with
+    /// `[VALID_ERROR | VUID-... | xrFunction]: message` (warnings say `VALID_WARNING`).
     pub fn validation_errors(&self) -> Vec<String> {
         self.validation_output()
             .lines()
-            .filter(|l| l.contains("VALID_ERROR") || l.contains("VUID-"))
+            .filter(|l| l.trim_start().starts_with("[VALID_ERROR"))
             .map(str::to_string)
             .collect()
     }
