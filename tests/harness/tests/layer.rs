@@ -183,3 +183,248 @@ fn disable_environment_turns_the_layer_off() {
     assert!(!offered.iter().any(|o| o == "XR_FB_body_tracking"), "{offered:?}");
     assert!(!out.stderr.contains("[xrfusion layer]"), "{}", out.stderr);
 }
+
+// ---- with a hub ------------------------------------------------------------------------------
+
+mod hub {
+    use std::net::UdpSocket;
+    use std::path::Path;
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+
+    use xrfusion_engine::scenario::Scenario;
+    use xrfusion_engine::sim::Simulation;
+    use xrfusion_engine::stream::{StreamKind, StreamOrigin};
+    use xrfusion_hub::{Hub, HubConfig, SourceConfig, SourceKind};
+    use xrfusion_protocols::Protocol;
+
+    pub fn scenario() -> (Scenario, std::path::PathBuf) {
+        let path = xrfusion_harness::workspace_root().join("tools/scenarios/demo.toml");
+        (Scenario::load(&path).expect("demo scenario"), path)
+    }
+
+    /// The hub as `xrfusion demo` configures it: one loopback VMC source per external system.
+    /// The runtime's devices are not preregistered: they come from the layer.
+    pub fn start(sim: &Simulation, dir: &Path) -> Hub {
+        let mut cfg =
+            HubConfig { runtime_dir: Some(dir.to_path_buf()), store: None, ..HubConfig::default() };
+        cfg.sources = sim
+            .systems
+            .iter()
+            .map(|s| {
+                let mut c = SourceConfig::new(&s.name, Protocol::Vmc);
+                c.port = 0;
+                c.kind = match s.kind {
+                    StreamKind::Pose => SourceKind::Pose,
+                    StreamKind::Position => SourceKind::Position,
+                    StreamKind::Orientation => SourceKind::Orientation,
+                };
+                c.bones = false;
+                c.position_sigma_m = s.position_noise_m.max(1e-4);
+                c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
+                c
+            })
+            .collect();
+        cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
+        cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
+        Hub::start(cfg).expect("hub")
+    }
+
+    fn sleep_until(due_ns: i64) {
+        loop {
+            let left = due_ns - xrfusion_ipc::host_now_ns();
+            if left <= 0 {
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_nanos(left.min(2_000_000) as u64));
+        }
+    }
+
+    /// Plays the external systems' samples as VMC datagrams (what `xrfusion demo` sends) in
+    /// real time, scenario time 0 at host `epoch_ns`, to `addrs()` (re-read each datagram, so a
+    /// restarted hub's new ports are followed); stops when `stop` is set.
+    pub fn play(
+        sim: Arc<Simulation>,
+        epoch_ns: i64,
+        addrs: Arc<std::sync::Mutex<Vec<std::net::SocketAddr>>>,
+        stop: Arc<AtomicBool>,
+    ) -> std::thread::JoinHandle<u64> {
+        std::thread::spawn(move || {
+            let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+            let samples = sim.generate();
+            let mut sent = 0;
+            for s in &samples {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                let name = &sim.streams[s.sample.stream.0 as usize];
+                let StreamOrigin::External { system } = name.origin else { continue };
+                sleep_until(epoch_ns + s.sample.arrival.nanos());
+                let pose = s.sample.value.as_pose();
+                let msg = xrfusion_protocols::osc::encode_bundle(vec![
+                    xrfusion_protocols::vmc::encode_pose_message(
+                        "/VMC/Ext/Tra/Pos/Local",
+                        &name.name,
+                        &pose,
+                    ),
+                ]);
+                let a = addrs.lock().unwrap().get(system.0 as usize).copied();
+                if let Some(a) = a {
+                    if sock.send_to(&msg, a).is_ok() {
+                        sent += 1;
+                    }
+                }
+            }
+            sent
+        })
+    }
+
+    pub fn addrs(h: &Hub) -> Vec<std::net::SocketAddr> {
+        h.source_addrs().into_iter().map(|(_, a)| a).collect()
+    }
+}
+
+/// Runs the probe through `loader` against the demo scenario with a hub fed by the scenario
+/// player; `kill_at_s`: shut the hub down at that scenario time and restart it 3 s later.
+fn probe_with_hub(loader: &str, duration_s: f64, kill_at_s: Option<f64>) -> (Value, String, XrEnv) {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    let mut env = env_with_layer();
+    let hub_dir = PathBuf::from(&env.vars()["XRFUSION_HUB_DIR"]);
+    let (scenario, path) = hub::scenario();
+    let sim = Arc::new(xrfusion_engine::sim::Simulation::new(&scenario, scenario.seed).unwrap());
+    // The probe starts within a second; scenario time 0 a little later for every party.
+    let epoch = xrfusion_ipc::host_now_ns() + 1_500_000_000;
+    env.set("XRFUSION_MOCK_EPOCH_NS", epoch.to_string());
+    env.set("XRFUSION_MOCK_SCENARIO", path.to_string_lossy());
+    env.set("XRFUSION_MOCK_SEED", scenario.seed.to_string());
+    let h = hub::start(&sim, &hub_dir);
+    let addrs = Arc::new(Mutex::new(hub::addrs(&h)));
+    let mut h = Some(h);
+    let stop = Arc::new(AtomicBool::new(false));
+    let player = hub::play(sim.clone(), epoch, addrs.clone(), stop.clone());
+    let out_file = env.dir().join("probe.json");
+    let mut cmd = env.command(PROBE);
+    cmd.args(["--loader", loader, "--duration", &duration_s.to_string(), "--out"]).arg(&out_file);
+    let killer = kill_at_s.map(|at| {
+        let (sim, addrs, hub_dir) = (sim.clone(), addrs.clone(), hub_dir.clone());
+        let h_killed = h.take().unwrap();
+        std::thread::spawn(move || {
+            let wait = |s: f64| {
+                let due = epoch + (s * 1e9) as i64;
+                while xrfusion_ipc::host_now_ns() < due {
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            };
+            wait(at);
+            h_killed.shutdown();
+            wait(at + 3.0);
+            let h2 = hub::start(&sim, &hub_dir);
+            *addrs.lock().unwrap() = hub::addrs(&h2);
+            h2
+        })
+    });
+    let out = env.run(cmd, Duration::from_secs_f64(duration_s + 90.0));
+    stop.store(true, Ordering::Relaxed);
+    let sent = player.join().unwrap_or(0);
+    let status = match killer {
+        Some(k) => {
+            let h2 = k.join().unwrap();
+            let st = h2.status();
+            h2.shutdown();
+            st
+        }
+        None => {
+            let h = h.take().unwrap();
+            let st = h.status();
+            h.shutdown();
+            st
+        }
+    };
+    eprintln!("{loader}: player sent {sent} datagrams; hub status: {}", status);
+    assert!(!out.timed_out && out.status.success(), "probe: {}\n{}", out.status, out.log());
+    let j: Value = serde_json::from_str(&std::fs::read_to_string(&out_file).unwrap()).unwrap();
+    assert!(j["fatal"].is_null(), "{}", j["fatal"]);
+    let errors = env.validation_errors();
+    assert!(errors.is_empty(), "validation errors:\n{}", env.validation_output());
+    (j, out.stderr, env)
+}
+
+/// `xrfusion simulate`'s fused-joint mean error on the demo scenario (mm) and its calibration
+/// time (s), from the engine run offline exactly as `simulate` runs it.
+fn simulate_reference() -> (f64, f64) {
+    let bin = profile_dir().join("xrfusion");
+    if !bin.exists() {
+        cargo_build("xrfusion-tools").unwrap_or_else(|e| panic!("{e}"));
+    }
+    let (_, path) = hub::scenario();
+    let out =
+        std::process::Command::new(&bin).arg("simulate").arg(&path).arg("--json").output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let err = r["fusion"]["mean_error_mm"].as_f64().unwrap();
+    let cal = r["calibration"][0]["converged_s"].as_f64().unwrap();
+    (err, cal)
+}
+
+#[test]
+fn the_probe_gets_active_fused_joints_from_a_hub_through_both_loaders() {
+    let (sim_err_mm, cal_s) = simulate_reference();
+    for loader in ["static", DEBIAN_LOADER] {
+        let (j, stderr, _env) = probe_with_hub(loader, 14.0, None);
+        let sets = &j["sets"];
+        let names = ["hand_left", "hand_right", "fb_body", "meta_full_body", "htc_body", "bd_body"];
+        for name in names {
+            eprintln!("{loader}: {name}: {}", sets[name]);
+        }
+        for name in names {
+            let s = &sets[name];
+            assert!(
+                s["frames_active"].as_u64().unwrap() > 0,
+                "{loader}: {name} never active: {s}\n{stderr}"
+            );
+            let first = s["first_active_scenario_s"].as_f64().unwrap();
+            assert!(
+                first <= 2.0 * cal_s,
+                "{loader}: {name} active at {first:.1} s, calibration {cal_s:.1} s"
+            );
+        }
+        // `simulate` scores the 22 body joints; HTC's 26 are body joints only (no fingers),
+        // the closest like-for-like set.
+        let mean = sets["htc_body"]["mean_mm"].as_f64().unwrap();
+        assert!(
+            mean <= 2.0 * sim_err_mm,
+            "{loader}: HTC body mean {mean:.1} mm > 2 x {sim_err_mm:.1} mm"
+        );
+        assert!(stderr.contains("[xrfusion layer] hub available"), "{stderr}");
+    }
+}
+
+#[test]
+fn killing_the_hub_mid_run_makes_joints_inactive_until_it_restarts() {
+    let (j, stderr, _env) = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0));
+    // The app kept running to a clean exit (checked in probe_with_hub); the layer saw the hub
+    // come, go and come back, one line each.
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
+    let up: Vec<usize> = lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.contains("hub available"))
+        .map(|(i, _)| i)
+        .collect();
+    let down: Vec<usize> = lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.contains("joints inactive"))
+        .map(|(i, _)| i)
+        .collect();
+    assert!(up.len() >= 2, "{lines:#?}");
+    assert!(
+        down.iter().any(|d| *d > up[0] && *d < up[up.len() - 1]),
+        "inactive between two actives: {lines:#?}"
+    );
+    let s = &j["sets"]["hand_left"];
+    let (active, located) =
+        (s["frames_active"].as_u64().unwrap(), s["frames_located"].as_u64().unwrap());
+    assert!(active > 0 && active + 150 < located, "about 3 s of 90 Hz frames inactive: {s}");
+}
