@@ -1265,6 +1265,11 @@ fn the_layers_action_set_rides_on_the_apps_suggest_attach_and_sync() {
 fn an_app_without_actions_gets_the_layers_set_attached_and_synced() {
     let dir = private_dir();
     let app = app_at(dir.path(), &[]);
+    let wait = xrfusion_layer::abi::hooks::ATTACH_ALONE_AFTER_FRAMES;
+    for _ in 0..wait {
+        frame(&app);
+    }
+    assert!(fake::attached(app.session).is_none(), "a lazy app still gets to attach first");
     frame(&app);
     let ours = fake::action_sets(app.instance);
     assert_eq!(ours.len(), 1);
@@ -1273,6 +1278,7 @@ fn an_app_without_actions_gets_the_layers_set_attached_and_synced() {
     frame(&app);
     let syncs = fake::syncs(app.session);
     assert_eq!(syncs.len(), 2, "one sync per xrWaitFrame after the attach");
+    let _ = wait;
     assert!(syncs.iter().all(|s| s == &ours));
     assert!(
         !fake::suggested(app.instance).is_empty(),

@@ -7,9 +7,9 @@
 //!   was not asked for), relinks them in their original order, then fills them.
 //! - `xrSuggestInteractionProfileBindings`, `xrAttachSessionActionSets`, `xrSyncActions`: the
 //!   layer's grip-pose action rides on the app's calls (bindings appended for the same profile,
-//!   set appended to the attach and to every sync; never a second sync). An app that never
-//!   attached by its first `xrBeginFrame` gets the layer's set attached alone, synced after
-//!   each `xrWaitFrame`.
+//!   set appended to the attach and to every sync; never a second sync). An app that has not
+//!   attached after [`ATTACH_ALONE_AFTER_FRAMES`] frames gets the layer's set attached alone,
+//!   synced after each `xrWaitFrame`.
 //! - `xrWaitFrame`: after it returns, the layer locates VIEW and the grips in STAGE at the
 //!   current time and pushes them to the hub (host time, `Consumer::push`, never blocking).
 //!
@@ -689,6 +689,11 @@ fn sync_alone(s: &SessionState) {
     let _ = unsafe { f(s.handle, &info) };
 }
 
+/// Frames (`xrWaitFrame`s) an app gets to attach its own action sets before the layer decides
+/// it uses none and attaches its set alone (an attach after that would fail for the app, so
+/// leave lazy apps a second at 90 Hz).
+pub const ATTACH_ALONE_AFTER_FRAMES: u64 = 90;
+
 unsafe extern "system" fn begin_frame(
     session: sys::Session,
     info: *const sys::FrameBeginInfo,
@@ -699,8 +704,11 @@ unsafe extern "system" fn begin_frame(
         };
         let inst = &s.instance;
         let Some(f) = inst.next.begin_frame else { return MISSING };
-        if !inst.bypassed() && s.attach() == Attach::None {
-            // The app has not attached by its first frame: it does not use actions.
+        if !inst.bypassed()
+            && s.attach() == Attach::None
+            && s.frames.load(Ordering::Relaxed) > ATTACH_ALONE_AFTER_FRAMES
+        {
+            // The app has not attached in its first second of frames: it does not use actions.
             let _ = catch(inst, "xrBeginFrame", || attach_alone(&s));
         }
         // SAFETY: forwarding the app's call.

@@ -342,6 +342,16 @@ fn probe_with_hub(loader: &str, duration_s: f64, kill_at_s: Option<f64>) -> (Val
         }
     };
     eprintln!("{loader}: player sent {sent} datagrams; hub status: {}", status);
+    // The layer pushed the runtime's own head and grips, named by the runtime, in real time.
+    let natives = status["native"]["streams"].as_array().cloned().unwrap_or_default();
+    for device in ["head", "left_hand", "right_hand"] {
+        let n = natives.iter().find(|s| s["device"] == device);
+        let n =
+            n.unwrap_or_else(|| panic!("{loader}: no native {device} from the layer: {natives:?}"));
+        assert_eq!(n["runtime"], "xrfusion mock runtime");
+        // At least 2 s of 90 Hz frames after the restart (or the whole run).
+        assert!(n["samples"].as_u64().unwrap() > 180, "{loader}: {device}: {n}");
+    }
     assert!(!out.timed_out && out.status.success(), "probe: {}\n{}", out.status, out.log());
     let j: Value = serde_json::from_str(&std::fs::read_to_string(&out_file).unwrap()).unwrap();
     assert!(j["fatal"].is_null(), "{}", j["fatal"]);
