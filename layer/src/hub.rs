@@ -37,8 +37,8 @@ struct Cache {
 #[derive(Debug)]
 pub struct HubLink {
     cache: Mutex<Cache>,
-    /// Joints at the last query: 0 never queried, 1 available, 2 unavailable (drives the
-    /// transition log lines: one line per change, never one per frame).
+    /// Joints at the last query: 0 never queried, else [`HubLink::note`]'s code (drives the
+    /// log lines: one per change, never one per frame).
     available: AtomicU8,
 }
 
@@ -111,23 +111,38 @@ impl HubLink {
         }
     }
 
+    /// One stderr line whenever the joints' availability or its reason changes (never per
+    /// frame): 1 available, 2 no hub, 3 stale hub, 4 no skeleton yet, 5 refused/pass-through.
     fn note(&self, ok: bool, status: ReadStatus, consumer: &Consumer) {
-        let now = if ok { 1 } else { 2 };
-        let before = self.available.swap(now, Ordering::Relaxed);
-        if before == now {
+        let refused = |c: &Consumer| match c.state() {
+            ConsumerState::PassThrough { reason } => Some(reason),
+            _ => None,
+        };
+        let (code, reason) = match (ok, status) {
+            (true, _) => (1, None),
+            // NoHub is also what a refused consumer reads: tell them apart (a short lock, only
+            // while there is no hub).
+            (false, ReadStatus::NoHub) => match refused(consumer) {
+                Some(r) => (5, Some(r)),
+                None => (2, None),
+            },
+            (false, ReadStatus::Stale) => (3, None),
+            (false, ReadStatus::Fresh) => (4, None),
+        };
+        if self.available.swap(code, Ordering::Relaxed) == code {
             return;
         }
-        if ok {
-            crate::log("hub available: hand and body joints active");
-        } else {
-            let why = match (status, consumer.state()) {
-                (_, ConsumerState::PassThrough { reason }) => format!("hub refused us: {reason}"),
-                (ReadStatus::NoHub, _) => "no hub running".to_string(),
-                (ReadStatus::Stale, _) => "the hub stopped responding".to_string(),
-                (ReadStatus::Fresh, _) => "the hub has no skeleton yet".to_string(),
-            };
-            crate::log(&format!("{why}; hand and body joints inactive, layer passing through"));
-        }
+        let why = match code {
+            1 => {
+                crate::log("hub available: hand and body joints active");
+                return;
+            }
+            2 => "no hub running".to_string(),
+            3 => "the hub stopped responding".to_string(),
+            4 => "the hub has no skeleton yet".to_string(),
+            _ => format!("hub refused us: {}", reason.unwrap_or_default()),
+        };
+        crate::log(&format!("{why}; hand and body joints inactive, layer passing through"));
     }
 }
 

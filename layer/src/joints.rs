@@ -10,15 +10,20 @@
 
 use std::cell::RefCell;
 
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use openxr_sys as sys;
 #[allow(unused_imports)]
 use sys::Handle as _;
-use xrfusion_engine::pipeline::{JointSource, Skeleton};
+use xrfusion_engine::motion::{Segment, SEGMENT_COUNT};
+use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
 use xrfusion_engine::skeleton::joint_sets::{
     locate_body, locate_hand, locate_joint, JointLocation, JointSet, BD_BODY,
 };
-use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
+use xrfusion_engine::skeleton::{
+    hand_segment_from_xr_wrist, relaxed_hand, BodyTemplate, HandJoint, Side, HAND_JOINT_COUNT,
+    HAND_JOINT_RADII_M, TEMPLATE_EYE_HEIGHT_M,
+};
+use xrfusion_engine::time::Timestamp;
 
 use crate::convert::{pose_to_xr, vec_to_xr, IDENTITY};
 
@@ -224,26 +229,101 @@ pub fn fb_parent(joint: usize) -> i32 {
     }
 }
 
-/// The joints of `set` for `xrGetBodySkeletonFB`: the fused skeleton's current proportions in
-/// stage space when there is one, identity poses otherwise.
+/// The eye height (m) of the user behind `sk`: its head joint's height plus the template's
+/// eyes-above-head offset; the template's when there is no skeleton.
+pub fn eye_height(sk: Option<&Skeleton>) -> f64 {
+    sk.and_then(|s| s.body(Segment::Head))
+        .map(|h| h.stage_from_joint.translation.y + 0.09)
+        .unwrap_or(TEMPLATE_EYE_HEIGHT_M)
+}
+
+/// The body template (scaled to `eye_height_m`) in T-pose as a skeleton, standing at the stage
+/// origin on the floor, facing -Z (the extensions' T-pose: +Y up, +X to the body's right), arms
+/// straight out, hands relaxed. Every joint valid, none tracked.
+pub fn t_pose(eye_height_m: f64) -> Skeleton {
+    let t = BodyTemplate::scaled(eye_height_m);
+    // The template's body frame faces +Z with +X to its left: a half turn puts it facing -Z.
+    let stage_from_body = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI),
+    );
+    let mut pos = [Vector3::zeros(); SEGMENT_COUNT];
+    for seg in Segment::ALL {
+        let b = t.bones[seg.index()];
+        // Forearms and hands hang down in the template: straighten them along the upper arm.
+        let bone = match seg {
+            Segment::LeftLowerArm | Segment::LeftHand => Vector3::new(b.norm(), 0.0, 0.0),
+            Segment::RightLowerArm | Segment::RightHand => Vector3::new(-b.norm(), 0.0, 0.0),
+            _ => b,
+        };
+        pos[seg.index()] = seg.parent().map_or(Vector3::zeros(), |p| pos[p.index()]) + bone;
+    }
+    let joint = |id: JointId, segment: Segment, pose: Isometry3<f64>, radius: f64| FusedJoint {
+        id,
+        segment,
+        stage_from_joint: pose,
+        linear_velocity: Vector3::zeros(),
+        angular_velocity: Vector3::zeros(),
+        position_sigma: 0.0,
+        rotation_sigma: 0.0,
+        valid: true,
+        tracked: false,
+        source: JointSource::Model,
+        radius,
+    };
+    let mut joints: Vec<FusedJoint> = Segment::ALL
+        .iter()
+        .map(|&segment| {
+            let p = Isometry3::from_parts(
+                Translation3::from(pos[segment.index()]),
+                UnitQuaternion::identity(),
+            );
+            joint(JointId::Body { segment }, segment, stage_from_body * p, 0.0)
+        })
+        .collect();
+    for side in Side::BOTH {
+        let seg = side.hand_segment();
+        let wrist = stage_from_body
+            * Isometry3::from_parts(
+                Translation3::from(pos[seg.index()]),
+                hand_segment_from_xr_wrist(side),
+            );
+        let local = relaxed_hand(side, t.scale);
+        for j in HandJoint::ALL {
+            joints.push(joint(
+                JointId::Hand { side, joint: j },
+                seg,
+                wrist * local[j.index()],
+                HAND_JOINT_RADII_M[j.index()] * t.scale,
+            ));
+        }
+    }
+    Skeleton { time: Timestamp(0), joints }
+}
+
+/// The joints of `set` for `xrGetBodySkeletonFB`: the T-pose of the template scaled to the
+/// user's height (from `sk`, the fused skeleton, when there is one), at the stage origin.
 pub fn fill_fb_skeleton(
     sk: Option<&Skeleton>,
     set: JointSet,
     out: &mut [sys::BodySkeletonJointFB],
 ) {
     let id = Isometry3::identity();
-    body(sk, set, out.len(), Some(&id), |i, _, p| {
+    let tp = t_pose(eye_height(sk));
+    body(Some(&tp), set, out.len(), Some(&id), |i, _, p| {
         out[i] = sys::BodySkeletonJointFB { joint: i as i32, parent_joint: fb_parent(i), pose: p };
     });
 }
 
-/// The joints for `xrGetBodySkeletonHTC` in the base space.
+/// The joints for `xrGetBodySkeletonHTC`: the user-scaled T-pose at the stage origin, in the
+/// base space.
 pub fn fill_htc_skeleton(
     sk: Option<&Skeleton>,
     base_from_stage: Option<&Isometry3<f64>>,
     out: &mut [sys::BodySkeletonJointHTC],
 ) {
-    body(sk, JointSet::HtcBody, out.len(), base_from_stage, |i, _, p| {
+    let tp = t_pose(eye_height(sk));
+    body(Some(&tp), JointSet::HtcBody, out.len(), base_from_stage, |i, _, p| {
         out[i] = sys::BodySkeletonJointHTC { pose: p };
     });
 }
@@ -254,5 +334,53 @@ pub fn side_of(hand: sys::HandEXT) -> Option<Side> {
         sys::HandEXT::LEFT => Some(Side::Left),
         sys::HandEXT::RIGHT => Some(Side::Right),
         _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn p(j: &sys::BodySkeletonJointFB) -> Vector3<f64> {
+        Vector3::new(j.pose.position.x as f64, j.pose.position.y as f64, j.pose.position.z as f64)
+    }
+
+    #[test]
+    fn the_skeleton_is_a_t_pose_facing_minus_z_scaled_to_the_user() {
+        let mut out =
+            vec![sys::BodySkeletonJointFB { joint: 0, parent_joint: 0, pose: IDENTITY }; 84];
+        fill_fb_skeleton(None, JointSet::MetaFullBody, &mut out);
+        // FB indices: 7 HEAD, 10/15 LEFT/RIGHT_ARM_UPPER, 19/45 LEFT/RIGHT_HAND_WRIST,
+        // 73/80 LEFT/RIGHT_FOOT_ANKLE.
+        let (head, lw, rw) = (p(&out[7]), p(&out[19]), p(&out[45]));
+        assert!(head.y > 1.4 && head.y < 1.7, "template head at {head:?}");
+        // Arms straight out at shoulder height: wrists level with the upper arms, left at -X.
+        assert!(lw.x < -0.5 && rw.x > 0.5, "{lw:?} {rw:?}");
+        assert!((lw.y - p(&out[10]).y).abs() < 0.05 && (rw.y - p(&out[15]).y).abs() < 0.05);
+        assert!((lw.x + rw.x).abs() < 1e-6, "symmetric");
+        assert!(p(&out[73]).y < 0.2 && p(&out[80]).y < 0.2, "feet near the floor");
+        // A taller user gets a bigger skeleton.
+        let mut tall = out.clone();
+        let mut sk = t_pose(TEMPLATE_EYE_HEIGHT_M * 1.2);
+        sk.time = Timestamp(1);
+        fill_fb_skeleton(Some(&sk), JointSet::MetaFullBody, &mut tall);
+        assert!(p(&tall[7]).y > head.y * 1.1, "{} vs {}", p(&tall[7]).y, head.y);
+    }
+
+    #[test]
+    fn fb_parents_form_a_tree_rooted_at_root_without_cycles() {
+        for j in 0..84 {
+            let mut k = j as i32;
+            let mut steps = 0;
+            while k != -1 {
+                let p = fb_parent(k as usize);
+                assert!(p != k && p < 84, "joint {k}'s parent {p}");
+                k = p;
+                steps += 1;
+                assert!(steps < 20);
+            }
+        }
+        assert_eq!(fb_parent(19), 11, "left wrist under the left forearm");
+        assert_eq!(fb_parent(20), 19, "thumb metacarpal under the wrist");
     }
 }
