@@ -369,7 +369,7 @@ mod tests {
 
     #[test]
     fn fb_parents_form_a_tree_rooted_at_root_without_cycles() {
-        for j in 0..84 {
+        for j in 0..84usize {
             let mut k = j as i32;
             let mut steps = 0;
             while k != -1 {
