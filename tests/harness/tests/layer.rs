@@ -438,3 +438,41 @@ fn killing_the_hub_mid_run_makes_joints_inactive_until_it_restarts() {
         (s["frames_active"].as_u64().unwrap(), s["frames_located"].as_u64().unwrap());
     assert!(active > 0 && active + 150 < located, "about 3 s of 90 Hz frames inactive: {s}");
 }
+
+#[test]
+fn xrfusion_install_writes_a_manifest_the_loader_uses_and_uninstall_removes_it() {
+    let lib = layer_library();
+    cargo_build("xrfusion-tools").unwrap_or_else(|e| panic!("{e}"));
+    let bin = profile_dir().join("xrfusion");
+    let mut env = XrEnv::new();
+    env.enable_core_validation();
+    let data_home = PathBuf::from(&env.vars()["XDG_DATA_HOME"]);
+    let hub_dir = env.dir().join("hub");
+    std::fs::create_dir_all(&hub_dir).unwrap();
+    env.set("XRFUSION_HUB_DIR", hub_dir.to_string_lossy());
+    let run = |cmd: &str| {
+        let out = std::process::Command::new(&bin)
+            .args([cmd, "--prefix"])
+            .arg(&data_home)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "xrfusion {cmd}: {}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let msg = run("install");
+    assert!(msg.contains(&lib.to_string_lossy().into_owned()), "{msg}");
+    let probe = |env: &XrEnv| {
+        let out_file = env.dir().join("probe.json");
+        let mut cmd = env.command(PROBE);
+        cmd.args(["--loader", DEBIAN_LOADER, "--duration", "1", "--out"]).arg(&out_file);
+        let out = env.run(cmd, Duration::from_secs(60));
+        assert!(out.status.success(), "{}", out.log());
+        let j: Value = serde_json::from_str(&std::fs::read_to_string(&out_file).unwrap()).unwrap();
+        strings(&j["extensions_offered"])
+    };
+    env.set("XRFUSION_MOCK_EPOCH_NS", xrfusion_ipc::host_now_ns().to_string());
+    assert!(probe(&env).iter().any(|e| e == "XR_FB_body_tracking"), "the installed layer is found");
+    let msg = run("uninstall");
+    assert!(msg.contains("removed"), "{msg}");
+    assert!(!probe(&env).iter().any(|e| e == "XR_FB_body_tracking"), "and gone after uninstall");
+}
