@@ -1339,3 +1339,43 @@ fn a_panic_in_a_forwarding_hook_still_forwards_the_apps_call() {
     assert_eq!(fake::attached(app.session).unwrap(), [set.into_raw()]);
     app.destroy();
 }
+
+#[test]
+fn query_times_are_converted_with_the_runtimes_timespec_functions() {
+    // The fake's XrTime runs 5 s ahead of CLOCK_MONOTONIC: a layer that took XrTime for host
+    // time would predict 5 s ahead (clamped to 100 ms) instead of 20 ms.
+    let offset = 5_000_000_000;
+    fake::set_time_offset(offset);
+    let dir = private_dir();
+    let t0 = xrfusion_ipc::host_now_ns();
+    let sk = skeleton(t0);
+    let _hub = publish(dir.path(), &sk);
+    let app = app_at(dir.path(), &["XR_EXT_hand_tracking"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let (_, t) = app.hand_tracker(sys::HandEXT::LEFT);
+    let mut joints = harness::empty_hand_joints();
+    let dt = 20_000_000;
+    let (r, active) =
+        locate_hand(&app, t, stage, sys::Time::from_nanos(t0 + offset + dt), &mut joints, None);
+    fake::set_time_offset(0);
+    assert!(r == sys::Result::SUCCESS && active);
+    let wrist = HandJoint::Wrist;
+    let at = |dt: i64| {
+        sk.joints
+            .iter()
+            .find(|f| f.id == JointId::Hand { side: Side::Left, joint: wrist })
+            .unwrap()
+            .stage_from_joint
+            .translation
+            .vector
+            + Vector3::new(0.5, 0.0, 0.0) * dt as f64 * 1e-9
+    };
+    let p = joints[wrist.index()].pose.position;
+    let got = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+    assert!(
+        (got - at(dt)).norm() < 1e-5,
+        "predicted to the converted time: {got:?} vs {:?}",
+        at(dt)
+    );
+    app.destroy();
+}

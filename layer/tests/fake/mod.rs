@@ -60,6 +60,16 @@ thread_local! {
         RefCell::new(vec!["XR_KHR_convert_timespec_time".into(), "XR_MND_headless".into()]);
 }
 
+thread_local! {
+    /// XrTime minus CLOCK_MONOTONIC ns, as the conversion functions see it (XR_KHR_convert_timespec_time).
+    static TIME_OFFSET_NS: std::cell::Cell<i64> = const { std::cell::Cell::new(0) };
+}
+
+/// Makes this thread's XrTime run `ns` ahead of CLOCK_MONOTONIC in the conversion functions.
+pub fn set_time_offset(ns: i64) {
+    TIME_OFFSET_NS.with(|t| t.set(ns));
+}
+
 fn world() -> std::sync::MutexGuard<'static, World> {
     WORLD.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -647,10 +657,11 @@ unsafe extern "system" fn time_to_timespec(
     t: sys::Time,
     out: *mut libc::timespec,
 ) -> sys::Result {
+    let ns = t.as_nanos() - TIME_OFFSET_NS.with(|o| o.get());
     // SAFETY: valid out pointer.
     unsafe {
-        (*out).tv_sec = t.as_nanos().div_euclid(1_000_000_000);
-        (*out).tv_nsec = t.as_nanos().rem_euclid(1_000_000_000);
+        (*out).tv_sec = ns.div_euclid(1_000_000_000);
+        (*out).tv_nsec = ns.rem_euclid(1_000_000_000);
     }
     sys::Result::SUCCESS
 }
@@ -660,8 +671,9 @@ unsafe extern "system" fn timespec_to_time(
     ts: *const libc::timespec,
     out: *mut sys::Time,
 ) -> sys::Result {
+    let off = TIME_OFFSET_NS.with(|o| o.get());
     // SAFETY: valid pointers.
-    unsafe { *out = sys::Time::from_nanos((*ts).tv_sec * 1_000_000_000 + (*ts).tv_nsec) };
+    unsafe { *out = sys::Time::from_nanos((*ts).tv_sec * 1_000_000_000 + (*ts).tv_nsec + off) };
     sys::Result::SUCCESS
 }
 pub mod harness;
