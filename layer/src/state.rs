@@ -195,7 +195,14 @@ pub fn last_next_gipa() -> Option<sys::pfn::GetInstanceProcAddr> {
 
 /// Removes an instance and everything under it; returns its sessions (to release their spaces).
 pub fn remove_instance(h: sys::Instance) -> Vec<Arc<SessionState>> {
-    INSTANCES.write().unwrap_or_else(|e| e.into_inner()).remove(&h.into_raw());
+    {
+        let mut m = INSTANCES.write().unwrap_or_else(|e| e.into_inner());
+        m.remove(&h.into_raw());
+        if m.is_empty() {
+            // The loader may unload the layers below once their last instance is gone.
+            *LAST_NEXT_GIPA.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        }
+    }
     let sessions: Vec<_> = {
         let mut m = SESSIONS.write().unwrap_or_else(|e| e.into_inner());
         let keys: Vec<u64> =
