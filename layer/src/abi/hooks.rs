@@ -619,10 +619,10 @@ unsafe extern "system" fn sync_actions(
             return forward();
         }
         let ours = sys::ActiveActionSet { action_set: a.set, subaction_path: sys::Path::NULL };
-        // SAFETY: the app's array of `n` active sets.
         let app = if n == 0 {
             &[][..]
         } else {
+            // SAFETY: the app's array of `n` active sets (non-null, checked above).
             unsafe { std::slice::from_raw_parts(i.active_action_sets, n) }
         };
         let mut inline = [ours; INLINE_SETS + 1];
