@@ -117,6 +117,9 @@ pub struct SessionState {
     /// The grip action spaces (left, right), created after attach.
     pub grips: Mutex<Option<[sys::Space; 2]>>,
     pub frames: AtomicU64,
+    /// The session is FOCUSED (from the app's `xrPollEvent`): joints are only reported to a
+    /// focused app, as runtimes do with their own hand tracking.
+    pub focused: AtomicBool,
 }
 
 impl SessionState {

@@ -1379,3 +1379,23 @@ fn query_times_are_converted_with_the_runtimes_timespec_functions() {
     );
     app.destroy();
 }
+
+#[test]
+fn joints_are_inactive_while_the_session_is_not_focused() {
+    let dir = private_dir();
+    let _hub = publish(dir.path(), &skeleton(xrfusion_ipc::host_now_ns()));
+    let app = app_at(dir.path(), &["XR_EXT_hand_tracking"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let (_, t) = app.hand_tracker(sys::HandEXT::LEFT);
+    let mut joints = harness::empty_hand_joints();
+    assert!(locate_hand(&app, t, stage, now(), &mut joints, None).1, "focused");
+    fake::queue_state(app.session, sys::SessionState::VISIBLE);
+    app.poll_events();
+    let (r, active) = locate_hand(&app, t, stage, now(), &mut joints, None);
+    assert!(r == sys::Result::SUCCESS && !active, "visible, not focused");
+    assert_inactive(&joints);
+    fake::queue_state(app.session, sys::SessionState::FOCUSED);
+    app.poll_events();
+    assert!(locate_hand(&app, t, stage, now(), &mut joints, None).1, "focused again");
+    app.destroy();
+}

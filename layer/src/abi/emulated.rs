@@ -7,7 +7,8 @@
 //! joint sets and joint counts are `XR_ERROR_VALIDATION_FAILURE`; a non-positive time is
 //! `XR_ERROR_TIME_INVALID`; a bad base space is the runtime's own answer to `xrLocateSpace`.
 //! Joints answer from the newest snapshot predicted to the query's time (converted to host
-//! time), in the query's base space (the layer's STAGE space located in it at that time).
+//! time), in the query's base space (the layer's STAGE space located in it at that time), and
+//! only while the session is FOCUSED.
 
 use openxr_sys as sys;
 use sys::pfn;
@@ -119,7 +120,10 @@ fn query<R>(
     if base == sys::Space::NULL {
         return Err(HANDLE);
     }
-    if inst.bypassed() || t.session.stage == sys::Space::NULL {
+    if inst.bypassed()
+        || t.session.stage == sys::Space::NULL
+        || !t.session.focused.load(std::sync::atomic::Ordering::Relaxed)
+    {
         return Ok(f(None, None));
     }
     let Some(base_from_stage) = locate(inst, t.session.stage, base, time)?.map(|(p, _)| p) else {

@@ -10,6 +10,7 @@
 //!   set appended to the attach and to every sync; never a second sync). An app that has not
 //!   attached after [`ATTACH_ALONE_AFTER_FRAMES`] frames gets the layer's set attached alone,
 //!   synced after each `xrWaitFrame`.
+//! - `xrPollEvent`: watches the session's state (joints are only active while FOCUSED).
 //! - `xrWaitFrame`: after it returns, the layer locates VIEW and the grips in STAGE at the
 //!   current time and pushes them to the hub (host time, `Consumer::push`, never blocking).
 //!
@@ -52,6 +53,7 @@ pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
         "xrSyncActions" => f!(sync_actions, pfn::SyncActions),
         "xrWaitFrame" => f!(wait_frame, pfn::WaitFrame),
         "xrBeginFrame" => f!(begin_frame, pfn::BeginFrame),
+        "xrPollEvent" => f!(poll_event, pfn::PollEvent),
         _ => None,
     }
 }
@@ -451,6 +453,7 @@ unsafe extern "system" fn create_session(
                 attach: Default::default(),
                 grips: Default::default(),
                 frames: Default::default(),
+                focused: Default::default(),
             });
         });
         r
@@ -687,6 +690,33 @@ fn sync_alone(s: &SessionState) {
     // SAFETY: the runtime's xrSyncActions with a valid struct; the app never syncs (it never
     // attached), so this is the session's only sync.
     let _ = unsafe { f(s.handle, &info) };
+}
+
+unsafe extern "system" fn poll_event(
+    instance: sys::Instance,
+    buffer: *mut sys::EventDataBuffer,
+) -> sys::Result {
+    entry("xrPollEvent", || {
+        let Some(inst) = state::instance(instance) else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.poll_event else { return MISSING };
+        // SAFETY: forwarding the app's call.
+        let r = unsafe { f(instance, buffer) };
+        if r != sys::Result::SUCCESS || buffer.is_null() {
+            return r;
+        }
+        // SAFETY: the runtime filled the app's buffer; its header says which event it holds.
+        let ty = unsafe { (*buffer).ty };
+        if ty == sys::StructureType::EVENT_DATA_SESSION_STATE_CHANGED {
+            // SAFETY: the type says it is this struct (the buffer is large enough for any).
+            let e = unsafe { &*buffer.cast::<sys::EventDataSessionStateChanged>() };
+            if let Some(s) = state::session(e.session) {
+                s.focused.store(e.state == sys::SessionState::FOCUSED, Ordering::Relaxed);
+            }
+        }
+        r
+    })
 }
 
 /// Frames (`xrWaitFrame`s) an app gets to attach its own action sets before the layer decides

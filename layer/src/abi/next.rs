@@ -27,6 +27,7 @@ pub struct Next {
     pub sync_actions: Option<pfn::SyncActions>,
     pub wait_frame: Option<pfn::WaitFrame>,
     pub begin_frame: Option<pfn::BeginFrame>,
+    pub poll_event: Option<pfn::PollEvent>,
     pub convert_time_to_timespec: Option<pfn::ConvertTimeToTimespecTimeKHR>,
     pub convert_timespec_to_time: Option<pfn::ConvertTimespecTimeToTimeKHR>,
 }
@@ -88,6 +89,7 @@ impl Next {
             sync_actions: get!("xrSyncActions"),
             wait_frame: get!("xrWaitFrame"),
             begin_frame: get!("xrBeginFrame"),
+            poll_event: get!("xrPollEvent"),
             convert_time_to_timespec: get!("xrConvertTimeToTimespecTimeKHR"),
             convert_timespec_to_time: get!("xrConvertTimespecTimeToTimeKHR"),
         }

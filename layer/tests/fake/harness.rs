@@ -172,7 +172,23 @@ impl App {
         let mut session = sys::Session::NULL;
         // SAFETY: valid pointers.
         assert_eq!(unsafe { cs(instance, &info, &mut session) }, sys::Result::SUCCESS);
-        App { layer, instance, session }
+        let app = App { layer, instance, session };
+        app.poll_events();
+        app
+    }
+
+    /// Drains the app's events through the layer (the fake queues FOCUSED at session creation).
+    pub fn poll_events(&self) {
+        let f: pfn::PollEvent = self.f("xrPollEvent");
+        loop {
+            // SAFETY: a zeroed event buffer is plain data.
+            let mut buf: sys::EventDataBuffer = unsafe { std::mem::zeroed() };
+            buf.ty = sys::StructureType::EVENT_DATA_BUFFER;
+            // SAFETY: valid pointers.
+            if unsafe { f(self.instance, &mut buf) } != sys::Result::SUCCESS {
+                break;
+            }
+        }
     }
 
     pub fn f<T: Copy>(&self, name: &str) -> T {

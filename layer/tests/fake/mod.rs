@@ -49,6 +49,8 @@ struct World {
     spaces: HashMap<u64, (u64, Isometry3<f64>)>,
     /// action -> action set
     actions: HashMap<u64, u64>,
+    /// Queued session state changes: (instance, session, state).
+    events: Vec<(u64, u64, sys::SessionState)>,
 }
 
 static WORLD: LazyLock<Mutex<World>> = LazyLock::new(Default::default);
@@ -238,6 +240,7 @@ pub unsafe extern "system" fn gipa(
         "xrSyncActions" => f!(sync, pfn::SyncActions),
         "xrWaitFrame" => f!(wait_frame, pfn::WaitFrame),
         "xrBeginFrame" => f!(begin_frame, pfn::BeginFrame),
+        "xrPollEvent" => f!(poll_event, pfn::PollEvent),
         "xrCreateHandTrackerEXT" if native_hands => {
             f!(native_create_hand_tracker, pfn::CreateHandTrackerEXT)
         }
@@ -369,6 +372,7 @@ unsafe extern "system" fn create_session(
     }
     let h = handle();
     w.sessions.insert(h, FakeSession { instance: instance.into_raw(), ..Default::default() });
+    w.events.push((instance.into_raw(), h, sys::SessionState::FOCUSED));
     // SAFETY: valid out pointer.
     unsafe { *out = sys::Session::from_raw(h) };
     sys::Result::SUCCESS
@@ -623,6 +627,34 @@ unsafe extern "system" fn wait_frame(
             (*state).predicted_display_period = sys::Duration::from_nanos(11_111_111);
             (*state).should_render = sys::TRUE;
         }
+    }
+    sys::Result::SUCCESS
+}
+
+/// Queues a session state change for the app's next `xrPollEvent`.
+pub fn queue_state(session: sys::Session, state: sys::SessionState) {
+    let mut w = world();
+    let Some(i) = w.sessions.get(&session.into_raw()).map(|s| s.instance) else { return };
+    w.events.push((i, session.into_raw(), state));
+}
+
+unsafe extern "system" fn poll_event(
+    instance: sys::Instance,
+    buf: *mut sys::EventDataBuffer,
+) -> sys::Result {
+    let mut w = world();
+    let Some(k) = w.events.iter().position(|e| e.0 == instance.into_raw()) else {
+        return sys::Result::EVENT_UNAVAILABLE;
+    };
+    let (_, session, state) = w.events.remove(k);
+    // SAFETY: the app's buffer is large enough for any event.
+    unsafe {
+        let e = buf.cast::<sys::EventDataSessionStateChanged>();
+        (*e).ty = sys::StructureType::EVENT_DATA_SESSION_STATE_CHANGED;
+        (*e).next = std::ptr::null();
+        (*e).session = sys::Session::from_raw(session);
+        (*e).state = state;
+        (*e).time = sys::Time::from_nanos(xrfusion_ipc::host_now_ns());
     }
     sys::Result::SUCCESS
 }
