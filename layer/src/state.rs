@@ -180,6 +180,12 @@ pub fn session(h: sys::Session) -> Option<Arc<SessionState>> {
     get(&SESSIONS, h.into_raw())
 }
 
+/// Some live instance (the loader allows one at a time): whose dispatch table forwards calls
+/// on a session the layer failed to register, so that failure never reaches the app.
+pub fn any_instance() -> Option<Arc<InstanceState>> {
+    INSTANCES.read().unwrap_or_else(|e| e.into_inner()).values().next().cloned()
+}
+
 /// The tracker behind `raw` if it has the kind `tag_of` expects.
 pub fn tracker(raw: u64, tag_of: TrackerKind) -> Option<Arc<TrackerState>> {
     get(&TRACKERS, raw).filter(|t| t.kind.tag() == tag_of.tag())

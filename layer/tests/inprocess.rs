@@ -1399,3 +1399,38 @@ fn joints_are_inactive_while_the_session_is_not_focused() {
     assert!(locate_hand(&app, t, stage, now(), &mut joints, None).1, "focused again");
     app.destroy();
 }
+
+#[test]
+fn a_panic_while_registering_a_session_leaves_the_session_working() {
+    let dir = private_dir();
+    let l = harness::layer();
+    let (r, instance) = {
+        let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
+        std::env::set_var(xrfusion_layer::hub::HUB_DIR_ENV, dir.path());
+        harness::create(&l, &[])
+    };
+    assert_eq!(r, sys::Result::SUCCESS);
+    assert!(xrfusion_layer::testing::arm_panic(instance, "xrCreateSession"));
+    let cs: pfn::CreateSession = harness::must(&l, instance, "xrCreateSession");
+    let info = sys::SessionCreateInfo {
+        ty: sys::SessionCreateInfo::TYPE,
+        next: std::ptr::null(),
+        create_flags: sys::SessionCreateFlags::EMPTY,
+        system_id: sys::SystemId::from_raw(1),
+    };
+    let mut session = sys::Session::NULL;
+    // SAFETY: valid pointers.
+    assert_eq!(
+        unsafe { cs(instance, &info, &mut session) },
+        sys::Result::SUCCESS,
+        "the runtime's session"
+    );
+    assert_eq!(xrfusion_layer::testing::is_bypassed(instance), Some(true));
+    let app = App { layer: l, instance, session };
+    let (set, _) = app_action_set(&app);
+    assert_eq!(attach(&app, &[set]), sys::Result::SUCCESS);
+    frame(&app);
+    assert_eq!(sync(&app, &[set]), sys::Result::SUCCESS);
+    assert_eq!(fake::syncs(app.session), [vec![set.into_raw()]]);
+    app.destroy();
+}

@@ -463,7 +463,11 @@ unsafe extern "system" fn create_session(
 unsafe extern "system" fn destroy_session(session: sys::Session) -> sys::Result {
     entry("xrDestroySession", || {
         let Some(s) = state::remove_session(session) else {
-            return sys::Result::ERROR_HANDLE_INVALID;
+            return match state::any_instance().and_then(|i| i.next.destroy_session) {
+                // SAFETY: a session we never registered: forwarded untouched.
+                Some(f) => unsafe { f(session) },
+                None => sys::Result::ERROR_HANDLE_INVALID,
+            };
         };
         let inst = s.instance.clone();
         let _ = catch(&inst, "xrDestroySession", || release_session(&s));
@@ -535,7 +539,11 @@ unsafe extern "system" fn attach_session_action_sets(
 ) -> sys::Result {
     entry("xrAttachSessionActionSets", || {
         let Some(s) = state::session(session) else {
-            return sys::Result::ERROR_HANDLE_INVALID;
+            return match state::any_instance().and_then(|i| i.next.attach_session_action_sets) {
+                // SAFETY: a session we never registered: forwarded untouched.
+                Some(f) => unsafe { f(session, info) },
+                None => sys::Result::ERROR_HANDLE_INVALID,
+            };
         };
         let inst = &s.instance;
         let Some(f) = inst.next.attach_session_action_sets else { return MISSING };
@@ -605,7 +613,11 @@ unsafe extern "system" fn sync_actions(
 ) -> sys::Result {
     entry("xrSyncActions", || {
         let Some(s) = state::session(session) else {
-            return sys::Result::ERROR_HANDLE_INVALID;
+            return match state::any_instance().and_then(|i| i.next.sync_actions) {
+                // SAFETY: a session we never registered: forwarded untouched.
+                Some(f) => unsafe { f(session, info) },
+                None => sys::Result::ERROR_HANDLE_INVALID,
+            };
         };
         let inst = &s.instance;
         let Some(f) = inst.next.sync_actions else { return MISSING };
@@ -656,7 +668,11 @@ unsafe extern "system" fn wait_frame(
 ) -> sys::Result {
     entry("xrWaitFrame", || {
         let Some(s) = state::session(session) else {
-            return sys::Result::ERROR_HANDLE_INVALID;
+            return match state::any_instance().and_then(|i| i.next.wait_frame) {
+                // SAFETY: a session we never registered: forwarded untouched.
+                Some(f) => unsafe { f(session, info, frame_state) },
+                None => sys::Result::ERROR_HANDLE_INVALID,
+            };
         };
         let inst = &s.instance;
         let Some(f) = inst.next.wait_frame else { return MISSING };
@@ -730,7 +746,11 @@ unsafe extern "system" fn begin_frame(
 ) -> sys::Result {
     entry("xrBeginFrame", || {
         let Some(s) = state::session(session) else {
-            return sys::Result::ERROR_HANDLE_INVALID;
+            return match state::any_instance().and_then(|i| i.next.begin_frame) {
+                // SAFETY: a session we never registered: forwarded untouched.
+                Some(f) => unsafe { f(session, info) },
+                None => sys::Result::ERROR_HANDLE_INVALID,
+            };
         };
         let inst = &s.instance;
         let Some(f) = inst.next.begin_frame else { return MISSING };
