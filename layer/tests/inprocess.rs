@@ -1434,3 +1434,25 @@ fn a_panic_while_registering_a_session_leaves_the_session_working() {
     assert_eq!(fake::syncs(app.session), [vec![set.into_raw()]]);
     app.destroy();
 }
+
+#[test]
+fn joints_go_inactive_when_the_hub_hangs_without_a_clean_exit() {
+    let dir = private_dir();
+    let hub = publish(dir.path(), &skeleton(xrfusion_ipc::host_now_ns()));
+    let app = app_at(dir.path(), &["XR_EXT_hand_tracking"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let (_, t) = app.hand_tracker(sys::HandEXT::LEFT);
+    let mut joints = harness::empty_hand_joints();
+    assert!(locate_hand(&app, t, stage, now(), &mut joints, None).1);
+    // No more heartbeats (a hung or SIGKILLed hub never marks its file dead).
+    std::thread::sleep(std::time::Duration::from_millis(
+        xrfusion_ipc::layout::STALE_AFTER_MS as u64 + 100,
+    ));
+    let (r, active) = locate_hand(&app, t, stage, now(), &mut joints, None);
+    assert!(r == sys::Result::SUCCESS && !active, "a stale snapshot is not used");
+    assert_inactive(&joints);
+    hub.heartbeat();
+    assert!(locate_hand(&app, t, stage, now(), &mut joints, None).1, "alive again");
+    drop(hub);
+    app.destroy();
+}
