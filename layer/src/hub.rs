@@ -1,0 +1,152 @@
+//! The layer's link to the hub: one [`xrfusion_ipc::Consumer`] per instance, the newest fused
+//! skeleton decoded once per published snapshot and predicted to each query's time, native poses
+//! pushed without blocking, and one stderr line whenever the joints become unavailable (no hub,
+//! a dead hub, a refused protocol) or available again.
+//!
+//! Frames and units are the snapshot's: stage space, metres, host `CLOCK_MONOTONIC` ns.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Mutex;
+
+use xrfusion_engine::pipeline::Skeleton;
+use xrfusion_engine::time::Timestamp;
+use xrfusion_ipc::{
+    skeleton, Consumer, ConsumerConfig, ConsumerKind, ConsumerState, DevicePose, ReadStatus,
+    SnapshotData,
+};
+
+/// Environment variable naming the hub's directory (tests); unset = the IPC's default
+/// (`XRFUSION_RUNTIME_DIR`, then `$XDG_RUNTIME_DIR/xrfusion`).
+pub const HUB_DIR_ENV: &str = "XRFUSION_HUB_DIR";
+
+#[derive(Debug)]
+struct Cache {
+    consumer: Consumer,
+    data: Box<SnapshotData>,
+    /// `(hub start, publish count)` of the decoded skeleton.
+    key: (i64, u64),
+    skeleton: Option<Skeleton>,
+    /// The decoded skeleton predicted to `predicted_ns` (an app asks for both hands and the
+    /// body at the same display time: one prediction serves them all).
+    predicted: Option<Skeleton>,
+    predicted_ns: i64,
+}
+
+/// One instance's hub connection.
+#[derive(Debug)]
+pub struct HubLink {
+    cache: Mutex<Cache>,
+    /// Joints at the last query: 0 never queried, else [`HubLink::note`]'s code (drives the
+    /// log lines: one per change, never one per frame).
+    available: AtomicU8,
+}
+
+impl HubLink {
+    /// Starts the consumer (never blocks, never fails).
+    pub fn start(runtime: &str, app: &str) -> HubLink {
+        let mut cfg = ConsumerConfig::new(ConsumerKind::Layer, runtime, app);
+        cfg.dir = std::env::var_os(HUB_DIR_ENV).filter(|d| !d.is_empty()).map(PathBuf::from);
+        HubLink::with_config(cfg)
+    }
+
+    pub fn with_config(cfg: ConsumerConfig) -> HubLink {
+        HubLink {
+            cache: Mutex::new(Cache {
+                consumer: Consumer::start(cfg),
+                data: Box::new(bytemuck_zeroed()),
+                key: (0, 0),
+                skeleton: None,
+                predicted: None,
+                predicted_ns: 0,
+            }),
+            available: AtomicU8::new(0),
+        }
+    }
+
+    /// The newest fused skeleton predicted to `host_ns`; `None` when there is no live hub or it
+    /// has no skeleton (the joints are then inactive).
+    pub fn skeleton_at(&self, host_ns: i64) -> Option<Skeleton> {
+        self.with_skeleton_at(host_ns, |s| s.cloned())
+    }
+
+    /// Runs `f` on the newest fused skeleton predicted to `host_ns` (`None`: no live hub, or
+    /// no skeleton), without copying it.
+    pub fn with_skeleton_at<R>(&self, host_ns: i64, f: impl FnOnce(Option<&Skeleton>) -> R) -> R {
+        let mut c = self.cache.lock().unwrap_or_else(|p| p.into_inner());
+        let c = &mut *c;
+        let status = c.consumer.read(&mut c.data);
+        let ok = if status == ReadStatus::Fresh {
+            let key = (c.data.snapshot_time_ns ^ c.data.publish_ns, c.data.publish_count);
+            if key != c.key || c.skeleton.is_none() {
+                c.key = key;
+                c.skeleton = skeleton::read_skeleton(&c.data).map(|r| r.skeleton);
+                c.predicted = None;
+            }
+            match &c.skeleton {
+                Some(sk) => {
+                    if c.predicted.is_none() || c.predicted_ns != host_ns {
+                        c.predicted = Some(skeleton::predict(sk, Timestamp(host_ns)));
+                        c.predicted_ns = host_ns;
+                    }
+                    true
+                }
+                None => false,
+            }
+        } else {
+            c.skeleton = None;
+            c.predicted = None;
+            false
+        };
+        self.note(ok, status, &c.consumer);
+        f(if ok { c.predicted.as_ref() } else { None })
+    }
+
+    /// Queues native poses for the hub; never blocks (dropped and counted when disconnected).
+    pub fn push(&self, poses: Vec<DevicePose>) -> bool {
+        match self.cache.try_lock() {
+            Ok(c) => c.consumer.push(poses),
+            // A query holds the lock for microseconds: drop this batch rather than wait.
+            Err(_) => false,
+        }
+    }
+
+    /// One stderr line whenever the joints' availability or its reason changes (never per
+    /// frame): 1 available, 2 no hub, 3 stale hub, 4 no skeleton yet, 5 refused/pass-through.
+    fn note(&self, ok: bool, status: ReadStatus, consumer: &Consumer) {
+        let refused = |c: &Consumer| match c.state() {
+            ConsumerState::PassThrough { reason } => Some(reason),
+            _ => None,
+        };
+        let (code, reason) = match (ok, status) {
+            (true, _) => (1, None),
+            // NoHub is also what a refused consumer reads: tell them apart (a short lock, only
+            // while there is no hub).
+            (false, ReadStatus::NoHub) => match refused(consumer) {
+                Some(r) => (5, Some(r)),
+                None => (2, None),
+            },
+            (false, ReadStatus::Stale) => (3, None),
+            (false, ReadStatus::Fresh) => (4, None),
+        };
+        if self.available.swap(code, Ordering::Relaxed) == code {
+            return;
+        }
+        let why = match code {
+            1 => {
+                crate::log("hub available: hand and body joints active");
+                return;
+            }
+            2 => "no hub running".to_string(),
+            3 => "the hub stopped responding".to_string(),
+            4 => "the hub has no skeleton yet".to_string(),
+            _ => format!("hub refused us: {}", reason.unwrap_or_default()),
+        };
+        crate::log(&format!("{why}; hand and body joints inactive, layer passing through"));
+    }
+}
+
+fn bytemuck_zeroed() -> SnapshotData {
+    // Plain old data: all-zero is its empty value.
+    bytemuck::Zeroable::zeroed()
+}
