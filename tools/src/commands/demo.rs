@@ -8,6 +8,13 @@
 //! scored from the hub's live snapshots against the scenario's truth) and the hub's counters,
 //! and shuts everything down. `--offline` runs the old offline path instead.
 //!
+//! By default the runtime's devices come from a real OpenXR app: the mock OpenXR runtime
+//! (`tests/mock-runtime`) moves the head and controllers as the scenario's truth, our implicit
+//! layer inside the probe app (`xrfusion-probe`, through the Khronos loader) pushes them to the
+//! hub and answers the app's hand and body joint queries, and the demo prints what the app saw
+//! ([`super::demo_openxr`]). `--ipc-only` (or `--speed` other than 1, which a real-time runtime
+//! cannot follow) plays the runtime's devices straight into the IPC instead, as a consumer would.
+//!
 //! Stream ids: the hub is told the scenario's streams up front (`HubConfig::prereg`), so the
 //! engine's ids are the simulator's and the evaluator can read the live snapshots directly.
 
@@ -48,6 +55,10 @@ pub struct Args {
     /// Skip the live chain: run the scenario through the engine offline (as `simulate`).
     #[arg(long)]
     pub offline: bool,
+    /// Play the runtime's devices into the IPC directly instead of through the mock OpenXR
+    /// runtime, the layer and an OpenXR app.
+    #[arg(long)]
+    pub ipc_only: bool,
 }
 
 pub fn run(args: Args) -> Result<(), String> {
@@ -68,12 +79,27 @@ pub fn run(args: Args) -> Result<(), String> {
     if !(args.speed > 0.0 && args.speed.is_finite()) {
         return Err(format!("--speed must be > 0 (got {})", args.speed));
     }
-    live(&scenario, &args)
+    if args.ipc_only || args.speed != 1.0 {
+        if !args.ipc_only {
+            eprintln!("xrfusion demo: --speed {} is faster than an OpenXR runtime runs: playing the runtime's devices into the IPC directly", args.speed);
+        }
+        return live(&scenario, &args, None);
+    }
+    match super::demo_openxr::prepare(args.scenario.as_deref(), args.seed.unwrap_or(scenario.seed))
+    {
+        Ok(app) => live(&scenario, &args, Some(app)),
+        Err(e) => {
+            eprintln!("xrfusion demo: the OpenXR chain is not available ({e}); playing the runtime's devices into the IPC directly");
+            live(&scenario, &args, None)
+        }
+    }
 }
 
 /// The hub configuration for a simulation: one loopback VMC source per external system, on a
 /// free port, and the simulator's streams registered up front.
-pub fn hub_config(sim: &Simulation, runtime_dir: PathBuf) -> HubConfig {
+/// `runtime` names the runtime whose consumer will push the devices (the streams are
+/// preregistered under it so the engine's ids are the simulator's).
+pub fn hub_config(sim: &Simulation, runtime_dir: PathBuf, runtime: &str) -> HubConfig {
     let mut cfg = HubConfig { runtime_dir: Some(runtime_dir), store: None, ..HubConfig::default() };
     cfg.sources = sim
         .systems
@@ -102,7 +128,7 @@ pub fn hub_config(sim: &Simulation, runtime_dir: PathBuf) -> HubConfig {
                 Prereg::Source { source: system.0 as usize, name: s.name.clone(), kind: s.kind }
             }
             StreamOrigin::Runtime { role } => {
-                Prereg::Native { runtime: "demo".into(), device: s.name.clone(), role }
+                Prereg::Native { runtime: runtime.into(), device: s.name.clone(), role }
             }
         })
         .collect();
@@ -165,38 +191,51 @@ fn progress(t: f64, snap: &Snapshot, sim: &Simulation) -> String {
     parts.join(" | ")
 }
 
-fn live(scenario: &Scenario, args: &Args) -> Result<(), String> {
+/// The live chain; with `app`, the runtime's devices come from the OpenXR app through the layer
+/// instead of this process's own consumer.
+fn live(
+    scenario: &Scenario,
+    args: &Args,
+    app: Option<super::demo_openxr::OpenXrApp>,
+) -> Result<(), String> {
     let seed = args.seed.unwrap_or(scenario.seed);
     let sim = Arc::new(Simulation::new(scenario, seed).map_err(|e| e.to_string())?);
     let samples = sim.generate();
-    let base =
-        xrfusion_ipc::transport::runtime_dir().map_err(|e| format!("runtime directory: {e}"))?;
-    let dir = base.join(format!("demo-{}", std::process::id()));
-    let hub = Hub::start(hub_config(&sim, dir.clone()))?;
+    let dir = match &app {
+        Some(a) => a.hub_dir(),
+        None => xrfusion_ipc::transport::runtime_dir()
+            .map_err(|e| format!("runtime directory: {e}"))?
+            .join(format!("demo-{}", std::process::id())),
+    };
+    let runtime = if app.is_some() { super::demo_openxr::RUNTIME_NAME } else { "demo" };
+    let hub = Hub::start(hub_config(&sim, dir.clone(), runtime))?;
     let addrs: Vec<_> = hub.source_addrs().into_iter().map(|(_, a)| a).collect();
     for (s, a) in sim.systems.iter().zip(&addrs) {
         eprintln!("xrfusion demo: hub up; system {:?} plays as VMC packets to udp {a}", s.name);
     }
-    let mut ccfg =
-        ConsumerConfig::new(ConsumerKind::Tool, "demo", "xrfusion demo (runtime devices)");
-    ccfg.dir = Some(dir.clone());
-    ccfg.queue = 1024;
-    let consumer = xrfusion_ipc::Consumer::start(ccfg);
-    let t = std::time::Instant::now();
-    while !consumer.is_connected() {
-        if t.elapsed() > Duration::from_secs(3) {
-            return Err(format!(
-                "the demo's consumer could not register with the hub: {:?}",
-                consumer.state()
-            ));
-        }
-        std::thread::sleep(Duration::from_millis(5));
+    let consumer = match &app {
+        Some(_) => None,
+        None => Some(ipc_consumer(&dir)?),
+    };
+    match &app {
+        None => eprintln!(
+            "xrfusion demo: runtime devices registered over the IPC as a consumer; playing in real time{}",
+            if args.speed != 1.0 { format!(" ×{}", args.speed) } else { String::new() }
+        ),
+        Some(_) => eprintln!(
+            "xrfusion demo: runtime devices come from the mock OpenXR runtime through the xrfusion layer inside the probe app"
+        ),
     }
-    eprintln!("xrfusion demo: runtime devices registered over the IPC as a consumer; playing in real time{}",
-        if args.speed != 1.0 { format!(" ×{}", args.speed) } else { String::new() });
 
     let speed = args.speed;
-    let t0 = xrfusion_ipc::host_now_ns() + 200_000_000;
+    // The app needs a moment to start (loader, layer, runtime); scenario time 0 comes after it
+    // for every party (the mock runtime is told the same epoch).
+    let lead_ns = if app.is_some() { 1_500_000_000 } else { 200_000_000 };
+    let t0 = xrfusion_ipc::host_now_ns() + lead_ns;
+    let app_run = match app {
+        Some(a) => Some(a.start(t0, sim.duration_s)?),
+        None => None,
+    };
     // Scenario time s ↦ host time t0 + s/speed. Under --speed the hub sees a faster world, so
     // the evaluator maps back with the same factor.
     let to_host = move |ns: i64| t0 + (ns as f64 / speed) as i64;
@@ -229,6 +268,7 @@ fn live(scenario: &Scenario, args: &Args) -> Result<(), String> {
                                 Err(_) => failed += 1,
                             }
                         }
+                        StreamOrigin::Runtime { .. } if consumer.is_none() => {}
                         StreamOrigin::Runtime { role } => {
                             let t = pose.translation.vector;
                             let q = pose.rotation.coords;
@@ -246,7 +286,7 @@ fn live(scenario: &Scenario, args: &Args) -> Result<(), String> {
                     }
                     i += 1;
                 }
-                if !batch.is_empty() {
+                if let (false, Some(consumer)) = (batch.is_empty(), &consumer) {
                     let n = batch.len() as u64;
                     if consumer.push(batch) {
                         pushed += n;
@@ -308,9 +348,12 @@ fn live(scenario: &Scenario, args: &Args) -> Result<(), String> {
     }
     let (sent, pushed, failed) =
         player.join().map_err(|_| "the demo's player thread failed".to_string())?;
+    let app_seen = app_run.map(|r| r.finish());
     let status = hub.status();
     hub.shutdown();
-    let _ = std::fs::remove_dir_all(&dir);
+    if app_seen.is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
     step_lag_ms.sort_by(f64::total_cmp);
     let report = evaluator.finish(TimingReport {
         engine_us_per_frame_mean: None,
@@ -338,6 +381,9 @@ fn live(scenario: &Scenario, args: &Args) -> Result<(), String> {
             "udp_packets_sent": sent, "native_poses_pushed": pushed, "send_failures": failed,
             "hub": status,
         });
+        if let Some(seen) = &app_seen {
+            v["openxr_app"] = seen.json();
+        }
         println!("{}", serde_json::to_string_pretty(&v).map_err(|e| e.to_string())?);
     } else {
         println!("{}", report.to_text());
@@ -348,6 +394,32 @@ fn live(scenario: &Scenario, args: &Args) -> Result<(), String> {
         if let Some(p) = xrfusion_engine::eval::percentile_sorted(&step_lag_ms, 0.5) {
             println!("snapshot age when read: p50 {p:.2} ms");
         }
+        if let Some(seen) = &app_seen {
+            println!("{}", seen.text());
+        }
     }
-    Ok(())
+    match app_seen {
+        Some(seen) => seen.verdict(),
+        None => Ok(()),
+    }
+}
+
+/// This process as the runtime's consumer (the `--ipc-only` chain).
+fn ipc_consumer(dir: &std::path::Path) -> Result<xrfusion_ipc::Consumer, String> {
+    let mut ccfg =
+        ConsumerConfig::new(ConsumerKind::Tool, "demo", "xrfusion demo (runtime devices)");
+    ccfg.dir = Some(dir.to_path_buf());
+    ccfg.queue = 1024;
+    let consumer = xrfusion_ipc::Consumer::start(ccfg);
+    let t = std::time::Instant::now();
+    while !consumer.is_connected() {
+        if t.elapsed() > Duration::from_secs(3) {
+            return Err(format!(
+                "the demo's consumer could not register with the hub: {:?}",
+                consumer.state()
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(consumer)
 }

@@ -21,7 +21,7 @@ const LIBRARY_FILE: &str = "xrfusion_layer.dll";
 #[cfg(not(windows))]
 const LIBRARY_FILE: &str = "libxrfusion_layer.so";
 /// Below the data home (or the prefix).
-const RELATIVE_DIR: &str = "openxr/1/api_layers/implicit.d";
+pub(super) const RELATIVE_DIR: &str = "openxr/1/api_layers/implicit.d";
 
 /// Registers it; returns what was written, for the user.
 pub fn install(prefix: Option<&Path>) -> Result<String, String> {
@@ -91,7 +91,7 @@ fn render(lib: &Path) -> String {
 }
 
 /// Writes the manifest into `dir` for the library in `lib_dir`; returns (manifest, library).
-fn install_to(dir: &Path, lib_dir: &Path) -> Result<(PathBuf, PathBuf), String> {
+pub(super) fn install_to(dir: &Path, lib_dir: &Path) -> Result<(PathBuf, PathBuf), String> {
     let lib = lib_dir.join(LIBRARY_FILE);
     let lib = lib.canonicalize().map_err(|_| {
         format!(

@@ -2,6 +2,7 @@
 
 pub mod calibration_bench;
 pub mod demo;
+pub mod demo_openxr;
 pub mod install;
 pub mod install_openxr;
 pub mod install_steamvr;
