@@ -95,13 +95,19 @@ fn write(path: &Path, bytes: &[u8]) -> io::Result<()> {
     std::fs::rename(&tmp, path)
 }
 
-/// The built driver library near an executable of the same build (`target/<profile>/` or its
-/// `deps/`), e.g. next to `xrfusion` itself.
+/// The built driver library near an executable of the same build (`target/<profile>/`, its
+/// `deps/`, or the parent of `deps/`), the newest when several exist (cargo writes a
+/// dependency's cdylib to `deps/` and a directly built one to `target/<profile>/`).
 pub fn find_built_library(exe_dir: &Path) -> Option<PathBuf> {
     [exe_dir.to_path_buf(), exe_dir.join("deps"), exe_dir.join("..")]
         .iter()
         .map(|d| d.join(BUILT_LIBRARY_FILE))
-        .find(|p| p.is_file())
+        .filter_map(|p| {
+            let t = std::fs::metadata(&p).ok().filter(|m| m.is_file())?.modified().ok()?;
+            Some((t, p))
+        })
+        .max_by_key(|(t, _)| *t)
+        .map(|(_, p)| p)
 }
 
 /// The default settings as JSON (the stand-in host seeds its settings with them).
