@@ -551,7 +551,9 @@ impl<H: HubLink> Driver<H> {
                 (HubState::Present { .. }, None) => PoseOut { connected: true, ..PoseOut::none() },
                 (HubState::Present { .. }, Some((p, time))) => {
                     let l = &p.location;
-                    let valid = l.position_valid && l.orientation_valid;
+                    // A body the hub has not calibrated into SteamVR's space is not shown (it
+                    // would sit wherever the external system's own frame puts it).
+                    let valid = l.position_valid && l.orientation_valid && ready;
                     let tracked = l.position_tracked && l.orientation_tracked;
                     let q = l.pose.rotation.into_inner();
                     let v = if l.velocity_valid { l.linear_velocity } else { Default::default() };
@@ -783,6 +785,12 @@ mod tests {
         assert!((foot.position[0] - Segment::LeftFoot.index() as f64 * 0.1).abs() < 1e-9);
         assert!((p.velocity[0] - 0.5).abs() < 1e-9 && (p.angular_velocity[1] - 1.0).abs() < 1e-9);
         assert_eq!(d.pose_of(0), p);
+        // Calibration lost (a bumped camera being re-solved): not shown until it is back.
+        *hub.snap.lock().unwrap() =
+            Some((ReadStatus::Fresh, snapshot(&skeleton(now, true), layout::CALIB_REFINING)));
+        let p = d.frame(now, &[]).updates[0].1;
+        assert!(!p.valid && p.connected && p.result == tracking_result::CALIBRATING_IN_PROGRESS);
+        assert_eq!(p.velocity, [0.0; 3]);
         // Untracked joints stay valid but say so.
         *hub.snap.lock().unwrap() =
             Some((ReadStatus::Fresh, snapshot(&skeleton(now, false), layout::CALIB_CALIBRATED)));
