@@ -537,3 +537,55 @@ pub fn role_errors(
     }
     out
 }
+
+/// The hub configuration for playing `sim`'s external systems: one loopback VMC source per
+/// system (on `ports[i]`, or a free port), the runtime directory `dir/hub`, a calibration store
+/// in `dir/store` written every second, and only the external streams registered up front
+/// (the native ones arrive from the driver, named by SteamVR's serials).
+pub fn scenario_hub_config(
+    sim: &Simulation,
+    dir: &Path,
+    ports: Option<&[u16]>,
+) -> xrfusion_hub::HubConfig {
+    use xrfusion_engine::stream::{StreamKind, StreamOrigin};
+    use xrfusion_hub::{HubConfig, Prereg, SourceConfig, SourceKind};
+    let mut cfg = HubConfig {
+        runtime_dir: Some(dir.join("hub")),
+        store: Some(dir.join("store")),
+        store_period_s: 1.0,
+        ..HubConfig::default()
+    };
+    cfg.sources = sim
+        .systems
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let mut c = SourceConfig::new(&s.name, xrfusion_protocols::Protocol::Vmc);
+            c.port = ports.and_then(|p| p.get(i).copied()).unwrap_or(0);
+            c.kind = match s.kind {
+                StreamKind::Pose => SourceKind::Pose,
+                StreamKind::Position => SourceKind::Position,
+                StreamKind::Orientation => SourceKind::Orientation,
+            };
+            c.bones = false;
+            c.position_sigma_m = s.position_noise_m.max(1e-4);
+            c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
+            c
+        })
+        .collect();
+    cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
+    cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
+    cfg.prereg = sim
+        .streams
+        .iter()
+        .filter_map(|s| match s.origin {
+            StreamOrigin::External { system } => Some(Prereg::Source {
+                source: system.0 as usize,
+                name: s.name.clone(),
+                kind: s.kind,
+            }),
+            StreamOrigin::Runtime { .. } => None,
+        })
+        .collect();
+    cfg
+}

@@ -8,15 +8,15 @@
 //! Checked: the factory and interface versions; ten trackers with the roles' properties and
 //! settings; their poses against the scenario's truth per role, within 2× the errors of the
 //! same scenario run offline through the engine (what `xrfusion simulate` does) over the same
-//! window; the hub killed mid-run → trackers invalid and disconnected while updates keep
-//! coming (not frozen, no crash); the hub restarted → the same trackers (same serials, no new
-//! devices) valid again.
+//! window; the hub (its own process) killed with SIGKILL mid-run → trackers invalid and
+//! disconnected while updates keep coming (not frozen, no crash); the hub restarted → the same
+//! trackers (same serials, no new devices) valid again.
 //!
 //! Wall time: ~40 s of scenario in real time plus ~5 s for the offline baseline.
 
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -27,9 +27,7 @@ use xrfusion_engine::scenario::Scenario;
 use xrfusion_engine::sim::RunHooks;
 use xrfusion_engine::sim::Simulation;
 use xrfusion_engine::skeleton::joint_sets::{steamvr_trackers, TrackerRole};
-use xrfusion_engine::stream::{StreamKind, StreamOrigin};
-use xrfusion_hub::{Hub, HubConfig, Prereg, SourceConfig, SourceKind};
-use xrfusion_protocols::Protocol;
+use xrfusion_engine::stream::StreamOrigin;
 use xrfusion_vrserver_standin::{tracker_error, RoleErrors};
 
 /// Scenario seconds played.
@@ -45,54 +43,35 @@ fn scenario_path() -> PathBuf {
     p
 }
 
-fn hub_config(sim: &Simulation, dir: &Path, ports: Option<&[u16]>) -> HubConfig {
-    let mut cfg = HubConfig {
-        runtime_dir: Some(dir.join("hub")),
-        store: Some(dir.join("store")),
-        store_period_s: 1.0,
-        ..HubConfig::default()
-    };
-    cfg.sources = sim
-        .systems
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let mut c = SourceConfig::new(&s.name, Protocol::Vmc);
-            c.port = ports.map_or(0, |p| p[i]);
-            c.kind = match s.kind {
-                StreamKind::Pose => SourceKind::Pose,
-                StreamKind::Position => SourceKind::Position,
-                StreamKind::Orientation => SourceKind::Orientation,
-            };
-            c.bones = false;
-            c.position_sigma_m = s.position_noise_m.max(1e-4);
-            c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
-            c
-        })
-        .collect();
-    cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
-    cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
-    // Only the external streams: the native ones arrive from the driver, named by SteamVR's
-    // serials, and are registered when they first come.
-    cfg.prereg = sim
-        .streams
-        .iter()
-        .filter_map(|s| match s.origin {
-            StreamOrigin::External { system } => Some(Prereg::Source {
-                source: system.0 as usize,
-                name: s.name.clone(),
-                kind: s.kind,
-            }),
-            StreamOrigin::Runtime { .. } => None,
-        })
-        .collect();
-    cfg
-}
-
 fn sleep_until(host_ns: i64) {
     let now = xrfusion_ipc::host_now_ns();
     if host_ns > now {
         std::thread::sleep(Duration::from_nanos((host_ns - now) as u64));
+    }
+}
+
+/// Starts `xrfusion-standin-hub` (a hub process for the scenario) and waits for its ports.
+fn start_hub(dir: &Path, seed: u64, ports: Option<&[u16]>) -> (Child, Vec<u16>) {
+    let out = dir.join("ports");
+    let _ = std::fs::remove_file(&out);
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_xrfusion-standin-hub"));
+    cmd.arg("--scenario").arg(scenario_path()).arg("--dir").arg(dir).arg("--ports-out").arg(&out);
+    cmd.args(["--seed", &seed.to_string()]);
+    if let Some(p) = ports {
+        let list: Vec<String> = p.iter().map(|p| p.to_string()).collect();
+        cmd.arg("--ports").arg(list.join(","));
+    }
+    let mut child = cmd.stdin(Stdio::piped()).stdout(Stdio::null()).spawn().unwrap();
+    let t = std::time::Instant::now();
+    loop {
+        if let Ok(text) = std::fs::read_to_string(&out) {
+            return (child, text.split(',').map(|p| p.parse().unwrap()).collect());
+        }
+        if let Some(code) = child.try_wait().unwrap() {
+            panic!("the hub process exited: {code}");
+        }
+        assert!(t.elapsed() < Duration::from_secs(10), "the hub process did not start");
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -149,9 +128,9 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
         .expect("the driver cdylib is built with the stand-in (a dependency)");
     let folder = xrfusion_driver::files::assemble(&dir.join("drivers"), &lib).unwrap();
 
-    let hub = Hub::start(hub_config(&sim, &dir, None)).unwrap();
-    let addrs: Vec<_> = hub.source_addrs().into_iter().map(|(_, a)| a).collect();
-    let ports: Vec<u16> = addrs.iter().map(|a| a.port()).collect();
+    let (mut hub, ports) = start_hub(&dir, seed, None);
+    let addrs: Vec<std::net::SocketAddr> =
+        ports.iter().map(|p| std::net::SocketAddr::from(([127, 0, 0, 1], *p))).collect();
 
     let epoch = xrfusion_ipc::host_now_ns() + 1_500_000_000;
     let report_path = dir.join("report.json");
@@ -198,7 +177,7 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
 
     // Just before the kill: the hub sees SteamVR's devices through the driver, calibrated.
     sleep_until(epoch + ((KILL_S - 0.5) * 1e9) as i64);
-    let status = hub.status();
+    let status = xrfusion_ipc::query_status(&dir.join("hub"), Duration::from_secs(2)).unwrap();
     let native = status["native"]["streams"].as_array().cloned().unwrap_or_default();
     let natives: Vec<(String, String, u64)> = native
         .iter()
@@ -216,17 +195,20 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
     let driver_consumer =
         status["consumers"].as_array().into_iter().flatten().any(|c| c["kind"] == "driver");
     assert!(driver_consumer, "{}", status["consumers"]);
-    let cal = hub.snapshot().calibrations.first().map(|c| c.state);
-    assert_eq!(cal, Some(xrfusion_engine::pipeline::CalibrationState::Calibrated), "{status}");
+    assert_eq!(status["systems"][0]["calibration"]["state"], "calibrated", "{status}");
 
+    // kill -9: no goodbye, a stale snapshot file and socket left behind.
     sleep_until(epoch + (KILL_S * 1e9) as i64);
-    hub.shutdown();
+    hub.kill().unwrap();
+    hub.wait().unwrap();
     sleep_until(epoch + (RESTART_S * 1e9) as i64);
-    let hub = Hub::start(hub_config(&sim, &dir, Some(&ports))).unwrap();
+    let (mut hub, again) = start_hub(&dir, seed, Some(&ports));
+    assert_eq!(again, ports);
 
     let sent = player.join().unwrap();
     let code = standin.wait().unwrap();
-    hub.shutdown();
+    let _ = hub.kill();
+    let _ = hub.wait();
     assert!(code.success(), "the stand-in (and the driver in it) must not crash: {code}");
     assert!(sent > 10_000, "{sent} packets");
     let live_s = wall.elapsed().as_secs_f64();
