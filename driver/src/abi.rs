@@ -854,7 +854,7 @@ unsafe extern "C" fn provider_cleanup(_this: This) {
 }
 
 unsafe extern "C" fn provider_get_interface_versions(_this: This) -> *const *const c_char {
-    INTERFACE_VERSIONS.0.as_ptr()
+    guard("GetInterfaceVersions", INTERFACE_VERSIONS.0.as_ptr(), || INTERFACE_VERSIONS.0.as_ptr())
 }
 
 unsafe extern "C" fn provider_run_frame(_this: This) {
@@ -908,12 +908,17 @@ unsafe extern "C" fn provider_run_frame(_this: This) {
 }
 
 unsafe extern "C" fn provider_should_block_standby_mode(_this: This) -> bool {
-    false
+    // Trackers never need to keep the headset awake.
+    guard("ShouldBlockStandbyMode", false, || false)
 }
 
-unsafe extern "C" fn provider_enter_standby(_this: This) {}
+unsafe extern "C" fn provider_enter_standby(_this: This) {
+    guard("EnterStandby", (), || ())
+}
 
-unsafe extern "C" fn provider_leave_standby(_this: This) {}
+unsafe extern "C" fn provider_leave_standby(_this: This) {
+    guard("LeaveStandby", (), || ())
+}
 
 // ---------------------------------------------------------------------------------------------
 // ITrackedDeviceServerDriver thunks.
@@ -966,11 +971,13 @@ unsafe extern "C" fn device_deactivate(this: This) {
     })
 }
 
-unsafe extern "C" fn device_enter_standby(_this: This) {}
+unsafe extern "C" fn device_enter_standby(_this: This) {
+    guard("EnterStandby", (), || ())
+}
 
 unsafe extern "C" fn device_get_component(_this: This, _name: *const c_char) -> *mut c_void {
     // Trackers have no display, camera or virtual-display component.
-    std::ptr::null_mut()
+    guard("GetComponent", std::ptr::null_mut(), std::ptr::null_mut)
 }
 
 unsafe extern "C" fn device_debug_request(
