@@ -361,8 +361,10 @@ pub struct TrackerSlot {
 pub enum HubState {
     /// No live hub (none yet, killed, hung).
     Absent,
-    /// A live hub; `calibrated` when some external system is calibrated.
-    Present { calibrated: bool },
+    /// A live hub; `calibrated` when some external system is calibrated, `refining` when some
+    /// system has an answer that is not yet (or no longer) within its bounds: the hub still
+    /// serves it, e.g. while it re-solves a bumped camera or after a restart.
+    Present { calibrated: bool, refining: bool },
 }
 
 /// What a frame asks the ABI layer to do (outside any lock).
@@ -502,13 +504,13 @@ impl<H: HubLink> Driver<H> {
         }
         let status = self.hub.read(&mut self.snap);
         let state = match status {
-            ReadStatus::Fresh => HubState::Present {
-                calibrated: self
-                    .snap
-                    .calibrations()
-                    .iter()
-                    .any(|c| c.state == layout::CALIB_CALIBRATED),
-            },
+            ReadStatus::Fresh => {
+                let cals = self.snap.calibrations();
+                HubState::Present {
+                    calibrated: cals.iter().any(|c| c.state == layout::CALIB_CALIBRATED),
+                    refining: cals.iter().any(|c| c.state == layout::CALIB_REFINING),
+                }
+            }
             ReadStatus::Stale | ReadStatus::NoHub => HubState::Absent,
         };
         match (self.hub_state, state) {
@@ -525,17 +527,21 @@ impl<H: HubLink> Driver<H> {
         self.hub_state = state;
 
         let mut out = FrameOut::default();
-        let (poses, calibrated) = match state {
-            HubState::Absent => (Vec::new(), false),
-            HubState::Present { calibrated } => {
+        let (poses, calibrated, refining) = match state {
+            HubState::Absent => (Vec::new(), false, false),
+            HubState::Present { calibrated, refining } => {
                 let sk = xrfusion_ipc::skeleton::read_skeleton(&self.snap)
                     .map(|r| r.skeleton)
                     .filter(|sk| now_ns - sk.time.nanos() <= MAX_SKELETON_AGE_NS);
                 let time = sk.as_ref().map(|s| s.time.nanos()).unwrap_or(now_ns);
-                (steamvr_trackers(sk.as_ref()).into_iter().map(|p| (p, time)).collect(), calibrated)
+                let poses = steamvr_trackers(sk.as_ref()).into_iter().map(|p| (p, time)).collect();
+                (poses, calibrated, refining)
             }
         };
+        // Trackers appear with a calibrated body; once there, they are shown while some answer
+        // is served (calibrated or refining), never from an uncalibrated one.
         let ready = calibrated || !self.cfg.require_calibration;
+        let shown = calibrated || refining || !self.cfg.require_calibration;
         for (slot, t) in self.trackers.iter_mut().enumerate() {
             let found = poses.iter().find(|(p, _)| p.role == t.role);
             if !t.added {
@@ -551,9 +557,9 @@ impl<H: HubLink> Driver<H> {
                 (HubState::Present { .. }, None) => PoseOut { connected: true, ..PoseOut::none() },
                 (HubState::Present { .. }, Some((p, time))) => {
                     let l = &p.location;
-                    // A body the hub has not calibrated into SteamVR's space is not shown (it
-                    // would sit wherever the external system's own frame puts it).
-                    let valid = l.position_valid && l.orientation_valid && ready;
+                    // A body the hub has no calibration for is not shown (it would sit wherever
+                    // the external system's own frame puts it).
+                    let valid = l.position_valid && l.orientation_valid && shown;
                     let tracked = l.position_tracked && l.orientation_tracked;
                     let q = l.pose.rotation.into_inner();
                     let v = if l.velocity_valid { l.linear_velocity } else { Default::default() };
@@ -761,7 +767,7 @@ mod tests {
         *hub.snap.lock().unwrap() =
             Some((ReadStatus::Fresh, snapshot(&skeleton(now, true), layout::CALIB_REFINING)));
         assert!(d.frame(now, &[]).add.is_empty());
-        assert_eq!(d.hub_state, HubState::Present { calibrated: false });
+        assert_eq!(d.hub_state, HubState::Present { calibrated: false, refining: true });
         // Calibrated: every role is added once.
         *hub.snap.lock().unwrap() =
             Some((ReadStatus::Fresh, snapshot(&skeleton(now, true), layout::CALIB_CALIBRATED)));
@@ -785,9 +791,15 @@ mod tests {
         assert!((foot.position[0] - Segment::LeftFoot.index() as f64 * 0.1).abs() < 1e-9);
         assert!((p.velocity[0] - 0.5).abs() < 1e-9 && (p.angular_velocity[1] - 1.0).abs() < 1e-9);
         assert_eq!(d.pose_of(0), p);
-        // Calibration lost (a bumped camera being re-solved): not shown until it is back.
+        // Refining (a bumped camera being re-solved while the old answer serves): shown, and
+        // said so.
         *hub.snap.lock().unwrap() =
             Some((ReadStatus::Fresh, snapshot(&skeleton(now, true), layout::CALIB_REFINING)));
+        let p = d.frame(now, &[]).updates[0].1;
+        assert!(p.valid && p.connected && p.result == tracking_result::CALIBRATING_IN_PROGRESS);
+        // Uncalibrated (a new hub with no stored answer): not shown until it is back.
+        *hub.snap.lock().unwrap() =
+            Some((ReadStatus::Fresh, snapshot(&skeleton(now, true), layout::CALIB_UNCALIBRATED)));
         let p = d.frame(now, &[]).updates[0].1;
         assert!(!p.valid && p.connected && p.result == tracking_result::CALIBRATING_IN_PROGRESS);
         assert_eq!(p.velocity, [0.0; 3]);

@@ -469,23 +469,31 @@ fn record(u: &host::PoseUpdate) -> PoseRecord {
 pub struct RoleErrors {
     pub samples: usize,
     pub position_mean_m: f64,
+    pub position_median_m: f64,
     pub position_p95_m: f64,
     pub rotation_mean_rad: f64,
+    pub rotation_median_rad: f64,
+    /// The sums, to pool roles.
+    pub position_sum_m: f64,
+    pub rotation_sum_rad: f64,
 }
 
 impl RoleErrors {
-    pub fn from_samples(mut pos: Vec<f64>, rot: Vec<f64>) -> RoleErrors {
+    pub fn from_samples(mut pos: Vec<f64>, mut rot: Vec<f64>) -> RoleErrors {
         let n = pos.len();
-        if n == 0 {
+        if n == 0 || rot.len() != n {
             return RoleErrors::default();
         }
-        let mean = pos.iter().sum::<f64>() / n as f64;
-        let rmean = rot.iter().sum::<f64>() / rot.len().max(1) as f64;
+        let (ps, rs) = (pos.iter().sum::<f64>(), rot.iter().sum::<f64>());
         RoleErrors {
             samples: n,
-            position_mean_m: mean,
+            position_mean_m: ps / n as f64,
+            position_median_m: percentile(&mut pos, 0.5),
             position_p95_m: percentile(&mut pos, 0.95),
-            rotation_mean_rad: rmean,
+            rotation_mean_rad: rs / n as f64,
+            rotation_median_rad: percentile(&mut rot, 0.5),
+            position_sum_m: ps,
+            rotation_sum_rad: rs,
         }
     }
 }

@@ -10,9 +10,10 @@
 //! same scenario run offline through the engine (what `xrfusion simulate` does) over the same
 //! window; the hub (its own process) killed with SIGKILL mid-run → trackers invalid and
 //! disconnected while updates keep coming (not frozen, no crash); the hub restarted → the same
-//! trackers (same serials, no new devices) valid again.
+//! trackers (same serials, no new devices) valid again; the hub hung (SIGSTOP) → invalid and
+//! disconnected again, resumed (SIGCONT) → valid again.
 //!
-//! Wall time: ~40 s of scenario in real time plus ~5 s for the offline baseline.
+//! Wall time: ~46 s (41 s of scenario in real time, ~1.5 s start, ~2-3 s offline baseline).
 
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
@@ -31,10 +32,13 @@ use xrfusion_engine::stream::StreamOrigin;
 use xrfusion_vrserver_standin::{tracker_error, RoleErrors};
 
 /// Scenario seconds played.
-const DURATION_S: f64 = 40.0;
+const DURATION_S: f64 = 41.0;
 /// The hub is shut down here and started again here (scenario seconds).
-const KILL_S: f64 = 26.0;
-const RESTART_S: f64 = 29.0;
+const KILL_S: f64 = 29.0;
+const RESTART_S: f64 = 31.5;
+/// The restarted hub is then hung (SIGSTOP) and resumed (SIGCONT).
+const HANG_S: f64 = 35.5;
+const RESUME_S: f64 = 37.5;
 
 fn scenario_path() -> PathBuf {
     let p = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -204,6 +208,15 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
     sleep_until(epoch + (RESTART_S * 1e9) as i64);
     let (mut hub, again) = start_hub(&dir, seed, Some(&ports));
     assert_eq!(again, ports);
+    // A hung hub: alive but silent (its heartbeat goes stale).
+    let signal = |sig: &str| {
+        let ok = Command::new("kill").args([sig, &hub.id().to_string()]).status().unwrap();
+        assert!(ok.success(), "kill {sig}");
+    };
+    sleep_until(epoch + (HANG_S * 1e9) as i64);
+    signal("-STOP");
+    sleep_until(epoch + (RESUME_S * 1e9) as i64);
+    signal("-CONT");
 
     let sent = player.join().unwrap();
     let code = standin.wait().unwrap();
@@ -274,7 +287,9 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
     let first_valid =
         report.poses.iter().filter(|p| p.valid).map(call_time).fold(f64::INFINITY, f64::min);
     assert!(first_valid < 20.0, "trackers valid only from {first_valid:.1} s");
-    let from_s = (first_valid + 3.0).max(10.0);
+    // Steady state: 5 s after the trackers came (the live chain calibrates a few seconds later
+    // than the offline run, and the fused joints settle after that).
+    let from_s = (first_valid + 5.0).max(15.0);
 
     // Before the kill: valid, tracked mostly, moving (not frozen), fresh.
     let observed: Vec<_> = sim
@@ -355,9 +370,31 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
         // Back after the restart, the same device (index and serial).
         let back = report
             .poses_of(d.index)
-            .filter(|p| call_time(p) > RESTART_S && p.valid && p.connected)
+            .filter(|p| (RESTART_S..HANG_S).contains(&call_time(p)) && p.valid && p.connected)
             .count();
         assert!(back > 90, "{}: only {back} valid updates after the restart", d.serial);
+        // Hung: invalid within 0.7 s (skeleton too old, then a stale heartbeat: disconnected),
+        // still updated; resumed: valid again.
+        let hung: Vec<_> = report
+            .poses_of(d.index)
+            .filter(|p| (HANG_S + 0.7..RESUME_S).contains(&call_time(p)))
+            .collect();
+        assert!(
+            hung.len() as f64 > 0.8 * (RESUME_S - HANG_S - 0.7) * 90.0,
+            "{}: {} updates while hung",
+            d.serial,
+            hung.len()
+        );
+        assert!(
+            hung.iter().all(|p| !p.valid && !p.connected),
+            "{}: shown while the hub hung",
+            d.serial
+        );
+        let resumed = report
+            .poses_of(d.index)
+            .filter(|p| call_time(p) > RESUME_S + 1.0 && p.valid && p.connected)
+            .count();
+        assert!(resumed > 90, "{}: only {resumed} valid updates after the hub resumed", d.serial);
     }
     let back_at = report
         .devices
@@ -373,7 +410,7 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
 
     // Accuracy against the truth, and against the offline engine over the same window.
     let live = xrfusion_vrserver_standin::role_errors(&report, &sim, from_s, KILL_S - 0.2);
-    let after = xrfusion_vrserver_standin::role_errors(&report, &sim, back_at + 2.0, DURATION_S);
+    let after = xrfusion_vrserver_standin::role_errors(&report, &sim, back_at + 2.0, HANG_S);
     let mut baseline = Baseline {
         sim: sim.clone(),
         from_s,
@@ -386,7 +423,11 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
         "end to end: live part {live_s:.1} s wall; trackers valid from {first_valid:.2} s, scored [{from_s:.1}, {:.1}) s; back after the restart at {back_at:.2} s",
         KILL_S - 0.2
     );
-    eprintln!("role            live mean/p95 mm  rot deg | offline mean/p95 mm  rot deg | after restart mean mm");
+    eprintln!("role            live mean/median/p95 mm  mean/median deg | offline mean/median/p95 mm  mean/median deg | after restart mean mm");
+    // Per role, the medians (a single fast movement can spike one role's mean in the live chain:
+    // see the README); over all roles pooled, the means, as `xrfusion simulate` reports them.
+    let (mut live_sum, mut off_sum) = ([0.0; 2], [0.0; 2]);
+    let (mut live_n, mut off_n) = (0usize, 0usize);
     for role in TrackerRole::ALL {
         let key = logic::role_key(role);
         let l = &live[key];
@@ -395,13 +436,17 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
         let o = RoleErrors::from_samples(pos, rot);
         let a = &after[key];
         eprintln!(
-            "{key:<15} {:>7.1} / {:>6.1}  {:>6.2} | {:>7.1} / {:>6.1}  {:>6.2} | {:>7.1}",
+            "{key:<15} {:>6.1} / {:>5.1} / {:>5.1}  {:>5.1} / {:>5.1} | {:>6.1} / {:>5.1} / {:>5.1}  {:>5.1} / {:>5.1} | {:>6.1}",
             l.position_mean_m * 1e3,
+            l.position_median_m * 1e3,
             l.position_p95_m * 1e3,
             l.rotation_mean_rad.to_degrees(),
+            l.rotation_median_rad.to_degrees(),
             o.position_mean_m * 1e3,
+            o.position_median_m * 1e3,
             o.position_p95_m * 1e3,
             o.rotation_mean_rad.to_degrees(),
+            o.rotation_median_rad.to_degrees(),
             a.position_mean_m * 1e3
         );
         assert!(
@@ -411,18 +456,43 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
             o.samples
         );
         assert!(
-            l.position_mean_m <= 2.0 * o.position_mean_m,
-            "{key}: live {:.1} mm > 2 × offline {:.1} mm",
-            l.position_mean_m * 1e3,
-            o.position_mean_m * 1e3
+            l.position_median_m <= 2.0 * o.position_median_m,
+            "{key}: live median {:.1} mm > 2 × offline {:.1} mm",
+            l.position_median_m * 1e3,
+            o.position_median_m * 1e3
         );
         assert!(
-            l.rotation_mean_rad <= 2.0 * o.rotation_mean_rad,
-            "{key}: live {:.2}° > 2 × offline {:.2}°",
-            l.rotation_mean_rad.to_degrees(),
-            o.rotation_mean_rad.to_degrees()
+            l.rotation_median_rad <= 2.0 * o.rotation_median_rad,
+            "{key}: live median {:.2}° > 2 × offline {:.2}°",
+            l.rotation_median_rad.to_degrees(),
+            o.rotation_median_rad.to_degrees()
         );
+        live_sum[0] += l.position_sum_m;
+        live_sum[1] += l.rotation_sum_rad;
+        live_n += l.samples;
+        off_sum[0] += o.position_sum_m;
+        off_sum[1] += o.rotation_sum_rad;
+        off_n += o.samples;
     }
+    let (lp, lr) = (live_sum[0] / live_n as f64, live_sum[1] / live_n as f64);
+    let (op, or) = (off_sum[0] / off_n as f64, off_sum[1] / off_n as f64);
+    eprintln!(
+        "all roles: live {:.1} mm {:.2}° | offline {:.1} mm {:.2}°",
+        lp * 1e3,
+        lr.to_degrees(),
+        op * 1e3,
+        or.to_degrees()
+    );
+    assert!(lp <= 2.0 * op, "all roles: live {:.1} mm > 2 × offline {:.1} mm", lp * 1e3, op * 1e3);
+    assert!(
+        lr <= 2.0 * or,
+        "all roles: live {:.2}° > 2 × offline {:.2}°",
+        lr.to_degrees(),
+        or.to_degrees()
+    );
     eprintln!("end to end: {:.1} s wall in all", wall.elapsed().as_secs_f64());
-    let _ = std::fs::remove_dir_all(&dir);
+    // XRFUSION_E2E_KEEP=1 keeps the report and the hub's files for a look.
+    if std::env::var_os("XRFUSION_E2E_KEEP").is_none() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
