@@ -1063,6 +1063,33 @@ mod tests {
     }
 
     #[test]
+    fn driver_pose_keeps_the_fields_and_identity_transforms() {
+        let p = PoseOut {
+            time_offset_s: -0.012,
+            position: [1.0, 2.0, 3.0],
+            rotation: [0.5, 0.5, -0.5, 0.5],
+            velocity: [0.1, 0.2, 0.3],
+            angular_velocity: [-1.0, 0.0, 2.0],
+            result: logic::tracking_result::RUNNING_OUT_OF_RANGE,
+            valid: true,
+            connected: true,
+        };
+        let d = driver_pose(&p);
+        assert_eq!(d.pose_time_offset, -0.012);
+        assert_eq!(d.vec_position, [1.0, 2.0, 3.0]);
+        assert_eq!(d.q_rotation, HmdQuaternion { w: 0.5, x: 0.5, y: -0.5, z: 0.5 });
+        assert_eq!(d.vec_velocity, [0.1, 0.2, 0.3]);
+        assert_eq!(d.vec_angular_velocity, [-1.0, 0.0, 2.0]);
+        assert_eq!(d.result, 201);
+        assert!(d.pose_is_valid && d.device_is_connected);
+        assert!(!d.should_apply_head_model && !d.will_drift_in_yaw);
+        assert_eq!(d.q_world_from_driver_rotation, HmdQuaternion::IDENTITY);
+        assert_eq!(d.q_driver_from_head_rotation, HmdQuaternion::IDENTITY);
+        assert_eq!(d.vec_world_from_driver_translation, [0.0; 3]);
+        assert_eq!(d.vec_driver_from_head_translation, [0.0; 3]);
+    }
+
+    #[test]
     fn interface_versions_are_null_terminated_and_list_the_provider() {
         // SAFETY: the thunk ignores `this`.
         let list = unsafe { provider_get_interface_versions(std::ptr::null_mut()) };

@@ -713,6 +713,35 @@ mod tests {
     }
 
     #[test]
+    fn raw_matrices_are_row_major_device_to_absolute() {
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.3, 1.6, -0.4),
+            UnitQuaternion::from_euler_angles(0.2, -1.1, 0.4),
+        );
+        let r = truth.rotation.to_rotation_matrix();
+        let t = truth.translation.vector;
+        let mut m = [[0f32; 4]; 3];
+        for (i, row) in m.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().take(3).enumerate() {
+                *v = r[(i, j)] as f32;
+            }
+            row[3] = t[i] as f32;
+        }
+        let d = RawDevice { index: 0, matrix: m, valid: true, connected: true };
+        let p = d.pose().unwrap();
+        assert!((p.translation.vector - t).norm() < 1e-6);
+        assert!(p.rotation.angle_to(&truth.rotation) < 1e-6);
+        // A point 1 m in front of the device (−Z) maps as the matrix says.
+        let ahead = p.transform_point(&nalgebra::Point3::new(0.0, 0.0, -1.0));
+        let want = truth.transform_point(&nalgebra::Point3::new(0.0, 0.0, -1.0));
+        assert!((ahead - want).norm() < 1e-6);
+        // A scaled or sheared matrix is refused.
+        let mut bad = m;
+        bad[0][0] *= 2.0;
+        assert!(RawDevice { matrix: bad, ..d }.pose().is_none());
+    }
+
+    #[test]
     fn config_reads_roles_and_flags_and_reports_bad_roles() {
         let (c, w) = Config::from_settings(
             |k| match k {
