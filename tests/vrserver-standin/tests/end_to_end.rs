@@ -199,7 +199,11 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
     let driver_consumer =
         status["consumers"].as_array().into_iter().flatten().any(|c| c["kind"] == "driver");
     assert!(driver_consumer, "{}", status["consumers"]);
-    assert_eq!(status["systems"][0]["calibration"]["state"], "calibrated", "{status}");
+    // Calibrated into SteamVR's space (the trackers were added on "calibrated"; the hub may be
+    // refining a served answer at this instant).
+    let state =
+        status["systems"][0]["calibration"]["state"].as_str().unwrap_or_default().to_string();
+    assert!(state == "calibrated" || state == "refining", "{status}");
 
     // kill -9: no goodbye, a stale snapshot file and socket left behind.
     sleep_until(epoch + (KILL_S * 1e9) as i64);
@@ -321,14 +325,23 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
         );
         // Running_OK while a sensor sees the joint, Running_OutOfRange while it is only
         // predicted (kinect-skeleton has no sensor on the upper chest).
+        // (Frames while the hub refines its calibration say Calibrating_InProgress instead.)
         let ok = before.iter().filter(|p| p.result == tracking_result::RUNNING_OK).count();
+        let calibrating =
+            before.iter().filter(|p| p.result == tracking_result::CALIBRATING_IN_PROGRESS).count();
+        assert!(
+            calibrating * 2 < before.len(),
+            "{}: calibrating {calibrating}/{}",
+            d.serial,
+            before.len()
+        );
         let role = report.role_of(d).unwrap();
         if observed.contains(&role.segment()) {
             assert!(
-                ok as f64 > 0.75 * before.len() as f64,
+                ok as f64 > 0.75 * (before.len() - calibrating) as f64,
                 "{}: {ok}/{} Running_OK",
                 d.serial,
-                before.len()
+                before.len() - calibrating
             );
         } else {
             assert_eq!(ok, 0, "{}: Running_OK though no sensor sees it", d.serial);
@@ -337,6 +350,7 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
             p.result,
             tracking_result::RUNNING_OK
                 | tracking_result::RUNNING_OUT_OF_RANGE
+                | tracking_result::CALIBRATING_IN_PROGRESS
                 | tracking_result::UNINITIALIZED
         )));
         assert!(
