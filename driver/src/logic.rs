@@ -192,7 +192,9 @@ pub struct Config {
     pub hub_dir: Option<PathBuf>,
     /// Push the HMD's and controllers' raw poses to the hub (`push_native_poses`).
     pub push_native: bool,
-    /// Add trackers only once an external system is calibrated (`require_calibration`).
+    /// Add trackers only once an external system is calibrated, and show them only while some
+    /// calibration is served (calibrated or refining) (`require_calibration`; false shows the
+    /// body in whatever frame the hub has, for debugging).
     pub require_calibration: bool,
 }
 
