@@ -196,6 +196,9 @@ fn the_driver_publishes_the_fused_body_as_trackers_and_survives_a_hub_restart() 
             "native stream {d} from SteamVR missing at the hub: {natives:?}"
         );
     }
+    // Every native pose was accepted, in time order (stamped with the host time of the read).
+    assert_eq!(status["native"]["rejected"], 0, "{}", status["native"]);
+    assert_eq!(status["native"]["out_of_order"], 0, "{}", status["native"]);
     let driver_consumer =
         status["consumers"].as_array().into_iter().flatten().any(|c| c["kind"] == "driver");
     assert!(driver_consumer, "{}", status["consumers"]);
