@@ -396,6 +396,7 @@ pub(crate) fn run(
         // Steps may take at most a quarter of this thread's time: the interval between steps
         // is at least 4 × the (smoothed) cost of a step, so heavy stages throttle themselves.
         let mut step_cost_ns = 0f64;
+        let (mut step_ns_sum, mut step_ns_max) = (0f64, 0f64);
         let idle_dt = (1e9 / sh.cfg.idle_step_hz) as i64;
         let store_dt = (sh.cfg.store_period_s * 1e9) as i64;
         let mut last_step = 0i64;
@@ -433,6 +434,8 @@ pub(crate) fn run(
                 let cost = (xrfusion_ipc::host_now_ns() - now) as f64;
                 step_cost_ns =
                     if step_cost_ns == 0.0 { cost } else { 0.9 * step_cost_ns + 0.1 * cost };
+                step_ns_sum += cost;
+                step_ns_max = step_ns_max.max(cost);
                 writer.publish(&to_shared(&s, &l.systems));
                 snap = Arc::new(s);
                 pending = false;
@@ -450,6 +453,8 @@ pub(crate) fn run(
                     st.native_backwards = l.native_backwards;
                     st.engine_panics = l.engine_panics;
                     st.steps = l.steps;
+                    st.step_us_mean = step_ns_sum / (l.steps.max(1) as f64) / 1e3;
+                    st.step_us_max = step_ns_max / 1e3;
                     if let Some(s) = &store {
                         st.store = Some(crate::status::StoreStatus {
                             dir: s.dir.display().to_string(),

@@ -52,6 +52,9 @@ pub struct StatusCore {
     pub native_backwards: u64,
     pub engine_panics: u64,
     pub steps: u64,
+    /// Engine step cost: running mean and the slowest so far (µs).
+    pub step_us_mean: f64,
+    pub step_us_max: f64,
     pub store: Option<StoreStatus>,
 }
 
@@ -67,6 +70,8 @@ impl Default for StatusCore {
             native_backwards: 0,
             engine_panics: 0,
             steps: 0,
+            step_us_mean: 0.0,
+            step_us_max: 0.0,
             store: None,
         }
     }
@@ -245,6 +250,7 @@ pub(crate) fn build(sh: &Shared) -> Value {
             "uptime_s": ((now - sh.start_ns) as f64 / 1e9 * 10.0).round() / 10.0,
             "runtime_dir": sh.runtime_dir.display().to_string(),
             "engine_steps": core.steps,
+            "engine_step_us": { "mean": core.step_us_mean.round(), "max": core.step_us_max.round() },
             "engine_panics": core.engine_panics,
             "thread_panics": sh.thread_panics.load(Ordering::Relaxed),
             "snapshot_age_s": ago(now, snap.time.nanos()),

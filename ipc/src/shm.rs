@@ -202,7 +202,12 @@ impl SnapshotReader {
         let seq = &w[SEQ_WORD];
         let src = data_words(w);
         let dst: &mut [u64] = bytemuck::cast_slice_mut(bytemuck::bytes_of_mut(out));
-        for _ in 0..MAX_RETRIES {
+        for attempt in 0..MAX_RETRIES {
+            if attempt >= MAX_RETRIES / 2 {
+                // Still torn after many spins: the writer was likely preempted mid-write on a
+                // busy machine. Let it run instead of spinning against it (bounded: a few µs).
+                std::thread::yield_now();
+            }
             let s1 = seq.load(Ordering::Acquire);
             if s1 & 1 == 1 {
                 self.retries += 1;
