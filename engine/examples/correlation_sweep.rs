@@ -1,4 +1,5 @@
-//! Runs the shared scenarios through the standard stages and prints the correlation numbers:
+//! Runs the shared scenarios through the standard stages and prints the correlation numbers
+//! (first-correct times are from the first motion, printed as `motion`):
 //! `cargo run -p xrfusion-engine --release --example correlation_sweep [FIRST_SEED LAST_SEED [FILTER]]`.
 
 use std::path::Path;
@@ -58,7 +59,7 @@ fn main() {
                 })
                 .collect();
             println!(
-                "{:<34} seed {:>2}: exp {} ok {} wrong {} decoy {} | lat err {} | {}",
+                "{:<34} seed {:>2}: exp {} ok {} wrong {} decoy {} | lat err {} | motion {} | {}",
                 r.scenario,
                 seed,
                 id.expected_links,
@@ -66,6 +67,7 @@ fn main() {
                 id.wrong_links.unwrap_or(0),
                 id.decoys_linked.unwrap_or(0),
                 lat.join(","),
+                id.first_motion_s.map_or("-".into(), |v| format!("{v:.2}")),
                 fc.join(" ")
             );
         }

@@ -9,6 +9,11 @@
 //!   `wrong_links` counts sensors ever committed to a device other than the true one, except,
 //!   for [`REATTACH_GRACE_S`] after a reattach event of the sensor, to the device it was on just
 //!   before (the old link is allowed that long to be dropped).
+//! - `first_correct_s` is measured from the **first motion**: the first host time at which any
+//!   runtime device's true angular speed exceeds [`FIRST_MOTION_OMEGA`] or its true linear speed
+//!   exceeds [`FIRST_MOTION_SPEED`], both measured over the last [`FIRST_MOTION_BASELINE_S`]
+//!   (long enough that capture jitter in a clip does not count as motion). A link already right
+//!   before that counts as 0. `first_motion_s` in the report says when it was.
 //! - Calibration error: `E = truth⁻¹ · estimate` (both `stage_from_ext`); its translation is
 //!   measured at the working-volume centroid, `|E·c − c|` with `c` the centroid in ext
 //!   coordinates, and its rotation is the angle of `E`.
@@ -34,6 +39,14 @@ pub const CALIBRATION_STEP_RADIUS_M: f64 = 1.0;
 
 /// How long after a reattach the old link may linger without counting as wrong.
 pub const REATTACH_GRACE_S: f64 = 3.0;
+
+/// The user has started moving once a runtime device turns faster than this (rad/s, about
+/// 11°/s) ...
+pub const FIRST_MOTION_OMEGA: f64 = 0.2;
+/// ... or moves faster than this (m/s) ...
+pub const FIRST_MOTION_SPEED: f64 = 0.1;
+/// ... averaged over this long (s).
+pub const FIRST_MOTION_BASELINE_S: f64 = 0.1;
 
 #[derive(Clone, Debug)]
 pub struct EvalDevice {
@@ -98,6 +111,9 @@ pub struct TruthFrame {
     pub sensor_device: Vec<Option<StreamId>>,
     /// The newest sample of each sensor (indexed like [`EvalSetup::sensors`]).
     pub sensor_latest: Vec<Option<SensorObservation>>,
+    /// The true, noise-free `stage_from_device` of each runtime device (indexed like
+    /// [`EvalSetup::devices`]), for the first-motion time.
+    pub device_poses: Vec<Isometry3<f64>>,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -180,6 +196,9 @@ pub struct Evaluator {
     any_calibration_stage: bool,
     any_fusion: bool,
     joint_count: Option<usize>,
+    /// Recent true device poses (time, poses), for the first-motion test.
+    recent_devices: std::collections::VecDeque<(f64, Vec<Isometry3<f64>>)>,
+    first_motion: Option<f64>,
 }
 
 /// Calibration error of `estimate` against `truth` (both `stage_from_ext`), as (metres at the
@@ -219,6 +238,8 @@ impl Evaluator {
             any_calibration_stage: false,
             any_fusion: false,
             joint_count: None,
+            recent_devices: std::collections::VecDeque::new(),
+            first_motion: None,
         }
     }
 
@@ -235,9 +256,38 @@ impl Evaluator {
         self.any_link_stage |= snap.stages.identification;
         self.any_latency_stage |= snap.stages.latency;
         self.any_calibration_stage |= snap.stages.calibration;
+        self.observe_motion(truth, t);
         self.observe_links(snap, truth, t, dt);
         self.observe_systems(snap, truth, t);
         self.observe_fusion(snap, truth, t);
+    }
+
+    /// Finds the first motion: a device's true speed over the last baseline above the thresholds.
+    fn observe_motion(&mut self, truth: &TruthFrame, t: f64) {
+        if self.first_motion.is_some() || truth.device_poses.is_empty() {
+            return;
+        }
+        while self.recent_devices.len() > 1
+            && self.recent_devices.get(1).is_some_and(|r| t - r.0 >= FIRST_MOTION_BASELINE_S)
+        {
+            self.recent_devices.pop_front();
+        }
+        if let Some((t0, old)) = self.recent_devices.front() {
+            let dt = t - t0;
+            if dt >= FIRST_MOTION_BASELINE_S {
+                let moving = old.iter().zip(&truth.device_poses).any(|(a, b)| {
+                    a.rotation.angle_to(&b.rotation) / dt > FIRST_MOTION_OMEGA
+                        || (b.translation.vector - a.translation.vector).norm() / dt
+                            > FIRST_MOTION_SPEED
+                });
+                if moving {
+                    self.first_motion = Some(t);
+                    self.recent_devices.clear();
+                    return;
+                }
+            }
+        }
+        self.recent_devices.push_back((t, truth.device_poses.clone()));
     }
 
     fn observe_links(&mut self, snap: &Snapshot, truth: &TruthFrame, t: f64, dt: f64) {
@@ -439,7 +489,9 @@ impl Evaluator {
                 sensor: s.name.clone(),
                 device: self.device_name(tr.final_device),
                 truth: self.device_name(tr.final_truth),
-                first_correct_s: tr.first_correct,
+                first_correct_s: tr
+                    .first_correct
+                    .map(|t| (t - self.first_motion.unwrap_or(0.0)).max(0.0)),
                 relinked_after_s: tr.relinked_after,
                 old_dropped_after_s: tr.old_dropped_after,
                 correct_fraction: tr.first_correct.map(|_| {
@@ -464,6 +516,7 @@ impl Evaluator {
             decoys_linked: has_links
                 .then(|| self.sensors.iter().filter(|t| t.decoy_linked).count()),
             links,
+            first_motion_s: self.first_motion,
         };
 
         let latency = setup

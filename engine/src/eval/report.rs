@@ -25,6 +25,10 @@ pub struct IdentificationReport {
     pub wrong_links: Option<usize>,
     pub decoys_linked: Option<usize>,
     pub links: Vec<LinkReport>,
+    /// Extra: when the user first moved (host seconds; see [`crate::eval::FIRST_MOTION_OMEGA`]),
+    /// the origin of every `first_correct_s`. `None` if nobody ever moved.
+    #[serde(default)]
+    pub first_motion_s: Option<f64>,
 }
 
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
@@ -35,6 +39,9 @@ pub struct LinkReport {
     pub device: Option<String>,
     /// The true device at the end of the run.
     pub truth: Option<String>,
+    /// Seconds from the first motion (`IdentificationReport::first_motion_s`, or from the start
+    /// if nobody ever moved) to the first time the committed link was the true one; 0 if it was
+    /// already right before anyone moved.
     pub first_correct_s: Option<f64>,
     pub correct_fraction: Option<f64>,
     /// Extra: after the sensor was moved to another device, how long until the engine linked it

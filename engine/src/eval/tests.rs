@@ -173,3 +173,78 @@ fn null_stages_report_null_fields() {
     }
     assert!(json["fusion"]["mean_error_mm"].is_null());
 }
+
+/// `first_correct_s` counts from the first motion: a device still for 2 s, then turning at
+/// 1 rad/s; a link committed at 3 s is first correct 1 s after the motion began, and a link
+/// committed before anyone moved counts as 0.
+#[test]
+fn first_correct_is_measured_from_the_first_motion() {
+    use super::*;
+    use crate::pipeline::{Link, LinkState, Snapshot, StagePresence};
+    use nalgebra::UnitQuaternion;
+    let device = StreamId(0);
+    let (late, early) = (StreamId(1), StreamId(2));
+    let setup = EvalSetup {
+        scenario: "first-motion".into(),
+        seed: 1,
+        duration_s: 4.0,
+        devices: vec![EvalDevice { stream: device, name: "head".into() }],
+        systems: vec![EvalSystem {
+            id: SystemId(0),
+            name: "cam".into(),
+            kind: StreamKind::Pose,
+            true_latency_ms: 0.0,
+            move_events_s: vec![],
+            reattach_events_s: vec![],
+        }],
+        sensors: [late, early]
+            .iter()
+            .map(|&s| EvalSensor {
+                stream: s,
+                system: SystemId(0),
+                name: format!("s{}", s.0),
+                decoy: false,
+            })
+            .collect(),
+        working_centroid: Vector3::zeros(),
+        translation_bound_m: 0.02,
+        rotation_bound_rad: 0.02,
+    };
+    let mut ev = Evaluator::new(setup);
+    let stages = StagePresence { identification: true, ..Default::default() };
+    for k in 0..=360 {
+        let t = k as f64 / 90.0;
+        // Still (with capture-scale jitter well below the thresholds), then turning.
+        let angle = if t < 2.0 { 1e-4 * (k % 2) as f64 } else { t - 2.0 };
+        let pose = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.0005 * (k % 3) as f64, 1.6, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), angle),
+        );
+        let mut snap = Snapshot::empty(stages);
+        let link = |s: StreamId, on: bool| Link {
+            stream: s,
+            device: on.then_some(device),
+            state: if on { LinkState::Linked } else { LinkState::Candidate },
+            score: 0.0,
+            device_from_sensor: None,
+        };
+        snap.links = vec![link(late, t >= 3.0), link(early, t >= 1.0)];
+        let truth = TruthFrame {
+            time: crate::time::Timestamp::from_secs_f64(t),
+            segments: vec![],
+            stage_from_ext: vec![Isometry3::identity()],
+            sensor_device: vec![Some(device), Some(device)],
+            sensor_latest: vec![None, None],
+            device_poses: vec![pose],
+        };
+        ev.observe(&snap, &truth);
+    }
+    let r = ev.finish(TimingReport::default());
+    let motion = r.identification.first_motion_s.expect("the device moved");
+    // 1 rad/s exceeds 0.2 rad/s over the 0.1 s baseline a few frames after 2 s.
+    assert!(motion > 2.0 && motion < 2.2, "first motion at {motion} s");
+    let l = |n: &str| r.identification.links.iter().find(|l| l.sensor == n).unwrap().clone();
+    let late_fc = l("s1").first_correct_s.unwrap();
+    assert!((late_fc - (3.0 - motion)).abs() < 0.02, "{late_fc}");
+    assert_eq!(l("s2").first_correct_s, Some(0.0));
+}

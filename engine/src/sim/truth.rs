@@ -87,6 +87,7 @@ impl Simulation {
             stage_from_ext: self.systems.iter().map(|s| s.stage_from_ext(t_s)).collect(),
             sensor_device,
             sensor_latest,
+            device_poses: self.devices.iter().map(|d| self.device_truth(d, t_s)).collect(),
         }
     }
 }
