@@ -59,12 +59,12 @@ fn main() {
                     let ev: Vec<String> = id
                         .evidence(s.stream)
                         .iter()
-                        .map(|(d, v, n, g)| {
+                        .map(|(d, v, n, g, gp)| {
                             let fit = id
                                 .rotation_fit(s.stream, *d)
                                 .map_or("".into(), |f| format!("/{:.1}", f.2.to_degrees()));
                             format!(
-                                "{}:{:.1}({n},{g:.2}){}",
+                                "{}:{:.1}({n},{g:.2},{gp:.2}){}",
                                 sim.streams[d.0 as usize].name, v, fit
                             )
                         })

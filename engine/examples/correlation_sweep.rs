@@ -1,6 +1,7 @@
 //! Runs the shared scenarios through the standard stages and prints the correlation numbers
 //! (first-correct times are from the first motion, printed as `motion`):
-//! `cargo run -p xrfusion-engine --release --example correlation_sweep [FIRST_SEED LAST_SEED [FILTER]]`.
+//! `cargo run -p xrfusion-engine --release --example correlation_sweep [FIRST_SEED LAST_SEED [FILTER]]`
+//! (FILTER: a part of the scenario file names, or the path of a scenario file of one's own).
 
 use std::path::Path;
 
@@ -14,6 +15,12 @@ fn main() {
     let last: u64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(20);
     let filter = args.get(3).cloned().unwrap_or_default();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenarios");
+    // FILTER may also name a scenario file of one's own (one written in the same form).
+    let dir = if Path::new(&filter).is_file() {
+        Path::new(&filter).parent().map(Path::to_path_buf).unwrap_or(dir)
+    } else {
+        dir
+    };
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .expect("shared scenarios")
         .filter_map(|e| e.ok().map(|e| e.path()))

@@ -42,12 +42,15 @@ use crate::pipeline::{
 use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
 use crate::time::{Duration, Timestamp};
 
-use super::assignment::{best_assignment, margins};
-use super::{CorrelationConfig, SharedLinks};
+use super::assignment::best_assignment;
+use super::{CorrelationConfig, Gate, SharedLinks};
 
 type Matrix9 = SMatrix<f64, 9, 9>;
 type Matrix15 = SMatrix<f64, 15, 15>;
 type Vector15 = SVector<f64, 15>;
+
+/// Weight of the newest sample in the short-memory residual means.
+const RECENT: f64 = 0.3;
 
 /// The nearest rotation to a 3×3 matrix (polar decomposition, determinant +1). Scaled Newton
 /// iterations `X ← ½(γX + γ⁻¹X⁻ᵀ)` (quadratic convergence, a few 3×3 inverses) when the
@@ -319,8 +322,11 @@ struct Pair {
     device: StreamId,
     rot: RotationFit,
     pos: PositionFit,
+    /// Device and stream poses at the pair's previous rotation / position sample.
     last_a: Option<Isometry3<f64>>,
     last_b: Option<Isometry3<f64>>,
+    last_a_pos: Option<Isometry3<f64>>,
+    last_b_pos: Option<Isometry3<f64>>,
     llr: f64,
     /// Samples scored since the last reset.
     scored: u32,
@@ -329,6 +335,21 @@ struct Pair {
     /// follows the device (a wrist).
     chi: f64,
     chi_w: f64,
+    /// The same for the position residuals of a pose stream (its rotation ones are above).
+    chi_pos: f64,
+    chi_pos_w: f64,
+    /// Short-memory means of the normalised residuals (rotation, position): a fit that was
+    /// right and suddenly is not (a bumped base, a moved sensor) shows here within samples.
+    recent_rot: f64,
+    recent_pos: f64,
+    /// Forgotten count of the samples scored since the last reset (the weight behind `llr`).
+    w: f64,
+    /// Stage A vetoed the pair's latest sample.
+    vetoed: bool,
+    /// Forgotten count of every sample this pair was tested on, by a fit or by the stage-A gate,
+    /// kept across resets: a pair reset for failing was tested. What it lacks against another
+    /// stream's pair on the same device is data it was never tested on.
+    tested: f64,
 }
 
 impl Pair {
@@ -339,14 +360,25 @@ impl Pair {
             pos: PositionFit::default(),
             last_a: None,
             last_b: None,
+            last_a_pos: None,
+            last_b_pos: None,
             llr: 0.0,
             scored: 0,
             chi: 0.0,
             chi_w: 0.0,
+            chi_pos: 0.0,
+            chi_pos_w: 0.0,
+            recent_rot: 1.0,
+            recent_pos: 1.0,
+            w: 0.0,
+            tested: 0.0,
+            vetoed: false,
         }
     }
     fn reset(&mut self) {
+        let tested = self.tested;
         *self = Pair::new(self.device);
+        self.tested = tested;
     }
 }
 
@@ -371,6 +403,10 @@ struct ExtStream {
     last_arrival: Option<Timestamp>,
     interval_mean: f64,
     interval_var: f64,
+    /// When this stream's committed link last showed a stale fit (device time).
+    stale_at: Option<Timestamp>,
+    /// The link is held through a base move until fresh evidence confirms or refutes it.
+    held: bool,
 }
 
 /// The identification stage.
@@ -434,6 +470,8 @@ impl Identifier {
                 last_arrival: None,
                 interval_mean: 0.0,
                 interval_var: 0.0,
+                stale_at: None,
+                held: false,
             });
         }
     }
@@ -446,19 +484,33 @@ impl Identifier {
         p: &Pending,
         t_dev: Timestamp,
         sigma_tau_s: f64,
-        gates: &[(StreamId, StreamId, f64)],
+        gates: &[Gate],
     ) {
         let jitter_var = (e.interval_var / 2.0).max(0.0);
+        // The noise variance of this stream's and the devices' speed series (the symmetric
+        // difference over ±h of two independent noisy samples, per axis).
+        let h2 = (2.0 * cfg.speed_half_span.as_secs_f64()).powi(2);
+        let var = if e.kind.has_rotation() { p.var_rot } else { p.var_pos };
+        let noise_speed = |device: StreamId| {
+            let (dr, dp) = device_variances(streams, device);
+            let dvar = if e.kind.has_rotation() { dr } else { dp };
+            (2.0 * var / (3.0 * h2), 2.0 * dvar / (3.0 * h2))
+        };
         for pair in &mut e.pairs {
             // Stage A: angular speeds that do not even correlate cannot be one rigid body.
-            let gated = gates
-                .iter()
-                .any(|g| g.0 == e.id && g.1 == pair.device && g.2 < cfg.gate_min_correlation);
+            let gated = gates.iter().any(|g| {
+                g.stream == e.id
+                    && g.device == pair.device
+                    && g.correlation < cfg.gate_min_correlation * rigid_correlation(g, noise_speed)
+            });
             if gated && e.linked != Some(pair.device) {
                 // Stage A vetoes: no positive evidence survives it.
                 pair.llr = pair.llr.min(0.0);
+                pair.tested = pair.tested * cfg.forgetting + 1.0;
+                pair.vetoed = true;
                 continue;
             }
+            pair.vetoed = false;
             let Some(hist) = streams.get(pair.device).map(|s| &s.history) else { continue };
             let Some(a) = hist.query(t_dev, Duration(-1)).into_value() else { continue };
             let (var_a_rot, var_a_pos) = device_variances(streams, pair.device);
@@ -478,6 +530,10 @@ impl Identifier {
                 _ => (0.0, 0.0),
             };
             let timing = sigma_tau_s * sigma_tau_s + jitter_var;
+            // Each invariant the stream carries is tested on its own informative steps: a pose
+            // stream's rotation and its position are two measurements of one rigid link, so a
+            // head that translates a lot but turns little still gathers evidence.
+            let mut l_sum: Option<f64> = None;
             if e.kind.has_rotation() {
                 let da = pair.last_a.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
                 let noise = (var_a_rot + p.var_rot).sqrt();
@@ -486,82 +542,146 @@ impl Identifier {
                 let db =
                     pair.last_b.map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
                 let device_triggered = da >= step_a;
-                if !device_triggered && db < step_b {
-                    continue;
-                }
-                let trusted = pair.rot.count() >= cfg.min_fit_samples
-                    && pair.rot.spread() >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
-                if trusted {
-                    let s2 = var_a_rot
-                        + p.var_rot
-                        + omega * omega * timing
-                        + cfg.model_floor_rot * cfg.model_floor_rot;
-                    // The fit's own error adds to the prediction's (regression leverage).
-                    let s2 = s2 * (1.0 + pair.rot.leverage(&a.rotation).min(4.0));
-                    let r2 = pair.rot.residual_sq(&a.rotation, &p.pose.rotation);
-                    let null2 = (cfg.null_scale * cfg.null_scale * s2)
-                        .max(cfg.null_floor_rot * cfg.null_floor_rot);
-                    let mut l = sample_llr(r2, s2, null2).max(cfg.min_sample_llr);
-                    if !device_triggered {
-                        l = l.min(0.0);
-                    }
-                    pair.llr = pair.llr * cfg.forgetting + l;
-                    pair.scored += 1;
-                    pair.chi = pair.chi * cfg.forgetting + r2 / s2;
-                    pair.chi_w = pair.chi_w * cfg.forgetting + 1.0;
-                }
-                pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
-            } else {
-                let da = pair.last_a.map_or(f64::INFINITY, |l| {
-                    (l.translation.vector - a.translation.vector).norm()
-                });
-                let step_b = cfg.min_translation_step.max(4.0 * p.var_pos.sqrt());
-                let db = pair.last_b.map_or(f64::INFINITY, |l| {
-                    (l.translation.vector - p.pose.translation.vector).norm()
-                });
-                let device_triggered = da >= cfg.min_translation_step;
-                if !device_triggered && db < step_b {
-                    continue;
-                }
-                let ra = a.rotation.to_rotation_matrix().into_inner();
-                let s2 = var_a_pos
-                    + p.var_pos
-                    + speed * speed * timing
-                    + cfg.model_floor_pos * cfg.model_floor_pos;
-                if let Some((r2, fit_var)) =
-                    pair.pos.predict(&ra, &a.translation.vector, &p.pose.translation.vector)
-                {
-                    if pair.pos.count >= 6 && fit_var <= s2 {
-                        let s2p = s2 + fit_var;
-                        let null2 = (cfg.null_scale * cfg.null_scale * s2p)
-                            .max(cfg.null_floor_pos * cfg.null_floor_pos);
-                        let mut l = sample_llr(r2, s2p, null2).max(cfg.min_sample_llr);
+                if device_triggered || db >= step_b {
+                    let trusted = pair.rot.count() >= cfg.min_fit_samples
+                        && pair.rot.spread()
+                            >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
+                    if trusted {
+                        let s2 = var_a_rot
+                            + p.var_rot
+                            + omega * omega * timing
+                            + cfg.model_floor_rot * cfg.model_floor_rot;
+                        // The fit's own error adds to the prediction's (regression leverage).
+                        let s2 = s2 * (1.0 + pair.rot.leverage(&a.rotation).min(4.0));
+                        let r2 = pair.rot.residual_sq(&a.rotation, &p.pose.rotation);
+                        let null2 = (cfg.null_scale * cfg.null_scale * s2)
+                            .max(cfg.null_floor_rot * cfg.null_floor_rot);
+                        let mut l = sample_llr(r2, s2, null2).max(cfg.min_sample_llr);
                         if !device_triggered {
                             l = l.min(0.0);
                         }
-                        pair.llr = pair.llr * cfg.forgetting + l;
-                        pair.scored += 1;
-                        pair.chi = pair.chi * cfg.forgetting + r2 / s2p;
+                        *l_sum.get_or_insert(0.0) += l;
+                        pair.chi = pair.chi * cfg.forgetting + r2 / s2;
                         pair.chi_w = pair.chi_w * cfg.forgetting + 1.0;
+                        pair.recent_rot = (1.0 - RECENT) * pair.recent_rot + RECENT * r2 / s2;
                     }
+                    pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
+                    pair.last_a = Some(a);
+                    pair.last_b = Some(p.pose);
                 }
-                pair.pos.add(
-                    &ra,
-                    &a.translation.vector,
-                    &p.pose.translation.vector,
-                    s2,
-                    cfg.forgetting,
-                );
             }
-            pair.last_a = Some(a);
-            pair.last_b = Some(p.pose);
+            if e.kind.has_position() {
+                let da = pair.last_a_pos.map_or(f64::INFINITY, |l| {
+                    (l.translation.vector - a.translation.vector).norm()
+                });
+                let step_b = cfg.min_translation_step.max(4.0 * p.var_pos.sqrt());
+                let db = pair.last_b_pos.map_or(f64::INFINITY, |l| {
+                    (l.translation.vector - p.pose.translation.vector).norm()
+                });
+                let device_triggered = da >= cfg.min_translation_step;
+                if device_triggered || db >= step_b {
+                    let ra = a.rotation.to_rotation_matrix().into_inner();
+                    let s2 = var_a_pos
+                        + p.var_pos
+                        + speed * speed * timing
+                        + cfg.model_floor_pos * cfg.model_floor_pos;
+                    if let Some((r2, fit_var)) =
+                        pair.pos.predict(&ra, &a.translation.vector, &p.pose.translation.vector)
+                    {
+                        // Scored only once the fit predicts well within the noise: an early
+                        // fit still settling scores its own error, not the link.
+                        if pair.pos.count >= 6 && fit_var <= cfg.settled_fit_ratio * s2 {
+                            let s2p = s2 + fit_var;
+                            let null2 = (cfg.null_scale * cfg.null_scale * s2p)
+                                .max(cfg.null_floor_pos * cfg.null_floor_pos);
+                            let mut l = sample_llr(r2, s2p, null2).max(cfg.min_sample_llr);
+                            if !device_triggered {
+                                l = l.min(0.0);
+                            }
+                            *l_sum.get_or_insert(0.0) += l;
+                            pair.recent_pos = (1.0 - RECENT) * pair.recent_pos + RECENT * r2 / s2p;
+                            if e.kind.has_rotation() {
+                                pair.chi_pos = pair.chi_pos * cfg.forgetting + r2 / s2p;
+                                pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
+                            } else {
+                                pair.chi = pair.chi * cfg.forgetting + r2 / s2p;
+                                pair.chi_w = pair.chi_w * cfg.forgetting + 1.0;
+                            }
+                        }
+                    }
+                    pair.pos.add(
+                        &ra,
+                        &a.translation.vector,
+                        &p.pose.translation.vector,
+                        s2,
+                        cfg.forgetting,
+                    );
+                    pair.last_a_pos = Some(a);
+                    pair.last_b_pos = Some(p.pose);
+                }
+            }
+            if let Some(l) = l_sum {
+                pair.llr = pair.llr * cfg.forgetting + l;
+                pair.w = pair.w * cfg.forgetting + 1.0;
+                pair.tested = pair.tested * cfg.forgetting + 1.0;
+                pair.scored += 1;
+            }
+            if e.linked == Some(pair.device) && pair.recent_rot.max(pair.recent_pos) > cfg.stale_chi
+            {
+                e.stale_at = Some(t_dev);
+            }
             if pair.llr < cfg.reset_llr {
                 pair.reset();
             }
         }
     }
 
+    /// A moved base (a bumped camera) changes `stage_from_ext` for every stream of the system
+    /// at once: every committed link's fit goes stale together (its recent normalised residuals
+    /// jump above `stale_chi`). When at least `base_move_links` committed links of one system go
+    /// stale within `base_move_window` of each other, that is the base, not the sensors: every
+    /// pair of the system restarts from scratch (no pair keeps a stale fit, none gets a head
+    /// start), and the links are held until fresh evidence confirms or refutes each. One stale
+    /// link alone is a moved sensor and is dropped as usual.
+    fn detect_base_move(&mut self) {
+        let cfg = &self.cfg;
+        let mut systems: Vec<SystemId> = self.ext.iter().map(|e| e.system).collect();
+        systems.sort();
+        systems.dedup();
+        for sys in systems {
+            let stale: Vec<Timestamp> = self
+                .ext
+                .iter()
+                .filter(|e| e.system == sys && e.linked.is_some())
+                .filter_map(|e| e.stale_at)
+                .collect();
+            let (Some(&lo), Some(&hi)) = (stale.iter().min(), stale.iter().max()) else {
+                continue;
+            };
+            if stale.len() < cfg.base_move_links || hi - lo > cfg.base_move_window {
+                continue;
+            }
+            for e in self.ext.iter_mut().filter(|e| e.system == sys) {
+                e.stale_at = None;
+                e.held = e.linked.is_some();
+                for p in &mut e.pairs {
+                    *p = Pair::new(p.device);
+                }
+            }
+        }
+        // Stale marks older than the window are forgotten.
+        let newest = self.ext.iter().filter_map(|e| e.stale_at).max();
+        if let Some(n) = newest {
+            for e in &mut self.ext {
+                if e.stale_at.is_some_and(|t| n - t > cfg.base_move_window) {
+                    e.stale_at = None;
+                }
+            }
+        }
+    }
+
     fn decide(&mut self) {
+        self.detect_base_move();
         let cfg = &self.cfg;
         let mut systems: Vec<SystemId> = self.ext.iter().map(|e| e.system).collect();
         systems.sort();
@@ -571,8 +691,13 @@ impl Identifier {
                 (0..self.ext.len()).filter(|&i| self.ext[i].system == sys).collect();
             let scores: Vec<Vec<f64>> =
                 idx.iter().map(|&i| self.ext[i].pairs.iter().map(|p| p.llr).collect()).collect();
-            let (assigned, total) = best_assignment(&scores);
-            let margin = margins(&scores, &assigned, total);
+            let (assigned, _) = best_assignment(&scores);
+            let margin = self.paired_margins(&idx, &scores, &assigned);
+            let assigned_dev: Vec<Option<StreamId>> = assigned
+                .iter()
+                .enumerate()
+                .map(|(k, a)| a.map(|j| self.ext[idx[k]].pairs[j].device))
+                .collect();
             for (k, &i) in idx.iter().enumerate() {
                 let e = &mut self.ext[i];
                 let best = assigned[k].map(|j| (e.pairs[j].device, margin[k].unwrap_or(0.0), j));
@@ -582,17 +707,39 @@ impl Identifier {
                 });
                 // Commit only a pair that has been tested on a few samples and whose residuals are
                 // as small as its noise model says (3σ bound of the mean of χ²₃/3 over them).
-                let committable = |p: &Pair| {
-                    let n = p.chi_w.max(1.0);
-                    p.scored >= cfg.min_scored
-                        && p.chi / n <= 1.0 + cfg.consistency_sigmas * (2.0 / (3.0 * n)).sqrt()
+                // Each invariant on its own: a rigid-looking position must not hide a rotation
+                // that does not fit (a neighbour joint), nor the other way round.
+                let consistent = |chi: f64, w: f64| {
+                    let n = w.max(1.0);
+                    chi / n <= 1.0 + cfg.consistency_sigmas * (2.0 / (3.0 * n)).sqrt()
                 };
+                // A pose stream's position alone does not tell body points apart (a translating
+                // body carries an elbow and the head alike, and the lever arm is unobservable
+                // while the device hardly turns): its rotation must have been tested too.
+                let rotation_tested =
+                    |p: &Pair| e.kind != StreamKind::Pose || p.chi_w >= 0.5 * cfg.min_scored as f64;
+                let committable = |p: &Pair| {
+                    p.scored >= cfg.min_scored
+                        && rotation_tested(p)
+                        && consistent(p.chi, p.chi_w)
+                        && consistent(p.chi_pos, p.chi_pos_w)
+                };
+                // A link held through a base move stays until its fresh evidence is either
+                // enough to keep it the usual way or clearly against it, or another stream takes
+                // the device.
+                let held = e.held.then_some(()).and(e.linked).filter(|&d| {
+                    let Some(p) = e.pairs.iter().find(|p| p.device == d) else { return false };
+                    let taken =
+                        assigned_dev.iter().enumerate().any(|(k2, a)| k2 != k && *a == Some(d));
+                    p.llr > -cfg.keep_llr && p.llr < cfg.keep_llr && !taken
+                });
                 e.linked = match best {
                     Some((d, m, j)) if m >= cfg.commit_margin && committable(&e.pairs[j]) => {
                         Some(d)
                     }
-                    _ => keep,
+                    _ => keep.or(held),
                 };
+                e.held &= held.is_some() && e.linked == held;
                 let (device, score) = match (e.linked, best) {
                     (Some(d), Some((bd, m, _))) if bd == d => (Some(d), m),
                     (Some(d), _) => (Some(d), 0.0),
@@ -614,6 +761,76 @@ impl Identifier {
         }
     }
 
+    /// The margin of each assigned pair `(s, d)` as a likelihood ratio against streams tested on
+    /// the same data: another stream's pair on `d` that was tested on less data than `(s, d)`
+    /// scored (it started later, or its fit was not yet trusted) is credited, on the samples it
+    /// lacks, with `(s, d)`'s own mean evidence per sample, so the margin only counts what the
+    /// leader has shown over the competitor on equal data. Absence of evidence against a
+    /// neighbour (the Neck against the Head joint for the headset) is then no margin.
+    fn paired_margins(
+        &self,
+        idx: &[usize],
+        scores: &[Vec<f64>],
+        assigned: &[Option<usize>],
+    ) -> Vec<Option<f64>> {
+        assigned
+            .iter()
+            .enumerate()
+            .map(|(k, a)| {
+                let j = (*a)?;
+                let lead = &self.ext[idx[k]].pairs[j];
+                let per_sample = if lead.w > 0.0 { (lead.llr / lead.w).max(0.0) } else { 0.0 };
+                let mut s = scores.to_vec();
+                for (k2, &i2) in idx.iter().enumerate() {
+                    if k2 == k {
+                        continue;
+                    }
+                    if let Some(p) = self.ext[i2].pairs.iter().position(|p| p.device == lead.device)
+                    {
+                        let other = &self.ext[i2].pairs[p];
+                        s[k2][p] += (lead.w - other.tested).max(0.0) * per_sample;
+                    }
+                }
+                let (_, with) = best_assignment(&s);
+                s[k][j] = f64::NEG_INFINITY;
+                let (_, without) = best_assignment(&s);
+                let mut margin = with - without;
+                // Against each competitor tested on the same device: the likelihood ratio of
+                // "this stream is the rigid one" over "that one is", on equal amounts of data
+                // and under the same noise model, `1.5 n (χ̄_other − χ̄_this)` per invariant
+                // (χ̄ the mean normalised residual). It needs no constant terms, which depend on
+                // each fit's conditioning and would let a neighbour with a better-conditioned
+                // fit (an elbow beside the hand, the neck under the head) outscore the rigid one.
+                let min_n = 0.5 * self.cfg.min_scored as f64;
+                for (k2, &i2) in idx.iter().enumerate() {
+                    if k2 == k {
+                        continue;
+                    }
+                    let Some(other) = self.ext[i2].pairs.iter().find(|p| p.device == lead.device)
+                    else {
+                        continue;
+                    };
+                    if other.vetoed {
+                        continue;
+                    }
+                    let term = |a: f64, aw: f64, b: f64, bw: f64| {
+                        let n = aw.min(bw);
+                        if n < min_n {
+                            return None;
+                        }
+                        Some(1.5 * n * (b / bw - a / aw))
+                    };
+                    let rot = term(lead.chi, lead.chi_w, other.chi, other.chi_w);
+                    let pos = term(lead.chi_pos, lead.chi_pos_w, other.chi_pos, other.chi_pos_w);
+                    if rot.is_some() || pos.is_some() {
+                        margin = margin.min(rot.unwrap_or(0.0) + pos.unwrap_or(0.0));
+                    }
+                }
+                Some(margin)
+            })
+            .collect()
+    }
+
     /// The rotation-only fit of a pair (`device_from_sensor`, `stage_from_ext` rotations and
     /// RMS residual in rad), once it is trusted: a free starting point for calibration.
     pub fn rotation_fit(
@@ -628,19 +845,44 @@ impl Identifier {
     }
 
     /// The evidence (nats) of every pair of a stream, by device.
-    /// With each: samples scored since the pair's last reset, and the mean normalised residual.
-    pub fn evidence(&self, stream: StreamId) -> Vec<(StreamId, f64, u32, f64)> {
+    /// With each: samples scored since the pair's last reset, and the mean normalised residual
+    /// of the rotation (of the position for position-only streams) and of a pose stream's
+    /// position.
+    pub fn evidence(&self, stream: StreamId) -> Vec<(StreamId, f64, u32, f64, f64)> {
         self.ext
             .iter()
             .find(|e| e.id == stream)
             .map(|e| {
                 e.pairs
                     .iter()
-                    .map(|p| (p.device, p.llr, p.scored, p.chi / p.chi_w.max(1.0)))
+                    .map(|p| {
+                        (
+                            p.device,
+                            p.llr,
+                            p.scored,
+                            p.chi / p.chi_w.max(1.0),
+                            p.chi_pos / p.chi_pos_w.max(1.0),
+                        )
+                    })
                     .collect()
             })
             .unwrap_or_default()
     }
+}
+
+/// The highest correlation a rigid pair's speed series can reach when both carry white noise
+/// of the given variances (`noise(device) = (stream, device)` noise variances): the product of
+/// each series' signal-to-total ratio, `√(1 − σ²_noise / σ²_series)`.
+fn rigid_correlation(g: &Gate, noise: impl Fn(StreamId) -> (f64, f64)) -> f64 {
+    let (ns, nd) = noise(g.device);
+    let part = |noise: f64, total: f64| {
+        if total > 0.0 {
+            (1.0 - noise / total).max(0.0).sqrt()
+        } else {
+            0.0
+        }
+    };
+    part(ns, g.stream_var) * part(nd, g.device_var)
 }
 
 /// Log-likelihood ratio (nats) of a residual with mean squared angle `r2` under an isotropic
@@ -684,10 +926,15 @@ impl IdentificationStage for Identifier {
             let usable = |l: &&LatencyEstimate| {
                 l.state != EstimateState::Unknown && l.sigma <= cfg.max_latency_sigma
             };
-            let Some(lat) = lat.filter(usable) else {
-                e.pending.clear();
-                continue;
-            };
+            // Until the latency is known, samples wait (the motion before it is evidence too);
+            // only the last `max_pending` of them, which the device histories still cover.
+            let newest = e.pending.back().map(|p| p.time);
+            if let Some(newest) = newest {
+                while e.pending.front().is_some_and(|p| newest - p.time > cfg.max_pending) {
+                    e.pending.pop_front();
+                }
+            }
+            let Some(lat) = lat.filter(usable) else { continue };
             let Some(dev_t) = device_latest else {
                 e.pending.clear();
                 continue;
@@ -699,10 +946,6 @@ impl IdentificationStage for Identifier {
                 }
                 e.pending.pop_front();
                 Self::process(cfg, ctx.streams, e, &p, t_dev, lat.sigma.as_secs_f64(), &gates);
-            }
-            // Never hold more than a second of samples waiting for a device.
-            while e.pending.len() > 500 {
-                e.pending.pop_front();
             }
         }
         if self.next_decision.is_none_or(|t| ctx.now >= t) {
@@ -747,6 +990,27 @@ mod tests {
             single.add(&a, &(y.inverse() * a * x), 1.0);
         }
         assert!(single.gap < 0.05 && single.spread() < 1e-6, "{} {}", single.gap, single.spread());
+    }
+
+    #[test]
+    fn a_noisy_stream_is_not_vetoed_for_a_low_speed_correlation() {
+        let gate = |stream_var: f64| Gate {
+            stream: StreamId(1),
+            device: StreamId(0),
+            correlation: 0.15,
+            stream_var,
+            device_var: 1.0,
+        };
+        // Noise variance 0.9 of the stream's 1.0: a rigid pair could only reach ~0.3.
+        let noise = |_| (0.9, 0.001);
+        let noisy = rigid_correlation(&gate(1.0), noise);
+        assert!(noisy > 0.25 && noisy < 0.35, "{noisy}");
+        // A clean stream could reach ~1, so 0.15 is far below a rigid pair's correlation.
+        let clean = rigid_correlation(&gate(1.0), |_| (0.001, 0.001));
+        assert!(clean > 0.99, "{clean}");
+        let cfg = CorrelationConfig::default();
+        assert!(0.15 >= cfg.gate_min_correlation * noisy, "noisy stream: no veto");
+        assert!(0.15 < cfg.gate_min_correlation * clean, "clean stream: veto");
     }
 
     #[test]

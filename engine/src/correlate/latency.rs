@@ -22,7 +22,7 @@ use crate::stream::{StreamId, StreamKind, SystemId};
 use crate::time::{Duration, Timestamp};
 
 use super::kinematics::{KinSeries, GRID_NS};
-use super::{CorrelationConfig, SharedLinks};
+use super::{CorrelationConfig, Gate, SharedLinks};
 
 const FINE_NS: i64 = 1_000_000;
 
@@ -460,7 +460,7 @@ impl LatencyTracker {
 
 impl LatencyTracker {
     /// Stage A for the identification: every pair's `‖ω‖` correlation at the current estimate.
-    fn gates(&self, ctx: &StepContext<'_>, si: usize, out: &mut Vec<(StreamId, StreamId, f64)>) {
+    fn gates(&self, ctx: &StepContext<'_>, si: usize, out: &mut Vec<Gate>) {
         let sys = &self.systems[si];
         let Some(est) = sys.estimate else { return };
         let rotation = sys.kind.has_rotation();
@@ -478,7 +478,16 @@ impl LatencyTracker {
                     continue;
                 }
                 if let Some((r, _)) = ncc(dev, ext, g0, g1, lag, rotation) {
-                    out.push((s, d, r));
+                    let sd = field_std(dev, g0, g1, rotation);
+                    let q = lag.div_euclid(GRID_NS);
+                    let se = field_std(ext, g0 + q, g1 + q, rotation);
+                    out.push(Gate {
+                        stream: s,
+                        device: d,
+                        correlation: r,
+                        stream_var: se * se,
+                        device_var: sd * sd,
+                    });
                 }
             }
         }

@@ -96,15 +96,31 @@ pub struct CorrelationConfig {
     /// stays above `keep_llr` and the assignment still gives it.
     pub commit_margin: f64,
     pub keep_llr: f64,
+    /// A position fit scores samples once its predictive variance is at most this fraction of
+    /// the measurement noise variance (the fit has settled).
+    pub settled_fit_ratio: f64,
+    /// A committed link's fit is stale when the short-memory mean of its normalised residuals
+    /// exceeds this (a rigid link's is about 1).
+    pub stale_chi: f64,
+    /// A base move: at least this many committed links of one system going stale within
+    /// `base_move_window` of each other; every pair of the system then restarts and the links
+    /// are held until fresh evidence decides.
+    pub base_move_links: usize,
+    pub base_move_window: Duration,
     /// Positive evidence of a pair counts once it has scored this many samples.
     pub min_scored: u32,
     /// Identification waits until the system's latency is known at least this well.
     pub max_latency_sigma: Duration,
-    /// Stage A: a pair whose `‖ω‖` correlation at the system's latency is below this skips the
-    /// rotation fit (it cannot be rigid; the fit would only cost), unless it is linked.
+    /// Stage A: a pair whose `‖ω‖` correlation at the system's latency is below this times the
+    /// highest correlation a rigid pair could reach given both streams' noise skips the fits
+    /// (it cannot be rigid; the fit would only cost), unless it is linked. A stream whose `‖ω‖`
+    /// is mostly noise (a 30 Hz skeleton head) is therefore never vetoed by it.
     pub gate_min_correlation: f64,
     /// How often the assignment is solved.
     pub decision_period: Duration,
+    /// External samples wait at most this long for the system's latency (and the devices) to be
+    /// known; older ones are dropped. Must stay well inside the device histories.
+    pub max_pending: Duration,
 }
 
 impl Default for CorrelationConfig {
@@ -137,21 +153,38 @@ impl Default for CorrelationConfig {
             min_fit_samples: 4,
             commit_margin: 10.0,
             keep_llr: 3.0,
+            settled_fit_ratio: 0.5,
+            stale_chi: 6.0,
+            base_move_links: 2,
+            base_move_window: Duration::from_millis(1500),
             min_scored: 8,
             max_latency_sigma: Duration::from_millis(15),
             gate_min_correlation: 0.2,
             decision_period: Duration::from_millis(100),
+            max_pending: Duration::from_millis(5000),
         }
     }
 }
 
+/// One stage-A gate value: the `‖ω‖` (or `‖v‖`) correlation of a (stream, device) pair at the
+/// system's current latency over the last window, with the variances of both series over that
+/// window (rad²/s² or m²/s²), so the identification can tell how high a rigid pair's correlation
+/// could be given the stream's noise.
+#[derive(Clone, Copy, Debug)]
+pub struct Gate {
+    pub stream: StreamId,
+    pub device: StreamId,
+    pub correlation: f64,
+    pub stream_var: f64,
+    pub device_var: f64,
+}
+
 /// What the two stages tell each other: the identification's links (for the next latency step)
-/// and the latency stage's stage-A gate, the `‖ω‖` correlation of every (stream, device) pair at
-/// the system's current latency over the last window.
+/// and the latency stage's stage-A gates.
 #[derive(Clone, Debug, Default)]
 pub struct Shared {
     pub links: Vec<Link>,
-    pub gates: Vec<(StreamId, StreamId, f64)>,
+    pub gates: Vec<Gate>,
 }
 
 /// The cell shared by both stages.

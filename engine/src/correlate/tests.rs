@@ -251,3 +251,213 @@ offset = { random_mm = 60.0, random_deg = 90.0 }
     assert!(worst(12.0, 20.0) <= 1.0, "before the change: {}", worst(12.0, 20.0));
     assert!(worst(30.0, 40.0) <= 1.0, "10 s after the change: {}", worst(30.0, 40.0));
 }
+
+/// Runs a scenario written here on a few seeds and returns the reports.
+fn run_text(text: &str, seeds: &[u64]) -> Vec<Report> {
+    let sc = scenario(text);
+    seeds
+        .iter()
+        .map(|&seed| Simulation::new(&sc, seed).unwrap().run(Stages::standard(), &mut NoHooks))
+        .collect()
+}
+
+fn first_correct(r: &Report, sensor: &str) -> Option<f64> {
+    r.identification.links.iter().find(|l| l.sensor == sensor).and_then(|l| l.first_correct_s)
+}
+
+/// Samples that arrive before the system's latency is known are kept and scored once it is:
+/// 6DoF trackers on both hands, at 60 Hz on a clip none of the shared scenarios uses for
+/// trackers (a hop), are linked within 2 s of the first motion.
+#[test]
+fn trackers_link_within_two_seconds_of_the_first_motion() {
+    let reports = run_text(
+        r#"
+name = "hop-trackers"
+duration_s = 12.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_03.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "trackers"
+kind = "trackers"
+rate_hz = 60.0
+latency_ms = 35.0
+jitter_ms = 1.0
+position_noise_mm = 1.0
+rotation_noise_deg = 0.3
+base = { random = true }
+[[systems.sensors]]
+name = "0"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 90.0 }
+[[systems.sensors]]
+name = "1"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 90.0 }
+[[systems.sensors]]
+name = "2"
+segment = "hips"
+"#,
+        &[1, 2, 3],
+    );
+    for r in &reports {
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
+        for s in ["0", "1"] {
+            let fc = first_correct(r, s);
+            assert!(fc.is_some_and(|t| t <= 2.0), "seed {} tracker {s}: {fc:?}", r.seed);
+        }
+    }
+}
+
+/// A 30 Hz skeleton head whose rotation says little (a walking user's head turns a few
+/// degrees, under 3° of noise) is found from its position (the body translates a lot), and
+/// the neighbouring joints that translate with it (Neck, SpineShoulder) are never linked in
+/// its place: a commit needs a likelihood ratio over them on equal data.
+#[test]
+fn a_skeleton_head_is_found_by_position_and_never_confused_with_the_neck() {
+    let reports = run_text(
+        r#"
+name = "walking-head"
+duration_s = 40.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_03.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "camera"
+kind = "skeleton"
+rate_hz = 30.0
+latency_ms = 45.0
+jitter_ms = 2.0
+position_noise_mm = 12.0
+rotation_noise_deg = 3.0
+base = { random = true }
+[[systems.sensors]]
+name = "Head"
+segment = "head"
+[[systems.sensors]]
+name = "Neck"
+segment = "neck"
+[[systems.sensors]]
+name = "SpineShoulder"
+segment = "chest"
+[[systems.sensors]]
+name = "SpineBase"
+segment = "hips"
+[[systems.sensors]]
+name = "HandLeft"
+segment = "left_hand"
+[[systems.sensors]]
+name = "ElbowLeft"
+segment = "left_lower_arm"
+"#,
+        &[1, 2, 3, 4],
+    );
+    for r in &reports {
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
+        assert!(first_correct(r, "Head").is_some(), "seed {}: {id:?}", r.seed);
+    }
+}
+
+/// A bumped camera (base moved by 8° and 6 cm at 20 s) makes every link's fit stale at once:
+/// the system restarts all its pairs together and holds its links, so a neighbour joint with a
+/// fresher fit (an elbow next to the hand) never takes a hand's device, and the hands stay
+/// linked.
+#[test]
+fn a_bumped_base_restarts_its_pairs_together_and_links_no_neighbour() {
+    let reports = run_text(
+        r#"
+name = "bumped-elbows"
+duration_s = 40.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_01_01.bvh"
+units_to_m = 0.0564
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "camera"
+kind = "skeleton"
+rate_hz = 30.0
+latency_ms = 70.0
+jitter_ms = 3.0
+position_noise_mm = 18.0
+rotation_noise_deg = 3.0
+base = { random = true }
+[[systems.sensors]]
+name = "HandLeft"
+segment = "left_hand"
+[[systems.sensors]]
+name = "HandRight"
+segment = "right_hand"
+[[systems.sensors]]
+name = "ElbowLeft"
+segment = "left_lower_arm"
+[[systems.sensors]]
+name = "ElbowRight"
+segment = "right_lower_arm"
+[[systems.sensors]]
+name = "KneeLeft"
+segment = "left_lower_leg"
+[[systems.events]]
+at_s = 20.0
+move_base = { translation = [0.0, 0.0, 0.06], rotation_deg = [0.0, -8.0, 0.0] }
+"#,
+        &[1, 2, 3],
+    );
+    for r in &reports {
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
+        assert_eq!(id.correct_links, Some(2), "seed {}: {id:?}", r.seed);
+    }
+}
