@@ -419,7 +419,7 @@ pub struct Identifier {
     next_decision: Option<Timestamp>,
 }
 
-fn variances(m: &Measurement) -> (f64, f64) {
+pub(super) fn variances(m: &Measurement) -> (f64, f64) {
     match m {
         Measurement::Pose { cov, .. } => {
             (cov[(3, 3)] + cov[(4, 4)] + cov[(5, 5)], cov[(0, 0)] + cov[(1, 1)] + cov[(2, 2)])

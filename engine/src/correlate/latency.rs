@@ -284,8 +284,17 @@ impl LatencyTracker {
                     continue;
                 }
                 // A pair whose motion varies more has a sharper, less noisy peak: weight it by
-                // its variation (relative to the informativeness threshold, capped).
+                // its variation (relative to the informativeness threshold, capped), and by the
+                // stream's signal fraction: the share of its speed series' variance that is not
+                // its own measurement noise (a 30 Hz skeleton head's `‖ω‖` is mostly noise).
                 let w = w * (sd / (4.0 * min_std)).min(1.0);
+                let se = field_std(ext, g0, g1, rotation);
+                let noise = ctx.streams.get(s).and_then(|x| x.latest).map_or(0.0, |x| {
+                    let (r, p) = super::identify::variances(&x.value);
+                    let v = if rotation { r } else { p };
+                    2.0 * v / (3.0 * (2.0 * cfg.speed_half_span.as_secs_f64()).powi(2))
+                });
+                let w = w * signal_fraction(noise, se * se);
                 pairs.push((s, d, w, coarse_curve(dev, ext, g0, g1), (g0, g1)));
             }
         } else {
@@ -491,6 +500,16 @@ impl LatencyTracker {
                 }
             }
         }
+    }
+}
+
+/// The fraction of a series' variance `total` that is signal when `noise` of it is white
+/// measurement noise.
+fn signal_fraction(noise: f64, total: f64) -> f64 {
+    if total > 0.0 {
+        (1.0 - noise / total).clamp(0.0, 1.0)
+    } else {
+        0.0
     }
 }
 

@@ -461,3 +461,109 @@ move_base = { translation = [0.0, 0.0, 0.06], rotation_deg = [0.0, -8.0, 0.0] }
         assert_eq!(id.correct_links, Some(2), "seed {}: {id:?}", r.seed);
     }
 }
+
+/// Drifting yaw does not bias the latency: `‖ω‖` from `R(t−h)ᵀ R(t+h)` is the angular speed
+/// in the sensor's own frame, which a yaw drift about gravity (3°/min here, 0.05°/s) changes by
+/// nothing measurable. With one orientation-only IMU rigidly on a hand, among suit sensors on
+/// the neighbouring segments, the latency is sub-millisecond (the shared `imu-suit` scenario
+/// has no sensor on any device, so only neighbours, whose `‖ω‖` leads or lags the devices' by
+/// the body's own dynamics, can tell its latency).
+#[test]
+fn a_drifting_imu_on_a_hand_gives_the_latency() {
+    let reports = run_text(
+        r#"
+# An IMU suit (SlimeVR / mocopi class): orientation only, one sensor per segment, drifting in
+# yaw, fused with the headset and controllers into a full-body skeleton.
+name = "imu-hand"
+duration_s = 40.0
+seed = 4
+
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_02.bvh"
+units_to_m = 1.0
+
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+
+[[systems]]
+name = "imu-hand"
+kind = "orientations"
+rate_hz = 100.0
+latency_ms = 12.0
+jitter_ms = 2.0
+rotation_noise_deg = 1.0
+drift_deg_per_min = 3.0
+base = { random = true }
+
+[[systems.sensors]]
+name = "chest"
+segment = "chest"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "waist"
+segment = "hips"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "left_thigh"
+segment = "left_upper_leg"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "left_shin"
+segment = "left_lower_leg"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "left_foot"
+segment = "left_foot"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "right_thigh"
+segment = "right_upper_leg"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "right_shin"
+segment = "right_lower_leg"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "right_foot"
+segment = "right_foot"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "left_upper_arm"
+segment = "left_upper_arm"
+offset = { random_deg = 20.0 }
+[[systems.sensors]]
+name = "right_upper_arm"
+segment = "right_upper_arm"
+offset = { random_deg = 20.0 }
+
+[[systems.sensors]]
+name = "left_wrist"
+segment = "left_hand"
+offset = { random_deg = 20.0 }
+"#,
+        &[1, 2],
+    );
+    for r in &reports {
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
+        assert!(first_correct(r, "left_wrist").is_some(), "seed {}: {id:?}", r.seed);
+        let err = r.latency[0].error_ms.expect("latency estimated");
+        assert!(err <= 1.5, "seed {}: latency error {err} ms", r.seed);
+    }
+}
