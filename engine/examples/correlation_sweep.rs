@@ -46,8 +46,11 @@ fn main() {
                             b.map_or("never".into(), |v| format!("{v:.2}"))
                         ),
                     };
+                    let dev_motion = l
+                        .device_first_motion_s
+                        .map_or(String::new(), |v| format!("[device moved {v:.2}]"));
                     format!(
-                        "{}:{}={}{moved}",
+                        "{}:{}={}{dev_motion}{moved}",
                         l.sensor,
                         l.device.as_deref().unwrap_or("-"),
                         l.first_correct_s.map_or("never".into(), |v| format!("{v:.2}"))

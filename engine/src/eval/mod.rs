@@ -13,7 +13,9 @@
 //!   runtime device's true angular speed exceeds [`FIRST_MOTION_OMEGA`] or its true linear speed
 //!   exceeds [`FIRST_MOTION_SPEED`], both measured over the last [`FIRST_MOTION_BASELINE_S`]
 //!   (long enough that capture jitter in a clip does not count as motion). A link already right
-//!   before that counts as 0. `first_motion_s` in the report says when it was.
+//!   before that counts as 0. `first_motion_s` in the report says when it was, and each link's
+//!   `device_first_motion_s` when its own (true) device first moved: a head tracker cannot be
+//!   identified while only the hands move.
 //! - Calibration error: `E = truth⁻¹ · estimate` (both `stage_from_ext`); its translation is
 //!   measured at the working-volume centroid, `|E·c − c|` with `c` the centroid in ext
 //!   coordinates, and its rotation is the angle of `E`.
@@ -199,6 +201,8 @@ pub struct Evaluator {
     /// Recent true device poses (time, poses), for the first-motion test.
     recent_devices: std::collections::VecDeque<(f64, Vec<Isometry3<f64>>)>,
     first_motion: Option<f64>,
+    /// The first motion of each device (indexed like [`EvalSetup::devices`]).
+    device_first_motion: Vec<Option<f64>>,
 }
 
 /// Calibration error of `estimate` against `truth` (both `stage_from_ext`), as (metres at the
@@ -240,6 +244,7 @@ impl Evaluator {
             joint_count: None,
             recent_devices: std::collections::VecDeque::new(),
             first_motion: None,
+            device_first_motion: Vec::new(),
         }
     }
 
@@ -262,9 +267,15 @@ impl Evaluator {
         self.observe_fusion(snap, truth, t);
     }
 
-    /// Finds the first motion: a device's true speed over the last baseline above the thresholds.
+    /// Finds the first motion: a device's true speed over the last baseline above the thresholds
+    /// (per device, and the first of them).
     fn observe_motion(&mut self, truth: &TruthFrame, t: f64) {
-        if self.first_motion.is_some() || truth.device_poses.is_empty() {
+        let n = truth.device_poses.len();
+        if n == 0 {
+            return;
+        }
+        self.device_first_motion.resize(n, None);
+        if self.device_first_motion.iter().all(Option::is_some) {
             return;
         }
         while self.recent_devices.len() > 1
@@ -275,15 +286,14 @@ impl Evaluator {
         if let Some((t0, old)) = self.recent_devices.front() {
             let dt = t - t0;
             if dt >= FIRST_MOTION_BASELINE_S {
-                let moving = old.iter().zip(&truth.device_poses).any(|(a, b)| {
-                    a.rotation.angle_to(&b.rotation) / dt > FIRST_MOTION_OMEGA
+                for (i, (a, b)) in old.iter().zip(&truth.device_poses).enumerate() {
+                    let moving = a.rotation.angle_to(&b.rotation) / dt > FIRST_MOTION_OMEGA
                         || (b.translation.vector - a.translation.vector).norm() / dt
-                            > FIRST_MOTION_SPEED
-                });
-                if moving {
-                    self.first_motion = Some(t);
-                    self.recent_devices.clear();
-                    return;
+                            > FIRST_MOTION_SPEED;
+                    if moving && self.device_first_motion[i].is_none() {
+                        self.device_first_motion[i] = Some(t);
+                        self.first_motion.get_or_insert(t);
+                    }
                 }
             }
         }
@@ -492,6 +502,10 @@ impl Evaluator {
                 first_correct_s: tr
                     .first_correct
                     .map(|t| (t - self.first_motion.unwrap_or(0.0)).max(0.0)),
+                device_first_motion_s: tr
+                    .final_truth
+                    .and_then(|d| setup.devices.iter().position(|x| x.stream == d))
+                    .and_then(|i| self.device_first_motion.get(i).copied().flatten()),
                 relinked_after_s: tr.relinked_after,
                 old_dropped_after_s: tr.old_dropped_after,
                 correct_fraction: tr.first_correct.map(|_| {

@@ -44,6 +44,9 @@ pub struct LinkReport {
     /// already right before anyone moved.
     pub first_correct_s: Option<f64>,
     pub correct_fraction: Option<f64>,
+    /// Extra: when the sensor's true device (at the end of the run) first moved (host seconds).
+    #[serde(default)]
+    pub device_first_motion_s: Option<f64>,
     /// Extra: after the sensor was moved to another device, how long until the engine linked it
     /// to the new one, and until it stopped linking it to the old one (seconds; the last move).
     #[serde(default)]

@@ -247,4 +247,5 @@ fn first_correct_is_measured_from_the_first_motion() {
     let late_fc = l("s1").first_correct_s.unwrap();
     assert!((late_fc - (3.0 - motion)).abs() < 0.02, "{late_fc}");
     assert_eq!(l("s2").first_correct_s, Some(0.0));
+    assert_eq!(l("s1").device_first_motion_s, Some(motion), "one device: its motion is the first");
 }
