@@ -20,16 +20,40 @@
 //!   (mean squared angles, from the samples' covariances, the latency's sigma and the stream's
 //!   measured arrival jitter); "not attached": the same with `max(k·s, floor)`. The log-likelihood
 //!   ratio (nats) is added with forgetting γ, bounded below per sample.
-//! - **Position-only streams** use the point relation `p_A + R_A x = M b + t` (x the lever arm,
-//!   M ≈ R_Y, all linear), accumulated as whitened normal equations with the same forgetting;
-//!   the predictive residual's variance includes the fit's own uncertainty.
+//! - **Positions**: position-only streams, and pose streams as a second invariant, use the
+//!   point relation `p_A + R_A x = M b + t` (x the lever arm, M ≈ R_Y, all linear), accumulated
+//!   as whitened normal equations with the same forgetting; the predictive residual's variance
+//!   includes the fit's own uncertainty, and a fit scores only once that is at most
+//!   `settled_fit_ratio` of the noise. Each invariant is sampled on its own steps
+//!   (`min_rotation_step` of device rotation, `min_translation_step` of device translation), and
+//!   a sample's evidence is the sum of the invariants it tested; their normalised residuals are
+//!   kept apart (`χ̄_rot`, `χ̄_pos`).
+//! - **Stage A gate**: a pair whose `‖ω‖` correlation at the latency is below
+//!   `gate_min_correlation` times what a rigid pair could reach given both streams' noise is
+//!   vetoed (never gains positive evidence); a noise-dominated stream is never vetoed.
+//! - Samples that arrive before the system's latency is known wait (up to `max_pending`) and
+//!   are scored once it is.
 //! - A pair whose evidence falls below `reset_llr` restarts its fit (a moved sensor is fitted
 //!   afresh instead of fighting its old data).
 //!
 //! Decisions per system every `decision_period`: the assignment of [`super::assignment`] over
-//! the evidence; a pair is committed ([`LinkState::Linked`]) when its margin over the best
-//! assignment without it reaches `commit_margin`; a committed link stays while the assignment
-//! still gives it and its evidence stays above `keep_llr`. The reported score is that margin.
+//! the evidence. A pair is committed ([`LinkState::Linked`]) when its margin reaches
+//! `commit_margin`, the margin being the smaller of (a) its lead over the best assignment
+//! without it, with every competitor on the same device credited, for data it was never
+//! tested on, the leader's own mean evidence per sample, and (b) against each competitor tested
+//! on the same device, the likelihood ratio on equal data `1.5 n (χ̄_other − χ̄_this)` per
+//! invariant: no constant terms, so a neighbour (an elbow next to the hand, the neck under the
+//! head) cannot win by a better-conditioned fit. It must also have scored `min_scored` samples,
+//! have residuals consistent with its noise model per invariant (3σ of the mean χ²), and, for a
+//! pose stream, its rotation must have been tested (position alone does not tell co-moving body
+//! points apart). A committed link stays while the assignment still gives it and its evidence
+//! stays above `keep_llr`. When `base_move_links` committed links of one system go stale
+//! together (short-memory χ̄ above `stale_chi`, onsets within `base_move_window`), the base moved: every
+//! pair of the system restarts and the links are held until fresh evidence decides. The
+//! reported score is the margin.
+//!
+//! Time base: every comparison is on the runtime's host clock (external samples at
+//! `arrival − latency`); units rad, m, s; evidence in nats.
 
 use std::collections::VecDeque;
 
@@ -403,7 +427,8 @@ struct ExtStream {
     last_arrival: Option<Timestamp>,
     interval_mean: f64,
     interval_var: f64,
-    /// When this stream's committed link last showed a stale fit (device time).
+    /// When this stream's committed link's fit went stale (onset, device time; cleared when it
+    /// fits again).
     stale_at: Option<Timestamp>,
     /// The link is held through a base move until fresh evidence confirms or refutes it.
     held: bool,
@@ -626,9 +651,13 @@ impl Identifier {
                 pair.tested = pair.tested * cfg.forgetting + 1.0;
                 pair.scored += 1;
             }
-            if e.linked == Some(pair.device) && pair.recent_rot.max(pair.recent_pos) > cfg.stale_chi
-            {
-                e.stale_at = Some(t_dev);
+            if e.linked == Some(pair.device) {
+                // The onset of staleness: when the fit stopped explaining the samples.
+                if pair.recent_rot.max(pair.recent_pos) > cfg.stale_chi {
+                    e.stale_at.get_or_insert(t_dev);
+                } else {
+                    e.stale_at = None;
+                }
             }
             if pair.llr < cfg.reset_llr {
                 pair.reset();
@@ -639,10 +668,10 @@ impl Identifier {
     /// A moved base (a bumped camera) changes `stage_from_ext` for every stream of the system
     /// at once: every committed link's fit goes stale together (its recent normalised residuals
     /// jump above `stale_chi`). When at least `base_move_links` committed links of one system go
-    /// stale within `base_move_window` of each other, that is the base, not the sensors: every
-    /// pair of the system restarts from scratch (no pair keeps a stale fit, none gets a head
-    /// start), and the links are held until fresh evidence confirms or refutes each. One stale
-    /// link alone is a moved sensor and is dropped as usual.
+    /// stale with onsets within `base_move_window` of the latest, that is the base, not the
+    /// sensors: every pair of the system restarts from scratch (no pair keeps a stale fit, none
+    /// gets a head start), and the links are held until fresh evidence confirms or refutes each.
+    /// One stale link alone is a moved sensor and is dropped as usual.
     fn detect_base_move(&mut self) {
         let cfg = &self.cfg;
         let mut systems: Vec<SystemId> = self.ext.iter().map(|e| e.system).collect();
@@ -655,26 +684,18 @@ impl Identifier {
                 .filter(|e| e.system == sys && e.linked.is_some())
                 .filter_map(|e| e.stale_at)
                 .collect();
-            let (Some(&lo), Some(&hi)) = (stale.iter().min(), stale.iter().max()) else {
-                continue;
-            };
-            if stale.len() < cfg.base_move_links || hi - lo > cfg.base_move_window {
+            let Some(&hi) = stale.iter().max() else { continue };
+            let recent = |t: &Timestamp| hi - *t <= cfg.base_move_window;
+            if stale.iter().filter(|t| recent(t)).count() < cfg.base_move_links {
                 continue;
             }
             for e in self.ext.iter_mut().filter(|e| e.system == sys) {
+                // A link that went stale well before the others is a sensor that moved on its
+                // own: not held (its restarted pair then drops it).
+                e.held = e.linked.is_some() && e.stale_at.is_none_or(|t| recent(&t));
                 e.stale_at = None;
-                e.held = e.linked.is_some();
                 for p in &mut e.pairs {
                     *p = Pair::new(p.device);
-                }
-            }
-        }
-        // Stale marks older than the window are forgotten.
-        let newest = self.ext.iter().filter_map(|e| e.stale_at).max();
-        if let Some(n) = newest {
-            for e in &mut self.ext {
-                if e.stale_at.is_some_and(|t| n - t > cfg.base_move_window) {
-                    e.stale_at = None;
                 }
             }
         }

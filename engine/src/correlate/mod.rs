@@ -102,9 +102,9 @@ pub struct CorrelationConfig {
     /// A committed link's fit is stale when the short-memory mean of its normalised residuals
     /// exceeds this (a rigid link's is about 1).
     pub stale_chi: f64,
-    /// A base move: at least this many committed links of one system going stale within
-    /// `base_move_window` of each other; every pair of the system then restarts and the links
-    /// are held until fresh evidence decides.
+    /// A base move: at least this many committed links of one system whose fits went stale with
+    /// onsets within `base_move_window` of each other (a moved sensor goes stale alone); every
+    /// pair of the system then restarts and the links are held until fresh evidence decides.
     pub base_move_links: usize,
     pub base_move_window: Duration,
     /// Positive evidence of a pair counts once it has scored this many samples.
@@ -156,7 +156,7 @@ impl Default for CorrelationConfig {
             settled_fit_ratio: 0.5,
             stale_chi: 6.0,
             base_move_links: 2,
-            base_move_window: Duration::from_millis(1500),
+            base_move_window: Duration::from_millis(500),
             min_scored: 8,
             max_latency_sigma: Duration::from_millis(15),
             gate_min_correlation: 0.2,
