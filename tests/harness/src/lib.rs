@@ -28,7 +28,10 @@
 //! that stays open and is never written to.
 //!
 //! # A layer test, in outline
-//! ```no_run
+//! (`ignore`: the end-to-end tests rebuild the cdylib crates, whose rlibs carry no hash in
+//! their names, while the suite runs, and rustdoc then refuses the newer rlib; the compiled
+//! version of this outline is `tests/layer.rs`.)
+//! ```ignore
 //! use std::time::Duration;
 //! use xrfusion_harness::{built_artifact, implicit_layer_manifest, probe_binary, XrEnv};
 //!
