@@ -268,6 +268,59 @@ impl<'a, 'c> Tab<'a, 'c> {
 }
 
 impl HubConfig {
+    /// A hub for a simulated scenario, as `xrfusion demo`, the end-to-end harnesses and the
+    /// vrserver stand-in run it: one loopback VMC source per external system on a free port,
+    /// bones off, the system's noise as the source's σ; the external streams registered up
+    /// front so the engine's ids are the simulator's; with `runtime`, the runtime's device
+    /// streams too, under the name that runtime's consumer will report (without it they are
+    /// registered as a consumer pushes them). No store.
+    pub fn for_simulation(
+        sim: &xrfusion_engine::sim::Simulation,
+        runtime_dir: PathBuf,
+        runtime: Option<&str>,
+    ) -> HubConfig {
+        use xrfusion_engine::stream::{StreamKind, StreamOrigin};
+        let mut cfg =
+            HubConfig { runtime_dir: Some(runtime_dir), store: None, ..HubConfig::default() };
+        cfg.sources = sim
+            .systems
+            .iter()
+            .map(|s| {
+                let mut c = SourceConfig::new(&s.name, Protocol::Vmc);
+                c.port = 0;
+                c.kind = match s.kind {
+                    StreamKind::Pose => SourceKind::Pose,
+                    StreamKind::Position => SourceKind::Position,
+                    StreamKind::Orientation => SourceKind::Orientation,
+                };
+                c.bones = false;
+                c.position_sigma_m = s.position_noise_m.max(1e-4);
+                c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
+                c
+            })
+            .collect();
+        cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
+        cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
+        cfg.prereg = sim
+            .streams
+            .iter()
+            .filter_map(|s| match (&s.origin, runtime) {
+                (StreamOrigin::External { system }, _) => Some(Prereg::Source {
+                    source: system.0 as usize,
+                    name: s.name.clone(),
+                    kind: s.kind,
+                }),
+                (StreamOrigin::Runtime { role }, Some(runtime)) => Some(Prereg::Native {
+                    runtime: runtime.into(),
+                    device: s.name.clone(),
+                    role: *role,
+                }),
+                (StreamOrigin::Runtime { .. }, None) => None,
+            })
+            .collect();
+        cfg
+    }
+
     pub fn load(path: &Path) -> Result<HubConfig, ConfigError> {
         let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
             path: path.to_path_buf(),

@@ -194,9 +194,8 @@ mod hub {
 
     use xrfusion_engine::scenario::Scenario;
     use xrfusion_engine::sim::Simulation;
-    use xrfusion_engine::stream::{StreamKind, StreamOrigin};
-    use xrfusion_hub::{Hub, HubConfig, SourceConfig, SourceKind};
-    use xrfusion_protocols::Protocol;
+    use xrfusion_engine::stream::StreamOrigin;
+    use xrfusion_hub::{Hub, HubConfig};
 
     pub fn scenario() -> (Scenario, std::path::PathBuf) {
         let path = xrfusion_harness::workspace_root().join("tools/scenarios/demo.toml");
@@ -206,28 +205,7 @@ mod hub {
     /// The hub as `xrfusion demo` configures it: one loopback VMC source per external system.
     /// The runtime's devices are not preregistered: they come from the layer.
     pub fn start(sim: &Simulation, dir: &Path) -> Hub {
-        let mut cfg =
-            HubConfig { runtime_dir: Some(dir.to_path_buf()), store: None, ..HubConfig::default() };
-        cfg.sources = sim
-            .systems
-            .iter()
-            .map(|s| {
-                let mut c = SourceConfig::new(&s.name, Protocol::Vmc);
-                c.port = 0;
-                c.kind = match s.kind {
-                    StreamKind::Pose => SourceKind::Pose,
-                    StreamKind::Position => SourceKind::Position,
-                    StreamKind::Orientation => SourceKind::Orientation,
-                };
-                c.bones = false;
-                c.position_sigma_m = s.position_noise_m.max(1e-4);
-                c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
-                c
-            })
-            .collect();
-        cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
-        cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
-        Hub::start(cfg).expect("hub")
+        Hub::start(HubConfig::for_simulation(sim, dir.to_path_buf(), None)).expect("hub")
     }
 
     fn sleep_until(due_ns: i64) {

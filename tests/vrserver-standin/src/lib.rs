@@ -555,45 +555,11 @@ pub fn scenario_hub_config(
     dir: &Path,
     ports: Option<&[u16]>,
 ) -> xrfusion_hub::HubConfig {
-    use xrfusion_engine::stream::{StreamKind, StreamOrigin};
-    use xrfusion_hub::{HubConfig, Prereg, SourceConfig, SourceKind};
-    let mut cfg = HubConfig {
-        runtime_dir: Some(dir.join("hub")),
-        store: Some(dir.join("store")),
-        store_period_s: 1.0,
-        ..HubConfig::default()
-    };
-    cfg.sources = sim
-        .systems
-        .iter()
-        .enumerate()
-        .map(|(i, s)| {
-            let mut c = SourceConfig::new(&s.name, xrfusion_protocols::Protocol::Vmc);
-            c.port = ports.and_then(|p| p.get(i).copied()).unwrap_or(0);
-            c.kind = match s.kind {
-                StreamKind::Pose => SourceKind::Pose,
-                StreamKind::Position => SourceKind::Position,
-                StreamKind::Orientation => SourceKind::Orientation,
-            };
-            c.bones = false;
-            c.position_sigma_m = s.position_noise_m.max(1e-4);
-            c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
-            c
-        })
-        .collect();
-    cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
-    cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
-    cfg.prereg = sim
-        .streams
-        .iter()
-        .filter_map(|s| match s.origin {
-            StreamOrigin::External { system } => Some(Prereg::Source {
-                source: system.0 as usize,
-                name: s.name.clone(),
-                kind: s.kind,
-            }),
-            StreamOrigin::Runtime { .. } => None,
-        })
-        .collect();
+    let mut cfg = xrfusion_hub::HubConfig::for_simulation(sim, dir.join("hub"), None);
+    cfg.store = Some(dir.join("store"));
+    cfg.store_period_s = 1.0;
+    for (c, p) in cfg.sources.iter_mut().zip(ports.unwrap_or(&[])) {
+        c.port = *p;
+    }
     cfg
 }

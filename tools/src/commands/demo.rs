@@ -27,11 +27,10 @@ use xrfusion_engine::eval::{Evaluator, TimingReport};
 use xrfusion_engine::pipeline::{CalibrationState, Snapshot};
 use xrfusion_engine::scenario::Scenario;
 use xrfusion_engine::sim::{SimSample, Simulation};
-use xrfusion_engine::stream::{StreamKind, StreamOrigin};
+use xrfusion_engine::stream::StreamOrigin;
 use xrfusion_engine::time::{Duration as EDuration, Timestamp};
-use xrfusion_hub::{Hub, HubConfig, Prereg, SourceConfig, SourceKind};
+use xrfusion_hub::{Hub, HubConfig};
 use xrfusion_ipc::{ConsumerConfig, ConsumerKind, DevicePose};
-use xrfusion_protocols::Protocol;
 
 use super::replay::{sleep_until, vmc_device_datagram};
 
@@ -93,46 +92,6 @@ pub fn run(args: Args) -> Result<(), String> {
             live(&scenario, &args, None)
         }
     }
-}
-
-/// The hub configuration for a simulation: one loopback VMC source per external system, on a
-/// free port, and the simulator's streams registered up front.
-/// `runtime` names the runtime whose consumer will push the devices (the streams are
-/// preregistered under it so the engine's ids are the simulator's).
-pub fn hub_config(sim: &Simulation, runtime_dir: PathBuf, runtime: &str) -> HubConfig {
-    let mut cfg = HubConfig { runtime_dir: Some(runtime_dir), store: None, ..HubConfig::default() };
-    cfg.sources = sim
-        .systems
-        .iter()
-        .map(|s| {
-            let mut c = SourceConfig::new(&s.name, Protocol::Vmc);
-            c.port = 0;
-            c.kind = match s.kind {
-                StreamKind::Pose => SourceKind::Pose,
-                StreamKind::Position => SourceKind::Position,
-                StreamKind::Orientation => SourceKind::Orientation,
-            };
-            c.bones = false;
-            c.position_sigma_m = s.position_noise_m.max(1e-4);
-            c.rotation_sigma_rad = s.rotation_noise_rad.max(1e-4);
-            c
-        })
-        .collect();
-    cfg.native_position_sigma_m = sim.runtime_position_noise_m.max(1e-5);
-    cfg.native_rotation_sigma_rad = sim.runtime_rotation_noise_rad.max(1e-5);
-    cfg.prereg = sim
-        .streams
-        .iter()
-        .map(|s| match s.origin {
-            StreamOrigin::External { system } => {
-                Prereg::Source { source: system.0 as usize, name: s.name.clone(), kind: s.kind }
-            }
-            StreamOrigin::Runtime { role } => {
-                Prereg::Native { runtime: runtime.into(), device: s.name.clone(), role }
-            }
-        })
-        .collect();
-    cfg
 }
 
 fn shifted(s: &Snapshot, t0: i64) -> Snapshot {
@@ -208,7 +167,7 @@ fn live(
             .join(format!("demo-{}", std::process::id())),
     };
     let runtime = if app.is_some() { super::demo_openxr::RUNTIME_NAME } else { "demo" };
-    let hub = Hub::start(hub_config(&sim, dir.clone(), runtime))?;
+    let hub = Hub::start(HubConfig::for_simulation(&sim, dir.clone(), Some(runtime)))?;
     let addrs: Vec<_> = hub.source_addrs().into_iter().map(|(_, a)| a).collect();
     for (s, a) in sim.systems.iter().zip(&addrs) {
         eprintln!("xrfusion demo: hub up; system {:?} plays as VMC packets to udp {a}", s.name);
