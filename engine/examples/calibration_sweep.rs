@@ -49,42 +49,8 @@ fn sim_of(text: &str, file: &str, seed: u64) -> Arc<Simulation> {
     Arc::new(Simulation::new(&sc, seed).expect("simulation"))
 }
 
-const SINGLE_AXIS: &str = r#"
-name = "single-axis"
-duration_s = 30.0
-seed = 1
-[motion]
-source = "procedural"
-procedural = "single_axis"
-[runtime]
-rate_hz = 90.0
-position_noise_mm = 0.5
-rotation_noise_deg = 0.1
-[[runtime.devices]]
-role = "head"
-segment = "head"
-offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
-[[runtime.devices]]
-role = "left_hand"
-segment = "left_hand"
-offset = { random_mm = 60.0, random_deg = 40.0 }
-[[systems]]
-name = "trk"
-kind = "trackers"
-rate_hz = 90.0
-latency_ms = 20.0
-position_noise_mm = 1.0
-rotation_noise_deg = 0.3
-base = { random = true }
-[[systems.sensors]]
-name = "0"
-segment = "head"
-offset = { random_mm = 60.0, random_deg = 60.0 }
-[[systems.sensors]]
-name = "1"
-segment = "left_hand"
-offset = { random_mm = 60.0, random_deg = 60.0 }
-"#;
+/// Degenerate (single-axis) motion, shared with the calibration tests.
+const SINGLE_AXIS: &str = include_str!("../tests/data/scenarios/single-axis-trackers.toml");
 
 #[derive(Default)]
 struct Stats {
