@@ -40,5 +40,21 @@ pub use control::{ConsumerKind, DevicePose, Message, Role};
 pub use layout::SnapshotData;
 pub use shm::{ReadStatus, SnapshotReader, SnapshotWriter};
 
+/// Sleeps until host time `due_ns` ([`host_now_ns`]'s clock): a coarse sleep, then yields for
+/// sub-millisecond accuracy. For players and harnesses that pace real time on the host clock.
+pub fn sleep_until(due_ns: i64) {
+    loop {
+        let left = due_ns - host_now_ns();
+        if left <= 0 {
+            return;
+        }
+        if left > 2_000_000 {
+            std::thread::sleep(std::time::Duration::from_nanos((left - 1_000_000) as u64));
+        } else {
+            std::thread::yield_now();
+        }
+    }
+}
+
 /// The control protocol's version; a consumer announcing another one is refused.
 pub const PROTOCOL_VERSION: u32 = 1;

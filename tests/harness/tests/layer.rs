@@ -208,16 +208,6 @@ mod hub {
         Hub::start(HubConfig::for_simulation(sim, dir.to_path_buf(), None)).expect("hub")
     }
 
-    fn sleep_until(due_ns: i64) {
-        loop {
-            let left = due_ns - xrfusion_ipc::host_now_ns();
-            if left <= 0 {
-                return;
-            }
-            std::thread::sleep(std::time::Duration::from_nanos(left.min(2_000_000) as u64));
-        }
-    }
-
     /// Plays the external systems' samples as VMC datagrams (what `xrfusion demo` sends) in
     /// real time, scenario time 0 at host `epoch_ns`, to `addrs()` (re-read each datagram, so a
     /// restarted hub's new ports are followed); stops when `stop` is set.
@@ -237,7 +227,7 @@ mod hub {
                 }
                 let name = &sim.streams[s.sample.stream.0 as usize];
                 let StreamOrigin::External { system } = name.origin else { continue };
-                sleep_until(epoch_ns + s.sample.arrival.nanos());
+                xrfusion_ipc::sleep_until(epoch_ns + s.sample.arrival.nanos());
                 let pose = s.sample.value.as_pose();
                 let msg = xrfusion_protocols::osc::encode_bundle(vec![
                     xrfusion_protocols::vmc::encode_pose_message(

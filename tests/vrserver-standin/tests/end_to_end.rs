@@ -29,6 +29,7 @@ use xrfusion_engine::sim::RunHooks;
 use xrfusion_engine::sim::Simulation;
 use xrfusion_engine::skeleton::joint_sets::{steamvr_trackers, TrackerRole};
 use xrfusion_engine::stream::StreamOrigin;
+use xrfusion_ipc::sleep_until;
 use xrfusion_vrserver_standin::{tracker_error, RoleErrors};
 
 /// Scenario seconds played.
@@ -45,13 +46,6 @@ fn scenario_path() -> PathBuf {
         .join("../../../shared/scenarios/kinect-skeleton.toml");
     assert!(p.is_file(), "the shared scenarios must be beside the checkout: {}", p.display());
     p
-}
-
-fn sleep_until(host_ns: i64) {
-    let now = xrfusion_ipc::host_now_ns();
-    if host_ns > now {
-        std::thread::sleep(Duration::from_nanos((host_ns - now) as u64));
-    }
 }
 
 /// Starts `xrfusion-standin-hub` (a hub process for the scenario) and waits for its ports.

@@ -32,7 +32,8 @@ use xrfusion_engine::time::{Duration as EDuration, Timestamp};
 use xrfusion_hub::{Hub, HubConfig};
 use xrfusion_ipc::{ConsumerConfig, ConsumerKind, DevicePose};
 
-use super::replay::{sleep_until, vmc_device_datagram};
+use super::replay::vmc_device_datagram;
+use xrfusion_ipc::sleep_until;
 
 /// The built-in scenario, compiled into the binary so the demo needs no files.
 pub const DEMO_SCENARIO: &str = include_str!("../../scenarios/demo.toml");

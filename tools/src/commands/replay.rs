@@ -137,7 +137,7 @@ pub fn run(args: Args) -> Result<(), String> {
             continue;
         };
         let due = t0 + (arrival as f64 / args.speed) as i64;
-        sleep_until(due);
+        xrfusion_ipc::sleep_until(due);
         if origin["origin"] == "external" {
             let sys = origin["system"].as_u64().unwrap_or(0) as u16;
             let mut to = args.to;
@@ -168,20 +168,4 @@ pub fn run(args: Args) -> Result<(), String> {
     }
     eprintln!("xrfusion replay: done: {sent} packets sent, {pushed} native poses pushed, {bad} unreadable lines skipped");
     Ok(())
-}
-
-/// Sleeps until host time `due_ns` (coarse sleep, then a short spin for sub-ms accuracy).
-pub fn sleep_until(due_ns: i64) {
-    loop {
-        let now = xrfusion_ipc::host_now_ns();
-        let left = due_ns - now;
-        if left <= 0 {
-            return;
-        }
-        if left > 2_000_000 {
-            std::thread::sleep(Duration::from_nanos((left - 1_000_000) as u64));
-        } else {
-            std::thread::yield_now();
-        }
-    }
 }
