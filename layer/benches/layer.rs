@@ -183,20 +183,8 @@ fn bench(c: &mut Criterion) {
     let (_, hand) = app.hand_tracker(sys::HandEXT::LEFT);
     let lh: pfn::LocateHandJointsEXT = app.f("xrLocateHandJointsEXT");
     let mut joints = fake::harness::empty_hand_joints();
-    let mut vels = vec![
-        sys::HandJointVelocityEXT {
-            velocity_flags: sys::SpaceVelocityFlags::EMPTY,
-            linear_velocity: Default::default(),
-            angular_velocity: Default::default()
-        };
-        26
-    ];
-    let mut v = sys::HandJointVelocitiesEXT {
-        ty: sys::HandJointVelocitiesEXT::TYPE,
-        next: std::ptr::null_mut(),
-        joint_count: 26,
-        joint_velocities: vels.as_mut_ptr(),
-    };
+    let mut vels = fake::harness::hand_velocities(sys::SpaceVelocityFlags::EMPTY);
+    let mut v = fake::harness::velocities_of(&mut vels, 26);
     let mut hl = fake::harness::hand_locations(&mut joints);
     hl.next = (&mut v as *mut sys::HandJointVelocitiesEXT).cast();
     let li = sys::HandJointsLocateInfoEXT {

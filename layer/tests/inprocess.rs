@@ -469,20 +469,8 @@ fn hand_tracking_validation_errors() {
     let mut l2 = harness::hand_locations(&mut joints);
     l2.joint_locations = std::ptr::null_mut();
     assert_eq!(call(t, Some(&info), Some(&mut l2)), VALIDATION, "NULL joint array");
-    let mut vels = vec![
-        sys::HandJointVelocityEXT {
-            velocity_flags: sys::SpaceVelocityFlags::EMPTY,
-            linear_velocity: Default::default(),
-            angular_velocity: Default::default()
-        };
-        26
-    ];
-    let mut v = sys::HandJointVelocitiesEXT {
-        ty: sys::HandJointVelocitiesEXT::TYPE,
-        next: std::ptr::null_mut(),
-        joint_count: 20,
-        joint_velocities: vels.as_mut_ptr(),
-    };
+    let mut vels = harness::hand_velocities(sys::SpaceVelocityFlags::EMPTY);
+    let mut v = harness::velocities_of(&mut vels, 20);
     let (r, _) = locate_hand(&app, t, stage, now(), &mut joints, Some(&mut v));
     assert_eq!(r, VALIDATION, "20 velocities");
     let mut ti = info;
@@ -817,20 +805,8 @@ fn without_a_hub_joints_are_inactive() {
     let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
     let (_, t) = app.hand_tracker(sys::HandEXT::LEFT);
     let mut joints = harness::empty_hand_joints();
-    let mut vels = vec![
-        sys::HandJointVelocityEXT {
-            velocity_flags: sys::SpaceVelocityFlags::LINEAR_VALID,
-            linear_velocity: Default::default(),
-            angular_velocity: Default::default()
-        };
-        26
-    ];
-    let mut v = sys::HandJointVelocitiesEXT {
-        ty: sys::HandJointVelocitiesEXT::TYPE,
-        next: std::ptr::null_mut(),
-        joint_count: 26,
-        joint_velocities: vels.as_mut_ptr(),
-    };
+    let mut vels = harness::hand_velocities(sys::SpaceVelocityFlags::LINEAR_VALID);
+    let mut v = harness::velocities_of(&mut vels, 26);
     let (r, active) = locate_hand(&app, t, stage, now(), &mut joints, Some(&mut v));
     assert_eq!(r, sys::Result::SUCCESS);
     assert!(!active);
@@ -855,20 +831,8 @@ fn joints_come_from_the_snapshot_predicted_and_in_the_base_space() {
     let dt = 20_000_000;
     let time = sys::Time::from_nanos(t0 + dt);
     let mut joints = harness::empty_hand_joints();
-    let mut vels = vec![
-        sys::HandJointVelocityEXT {
-            velocity_flags: sys::SpaceVelocityFlags::EMPTY,
-            linear_velocity: Default::default(),
-            angular_velocity: Default::default()
-        };
-        26
-    ];
-    let mut v = sys::HandJointVelocitiesEXT {
-        ty: sys::HandJointVelocitiesEXT::TYPE,
-        next: std::ptr::null_mut(),
-        joint_count: 26,
-        joint_velocities: vels.as_mut_ptr(),
-    };
+    let mut vels = harness::hand_velocities(sys::SpaceVelocityFlags::EMPTY);
+    let mut v = harness::velocities_of(&mut vels, 26);
     let (r, active) = locate_hand(&app, left, stage, time, &mut joints, Some(&mut v));
     assert_eq!(r, sys::Result::SUCCESS);
     assert!(active, "a fresh snapshot with a full skeleton");

@@ -253,6 +253,31 @@ pub fn hand_locations(joints: &mut [sys::HandJointLocationEXT]) -> sys::HandJoin
     }
 }
 
+/// 26 joint velocities preset to `flags` (tests check the layer overwrites them).
+pub fn hand_velocities(flags: sys::SpaceVelocityFlags) -> Vec<sys::HandJointVelocityEXT> {
+    vec![
+        sys::HandJointVelocityEXT {
+            velocity_flags: flags,
+            linear_velocity: Default::default(),
+            angular_velocity: Default::default()
+        };
+        26
+    ]
+}
+
+/// The `XrHandJointVelocitiesEXT` over `vels`, claiming `joint_count` joints.
+pub fn velocities_of(
+    vels: &mut [sys::HandJointVelocityEXT],
+    joint_count: u32,
+) -> sys::HandJointVelocitiesEXT {
+    sys::HandJointVelocitiesEXT {
+        ty: sys::HandJointVelocitiesEXT::TYPE,
+        next: std::ptr::null_mut(),
+        joint_count,
+        joint_velocities: vels.as_mut_ptr(),
+    }
+}
+
 pub fn empty_hand_joints() -> Vec<sys::HandJointLocationEXT> {
     vec![
         sys::HandJointLocationEXT {
