@@ -13,7 +13,7 @@
 //!    (a runtime device, or, to chain, another system's stream mapped through that system's
 //!    current answer) once the reference's history covers their time;
 //! 2. a pair is tested against the current answer (whitened residual → CUSUM and a windowed
-//!    median; [`fault`]) and offered to the link's [`select::Pool`];
+//!    median, the private `Fault` state) and offered to the link's [`select::Pool`];
 //! 3. every `solve_interval` the pools are solved jointly ([`solve::refine`]: Shah start, then
 //!    robust weighted Gauss-Newton over Y and every X, covariance from the normal equations);
 //! 4. the state follows the covariance and the residual statistics, never a sample count:
