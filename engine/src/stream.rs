@@ -213,3 +213,42 @@ impl Sample {
         self.source_time.unwrap_or(self.arrival)
     }
 }
+
+/// One joint of a [`HandSample`]: `stage_from_joint` in the XR_EXT_hand_tracking joint frame.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct HandJointSample {
+    pub stage_from_joint: Isometry3<f64>,
+    /// Joint-to-skin distance (m).
+    pub radius: f64,
+    /// The runtime gave both VALID bits: the pose is usable.
+    pub valid: bool,
+    /// The runtime gave both TRACKED bits: the joint was really observed.
+    pub tracked: bool,
+}
+
+/// One hand of the runtime's own hand tracking (XR_EXT_hand_tracking): its 26 joints, in
+/// `XrHandJointEXT` order, in stage space. Like a runtime device pose it needs no calibration;
+/// `time` is when the joints were true (host clock, from the query's XrTime), `arrival` when they
+/// reached the host.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct HandSample {
+    pub side: crate::skeleton::Side,
+    pub time: Timestamp,
+    pub arrival: Timestamp,
+    pub joints: [HandJointSample; crate::skeleton::HAND_JOINT_COUNT],
+}
+
+impl HandSample {
+    /// Whether every joint is finite with a unit rotation and a non-negative radius (the same
+    /// tolerance as [`Measurement::is_valid`]).
+    pub fn is_valid(&self) -> bool {
+        self.joints.iter().all(|j| {
+            let n = j.stage_from_joint.rotation.as_ref().coords.norm();
+            j.stage_from_joint.translation.vector.iter().all(|v| v.is_finite())
+                && n.is_finite()
+                && (n - 1.0).abs() < 1e-6
+                && j.radius.is_finite()
+                && j.radius >= 0.0
+        })
+    }
+}

@@ -1,5 +1,6 @@
-//! The control thread: accepts consumers, one thread each (handshake, native poses in, status
-//! out). A consumer that hangs only parks its own thread; one that crashes is an EOF; one that
+//! The control thread: accepts consumers, one thread each (handshake, native poses and hands
+//! in, status out). A native hand that does not validate (wrong joint count, NaN, a zero
+//! quaternion) is dropped and counted here, before it reaches the engine. A consumer that hangs only parks its own thread; one that crashes is an EOF; one that
 //! stops reading hits the write timeout and is disconnected.
 
 use std::sync::atomic::Ordering;
@@ -25,6 +26,9 @@ pub(crate) struct ConsumerInfo {
     pub last_seen_ns: i64,
     pub pose_batches: u64,
     pub poses: u64,
+    /// Native hands accepted / refused by validation.
+    pub hands: u64,
+    pub hands_rejected: u64,
     pub dropped_queue_full: u64,
     /// Undecodable control messages (skipped).
     pub malformed: u64,
@@ -126,6 +130,8 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                 last_seen_ns: now,
                 pose_batches: 0,
                 poses: 0,
+                hands: 0,
+                hands_rejected: 0,
                 dropped_queue_full: 0,
                 malformed: 0,
             });
@@ -154,6 +160,24 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                         c.last_seen_ns = xrfusion_ipc::host_now_ns();
                         c.pose_batches += 1;
                         c.poses += n;
+                        c.dropped_queue_full += full as u64;
+                    });
+                }
+                Ok(Some(Message::HandJoints { hand })) => {
+                    let now = xrfusion_ipc::host_now_ns();
+                    let (ok, full) = match xrfusion_ipc::skeleton::native_hand_sample(&hand, now) {
+                        Ok(s) => {
+                            let r = tx.try_send(Input::Hand(Box::new(s)));
+                            (true, matches!(r, Err(TrySendError::Full(_))))
+                        }
+                        Err(_) => (false, false),
+                    };
+                    let malformed = conn.malformed;
+                    update(sh, id, |c| {
+                        c.malformed = malformed;
+                        c.last_seen_ns = now;
+                        c.hands += ok as u64;
+                        c.hands_rejected += !ok as u64;
                         c.dropped_queue_full += full as u64;
                     });
                 }

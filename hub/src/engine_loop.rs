@@ -41,6 +41,9 @@ struct Loop {
     per_source_rejected: Vec<u64>,
     native_rejected: u64,
     native_backwards: u64,
+    /// Native hands fed to the engine / refused by it (older than the side's newest).
+    native_hands: u64,
+    native_hands_backwards: u64,
     engine_panics: u64,
     steps: u64,
 }
@@ -71,6 +74,8 @@ impl Loop {
             per_source_rejected: vec![0; n],
             native_rejected: 0,
             native_backwards: 0,
+            native_hands: 0,
+            native_hands_backwards: 0,
             engine_panics: 0,
             steps: 0,
             sh,
@@ -295,6 +300,12 @@ impl Loop {
                     }
                 }
             }
+            // In the runtime's own space and on its clock, like its device poses: no
+            // calibration, straight to the fusion stage's finger path.
+            Input::Hand(h) => match self.engine.push_hand(&h) {
+                Ok(()) => self.native_hands += 1,
+                Err(_) => self.native_hands_backwards += 1,
+            },
         }
     }
 
@@ -451,6 +462,8 @@ pub(crate) fn run(
                     st.per_source_rejected = l.per_source_rejected.clone();
                     st.native_rejected = l.native_rejected;
                     st.native_backwards = l.native_backwards;
+                    st.native_hands = l.native_hands;
+                    st.native_hands_backwards = l.native_hands_backwards;
                     st.engine_panics = l.engine_panics;
                     st.steps = l.steps;
                     st.step_us_mean = step_ns_sum / (l.steps.max(1) as f64) / 1e3;

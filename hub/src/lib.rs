@@ -42,8 +42,17 @@ use xrfusion_engine::pipeline::{Snapshot, Stages};
 
 /// What flows from the receivers and consumers into the engine thread.
 pub(crate) enum Input {
-    Readings { source: usize, arrival_ns: i64, readings: Vec<xrfusion_protocols::Reading> },
-    Native { runtime: Arc<str>, poses: Vec<xrfusion_ipc::DevicePose> },
+    Readings {
+        source: usize,
+        arrival_ns: i64,
+        readings: Vec<xrfusion_protocols::Reading>,
+    },
+    Native {
+        runtime: Arc<str>,
+        poses: Vec<xrfusion_ipc::DevicePose>,
+    },
+    /// A consumer's native hand, validated (see [`xrfusion_ipc::skeleton::native_hand_sample`]).
+    Hand(Box<xrfusion_engine::stream::HandSample>),
 }
 
 /// State shared by the hub's threads.

@@ -50,6 +50,8 @@ pub struct StatusCore {
     pub per_source_rejected: Vec<u64>,
     pub native_rejected: u64,
     pub native_backwards: u64,
+    pub native_hands: u64,
+    pub native_hands_backwards: u64,
     pub engine_panics: u64,
     pub steps: u64,
     /// Engine step cost: running mean and the slowest so far (µs).
@@ -68,6 +70,8 @@ impl Default for StatusCore {
             per_source_rejected: Vec::new(),
             native_rejected: 0,
             native_backwards: 0,
+            native_hands: 0,
+            native_hands_backwards: 0,
             engine_panics: 0,
             steps: 0,
             step_us_mean: 0.0,
@@ -225,6 +229,7 @@ pub(crate) fn build(sh: &Shared) -> Value {
                                  "connected_s": ((now - c.connected_ns) as f64 / 1e9 * 10.0).round() / 10.0,
                                  "last_seen_s_ago": ago(now, c.last_seen_ns),
                                  "pose_batches": c.pose_batches, "poses": c.poses, "dropped": c.dropped_queue_full,
+                                 "hands": c.hands, "hands_rejected": c.hands_rejected,
                                  "malformed_messages": c.malformed }))
                 .collect()
         })
@@ -261,7 +266,8 @@ pub(crate) fn build(sh: &Shared) -> Value {
         "engine": snap.stats,
         "sources": sources,
         "systems": systems,
-        "native": { "streams": native, "rejected": core.native_rejected, "out_of_order": core.native_backwards },
+        "native": { "streams": native, "rejected": core.native_rejected, "out_of_order": core.native_backwards,
+                    "hands": { "accepted": core.native_hands, "out_of_order": core.native_hands_backwards } },
         "consumers": consumers,
         "skeleton": skeleton,
     })

@@ -411,3 +411,107 @@ fn native_poses_going_back_in_time_or_broken_are_dropped_and_counted() {
     assert_eq!(c.stats().dropped_non_finite, 1);
     hub.shutdown();
 }
+
+fn native_hand(t: i64) -> xrfusion_ipc::NativeHand {
+    xrfusion_ipc::NativeHand {
+        side: xrfusion_ipc::HandSide::Left,
+        time_ns: t,
+        joints: (0..26)
+            .map(|i| xrfusion_ipc::NativeHandJoint {
+                position: [0.2 + i as f64 * 0.005, 1.0, -0.3],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+                radius: 0.01,
+                flags: xrfusion_ipc::layout::JOINT_VALID | xrfusion_ipc::layout::JOINT_TRACKED,
+            })
+            .collect(),
+    }
+}
+
+/// Native hands from a consumer: malformed ones (a wrong joint count, a zero quaternion, a NaN
+/// that JSON cannot carry) are dropped and counted, one going back in time is counted as out of
+/// order, and the good ones drive the snapshot's left hand (source NATIVE_HAND, tracked).
+#[test]
+fn native_hands_are_validated_counted_and_drive_the_fused_hand() {
+    use std::io::Write;
+    use std::os::unix::net::UnixStream;
+    use xrfusion_ipc::layout;
+    let dir = temp("hands");
+    let hub = Hub::start(config(&dir)).unwrap();
+    let sock = xrfusion_ipc::transport::socket_path(&dir);
+    let mut raw = UnixStream::connect(&sock).unwrap();
+    let hello =
+        r#"{"type":"hello","protocol":1,"kind":"layer","runtime":"rt","name":"raw","pid":1}"#;
+    raw.write_all(&raw_frame(hello)).unwrap();
+    let send = |raw: &mut UnixStream, h: &xrfusion_ipc::NativeHand| {
+        let m = xrfusion_ipc::Message::HandJoints { hand: h.clone() };
+        raw.write_all(&raw_frame(&serde_json::to_string(&m).unwrap())).unwrap();
+    };
+    let now = xrfusion_ipc::host_now_ns();
+    let mut short = native_hand(now + 1);
+    short.joints.pop();
+    let mut zero = native_hand(now + 2);
+    zero.joints[7].orientation = [0.0; 4];
+    for h in [native_hand(now), short, zero, native_hand(now - 1_000_000)] {
+        send(&mut raw, &h);
+    }
+    let nan = serde_json::to_string(&xrfusion_ipc::Message::HandJoints { hand: native_hand(now) })
+        .unwrap()
+        .replacen("0.01", "NaN", 1);
+    raw.write_all(&raw_frame(&nan)).unwrap();
+    // The malformed count reaches status with the next message.
+    send(&mut raw, &native_hand(now + 3));
+    wait_for("hands counted", Duration::from_secs(5), || {
+        let st = hub.status();
+        let c = st["consumers"].as_array().unwrap().iter().find(|c| c["name"] == "raw").cloned();
+        c.is_some_and(|c| {
+            c["hands"] == 3 && c["hands_rejected"] == 2 && c["malformed_messages"] == 1
+        }) && st["native"]["hands"]["out_of_order"] == 1
+    });
+    assert_eq!(hub.status()["native"]["hands"]["accepted"], 2);
+    // The client refuses a malformed hand before sending it.
+    let mut good = consumer(&dir, "hands");
+    wait_for("consumer", Duration::from_secs(3), || good.is_connected());
+    let mut bad = native_hand(now);
+    bad.joints[0].position[0] = f64::NAN;
+    assert!(!good.push_hand(bad));
+    assert_eq!(good.stats().dropped_invalid_hands, 1);
+    // Head, controllers and the native left hand for a while: the fused left hand is native.
+    let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
+    let t0 = Instant::now();
+    let mut native_joints = 0;
+    while t0.elapsed() < Duration::from_secs(3) && native_joints < 26 {
+        let t = xrfusion_ipc::host_now_ns();
+        let mut poses = head_pose(t);
+        for (device, role, x) in
+            [("left_hand", Role::LeftHand, 0.25), ("right_hand", Role::RightHand, -0.25)]
+        {
+            poses.push(DevicePose {
+                device: device.into(),
+                role,
+                time_ns: t,
+                position: [x, 1.0, -0.3],
+                orientation: [0.0, 0.0, 0.0, 1.0],
+            });
+        }
+        assert!(good.push(poses));
+        assert!(good.push_hand(native_hand(t)));
+        std::thread::sleep(Duration::from_millis(10));
+        if good.read(&mut out) == ReadStatus::Fresh {
+            native_joints = out
+                .joints()
+                .iter()
+                .filter(|j| {
+                    (layout::JOINT_ID_LEFT_HAND..layout::JOINT_ID_LEFT_HAND + 26).contains(&j.id)
+                })
+                .filter(|j| j.source == layout::SOURCE_NATIVE_HAND && j.flags == 3)
+                .count();
+        }
+    }
+    assert_eq!(native_joints, 26);
+    let right = out.joints().iter().filter(|j| j.id >= layout::JOINT_ID_RIGHT_HAND);
+    assert!(
+        right.clone().count() == 26
+            && right.into_iter().all(|j| j.source == layout::SOURCE_CONTROLLER)
+    );
+    hub.shutdown();
+}

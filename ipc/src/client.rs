@@ -1,6 +1,7 @@
 //! The consumer side, for the layer, the driver and tools: [`Consumer`] connects in the
 //! background, registers, pushes native poses without ever blocking the caller, reconnects to a
-//! restarted hub on its own, and reads the newest snapshot lock-free.
+//! restarted hub on its own, and reads the newest snapshot lock-free. Native hands
+//! ([`Consumer::push_hand`]) share the pose queue.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
@@ -9,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use crate::control::{ConsumerKind, DevicePose, Message};
+use crate::control::{ConsumerKind, DevicePose, Message, NativeHand};
 use crate::layout::SnapshotData;
 use crate::shm::{ReadStatus, SnapshotReader};
 use crate::transport::{self, Conn};
@@ -24,7 +25,8 @@ pub struct ConsumerConfig {
     pub dir: Option<PathBuf>,
     /// The protocol version announced (tests announce a wrong one).
     pub protocol: u32,
-    /// Pose batches buffered while the background thread sends; more are dropped and counted.
+    /// Pose batches and hands buffered while the background thread sends; more are dropped and
+    /// counted.
     pub queue: usize,
 }
 
@@ -65,6 +67,8 @@ pub struct ConsumerStats {
     pub dropped_disconnected: u64,
     /// Poses with NaN or infinite values, removed before sending (JSON cannot carry them).
     pub dropped_non_finite: u64,
+    /// Native hands refused before sending (see [`crate::skeleton::native_hand_sample`]).
+    pub dropped_invalid_hands: u64,
     pub connects: u64,
 }
 
@@ -78,6 +82,7 @@ struct Shared {
     full: AtomicU64,
     disconnected: AtomicU64,
     non_finite: AtomicU64,
+    invalid_hands: AtomicU64,
     connects: AtomicU64,
 }
 
@@ -85,7 +90,7 @@ struct Shared {
 #[derive(Debug)]
 pub struct Consumer {
     shared: Arc<Shared>,
-    tx: SyncSender<Vec<DevicePose>>,
+    tx: SyncSender<Message>,
     thread: Option<JoinHandle<()>>,
     reader: SnapshotReader,
 }
@@ -139,11 +144,25 @@ impl Consumer {
         if poses.len() < n {
             self.shared.non_finite.fetch_add((n - poses.len()) as u64, Ordering::Relaxed);
         }
+        self.send(Message::Poses { poses })
+    }
+
+    /// Queues one native hand for the hub, like [`Consumer::push`]; a malformed hand (wrong
+    /// joint count, NaN, a zero quaternion) is dropped and counted instead.
+    pub fn push_hand(&self, hand: NativeHand) -> bool {
+        if crate::skeleton::native_hand_sample(&hand, 0).is_err() {
+            self.shared.invalid_hands.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
+        self.send(Message::HandJoints { hand })
+    }
+
+    fn send(&self, m: Message) -> bool {
         if self.shared.state.load(Ordering::Acquire) != 1 {
             self.shared.disconnected.fetch_add(1, Ordering::Relaxed);
             return false;
         }
-        match self.tx.try_send(poses) {
+        match self.tx.try_send(m) {
             Ok(()) => true,
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 self.shared.full.fetch_add(1, Ordering::Relaxed);
@@ -176,6 +195,7 @@ impl Consumer {
             dropped_queue_full: s.full.load(Ordering::Relaxed),
             dropped_disconnected: s.disconnected.load(Ordering::Relaxed),
             dropped_non_finite: s.non_finite.load(Ordering::Relaxed),
+            dropped_invalid_hands: s.invalid_hands.load(Ordering::Relaxed),
             connects: s.connects.load(Ordering::Relaxed),
         }
     }
@@ -202,7 +222,7 @@ fn set_state(sh: &Shared, s: ConsumerState) {
     sh.state.store(code, Ordering::Release);
 }
 
-fn run(cfg: &ConsumerConfig, dir: &std::path::Path, sh: &Shared, rx: &Receiver<Vec<DevicePose>>) {
+fn run(cfg: &ConsumerConfig, dir: &std::path::Path, sh: &Shared, rx: &Receiver<Message>) {
     let mut backoff = Duration::from_millis(50);
     while !sh.stop.load(Ordering::Acquire) {
         match session(cfg, dir, sh, rx) {
@@ -233,7 +253,7 @@ fn session(
     cfg: &ConsumerConfig,
     dir: &std::path::Path,
     sh: &Shared,
-    rx: &Receiver<Vec<DevicePose>>,
+    rx: &Receiver<Message>,
 ) -> std::io::Result<Option<String>> {
     let mut conn = Conn::connect(dir)?;
     conn.send(&Message::Hello {
@@ -268,8 +288,8 @@ fn session(
             return Ok(None);
         }
         match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(poses) => {
-                conn.send(&Message::Poses { poses })?;
+            Ok(m) => {
+                conn.send(&m)?;
                 sh.sent.fetch_add(1, Ordering::Relaxed);
             }
             Err(RecvTimeoutError::Timeout) => {

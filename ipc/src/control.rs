@@ -1,11 +1,14 @@
 //! The control channel's messages (JSON, one per frame; see [`crate::transport`]).
 //!
 //! A consumer opens the socket and sends [`Message::Hello`] first. The hub answers
-//! [`Message::Welcome`] (then the consumer may push [`Message::Poses`] and ask
-//! [`Message::StatusRequest`]) or [`Message::Refused`] with the reason (a protocol mismatch, too
+//! [`Message::Welcome`] (then the consumer may push [`Message::Poses`] and
+//! [`Message::HandJoints`] and ask [`Message::StatusRequest`]) or [`Message::Refused`] with the reason (a protocol mismatch, too
 //! many consumers); a refused consumer stays pass-through. Unknown fields are ignored, so minor
 //! additions do not need a version bump; anything incompatible bumps
-//! [`crate::PROTOCOL_VERSION`].
+//! [`crate::PROTOCOL_VERSION`]. A message type the peer does not know is skipped and counted as
+//! malformed ([`crate::transport::Conn::malformed`]), so a new consumer message such as
+//! [`Message::HandJoints`] needs no bump either: an older hub ignores it and the consumer keeps
+//! its native data.
 
 use serde::{Deserialize, Serialize};
 
@@ -54,6 +57,41 @@ pub struct DevicePose {
     pub orientation: [f64; 4],
 }
 
+/// Left or right.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HandSide {
+    Left,
+    Right,
+}
+
+/// One joint of a [`NativeHand`], in the runtime's stage space.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct NativeHandJoint {
+    pub position: [f64; 3],
+    /// `(x, y, z, w)`.
+    pub orientation: [f64; 4],
+    /// Joint-to-skin distance (m).
+    pub radius: f64,
+    /// [`crate::layout::JOINT_VALID`] (both VALID bits) | [`crate::layout::JOINT_TRACKED`]
+    /// (both TRACKED bits), as the runtime reported the joint.
+    pub flags: u32,
+}
+
+/// One hand of the runtime's own hand tracking (XR_EXT_hand_tracking), as a consumer located
+/// it: [`NATIVE_HAND_JOINTS`] joints in `XrHandJointEXT` order. Validated by
+/// [`crate::skeleton::native_hand_sample`] (on both sides of the socket).
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct NativeHand {
+    pub side: HandSide,
+    /// When the joints were true, on the host clock (`CLOCK_MONOTONIC` ns): the query's XrTime.
+    pub time_ns: i64,
+    pub joints: Vec<NativeHandJoint>,
+}
+
+/// Joints of a [`NativeHand`].
+pub const NATIVE_HAND_JOINTS: usize = 26;
+
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Message {
@@ -80,6 +118,10 @@ pub enum Message {
     },
     Poses {
         poses: Vec<DevicePose>,
+    },
+    /// One native hand (a consumer whose runtime has its own hand tracking).
+    HandJoints {
+        hand: NativeHand,
     },
     StatusRequest,
     Status {

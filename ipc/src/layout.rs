@@ -17,8 +17,9 @@ use bytemuck::{Pod, Zeroable};
 
 /// `b"XRFUSHM\0"` as a little-endian u64.
 pub const MAGIC: u64 = u64::from_le_bytes(*b"XRFUSHM\0");
-/// Bumped on any change of this file's layout.
-pub const LAYOUT_VERSION: u32 = 2;
+/// Bumped on any change of this file's layout or of the meaning of its values (3: the
+/// [`SOURCE_NATIVE_HAND`] source, which older readers would drop joint by joint).
+pub const LAYOUT_VERSION: u32 = 3;
 /// Joints a snapshot can hold: the canonical skeleton's 22 body joints and two 26-joint hands
 /// (74), with room to grow.
 pub const MAX_JOINTS: usize = 128;
@@ -37,6 +38,8 @@ pub const SOURCE_RUNTIME: u32 = 0;
 pub const SOURCE_FUSED: u32 = 1;
 pub const SOURCE_MODEL: u32 = 2;
 pub const SOURCE_CONTROLLER: u32 = 3;
+/// A hand joint from the runtime's own hand tracking (a consumer pushed it), fresh.
+pub const SOURCE_NATIVE_HAND: u32 = 4;
 
 /// Joint flags (OpenXR's meaning).
 pub const JOINT_VALID: u32 = 1;

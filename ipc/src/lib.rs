@@ -10,8 +10,9 @@
 //!   read.
 //! - **The control channel** ([`control`] messages over [`transport`]): a consumer registers
 //!   (kind, runtime, protocol version; a mismatch is refused with the reason and the consumer
-//!   stays pass-through), then pushes its native device poses with their host times; tools ask
-//!   for the hub's status.
+//!   stays pass-through), then pushes its native device poses with their host times (and, where
+//!   the runtime has its own hand tracking, its native hand joints); tools ask for the hub's
+//!   status.
 //!
 //! [`skeleton`] converts the engine's fused skeleton to and from the layout and predicts it to
 //! a consumer's frame time.
@@ -36,7 +37,7 @@ pub mod transport;
 
 pub use abi::host_now_ns;
 pub use client::{query_status, Consumer, ConsumerConfig, ConsumerState, ConsumerStats};
-pub use control::{ConsumerKind, DevicePose, Message, Role};
+pub use control::{ConsumerKind, DevicePose, HandSide, Message, NativeHand, NativeHandJoint, Role};
 pub use layout::SnapshotData;
 pub use shm::{ReadStatus, SnapshotReader, SnapshotWriter};
 

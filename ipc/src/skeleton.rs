@@ -5,6 +5,9 @@
 //! back with [`read_skeleton`], which drops (and counts) joints with an unknown id or
 //! non-finite values instead of trusting the bytes, then [`predict`] it to their frame's time.
 //! Frames and units are the layout's (stage space, metres, host-clock nanoseconds).
+//!
+//! [`native_hand_sample`] validates a consumer's [`NativeHand`] and turns it into the engine's
+//! [`HandSample`].
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use xrfusion_engine::motion::{Segment, SEGMENT_COUNT};
@@ -12,7 +15,61 @@ use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
 use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
 use xrfusion_engine::time::Timestamp;
 
+use xrfusion_engine::stream::{HandJointSample, HandSample};
+
+use crate::control::{HandSide, NativeHand, NATIVE_HAND_JOINTS};
 use crate::layout::{self, Joint, SnapshotData};
+
+/// Why a [`NativeHand`] was refused.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum HandRejection {
+    /// Not [`NATIVE_HAND_JOINTS`] joints.
+    JointCount,
+    /// A NaN or infinite value, or a negative radius.
+    NonFinite,
+    /// A zero or far-from-unit quaternion (norm outside `1 ± 0.01`; runtimes hand out f32).
+    BadRotation,
+}
+
+/// A consumer's native hand as the engine's sample (rotations normalised), arrived at
+/// `arrival_ns`; a malformed hand is refused whole, never partly trusted.
+pub fn native_hand_sample(h: &NativeHand, arrival_ns: i64) -> Result<HandSample, HandRejection> {
+    if h.joints.len() != NATIVE_HAND_JOINTS {
+        return Err(HandRejection::JointCount);
+    }
+    let mut joints = [HandJointSample {
+        stage_from_joint: Isometry3::identity(),
+        radius: 0.0,
+        valid: false,
+        tracked: false,
+    }; HAND_JOINT_COUNT];
+    for (o, j) in joints.iter_mut().zip(&h.joints) {
+        let finite =
+            j.position.iter().chain(&j.orientation).chain([&j.radius]).all(|v| v.is_finite());
+        if !finite || j.radius < 0.0 {
+            return Err(HandRejection::NonFinite);
+        }
+        let [x, y, z, w] = j.orientation;
+        let q = Quaternion::new(w, x, y, z);
+        if (q.norm() - 1.0).abs() > 0.01 {
+            return Err(HandRejection::BadRotation);
+        }
+        *o = HandJointSample {
+            stage_from_joint: Isometry3::from_parts(
+                Translation3::from(Vector3::from(j.position)),
+                UnitQuaternion::from_quaternion(q),
+            ),
+            radius: j.radius,
+            valid: j.flags & layout::JOINT_VALID != 0,
+            tracked: j.flags & layout::JOINT_VALID != 0 && j.flags & layout::JOINT_TRACKED != 0,
+        };
+    }
+    let side = match h.side {
+        HandSide::Left => Side::Left,
+        HandSide::Right => Side::Right,
+    };
+    Ok(HandSample { side, time: Timestamp(h.time_ns), arrival: Timestamp(arrival_ns), joints })
+}
 
 /// The layout's code of a joint id ([`Joint::id`]).
 pub fn joint_id_code(id: JointId) -> u32 {
@@ -56,6 +113,7 @@ fn source_code(s: JointSource) -> u32 {
         JointSource::Fused => layout::SOURCE_FUSED,
         JointSource::Model => layout::SOURCE_MODEL,
         JointSource::Controller => layout::SOURCE_CONTROLLER,
+        JointSource::NativeHand => layout::SOURCE_NATIVE_HAND,
     }
 }
 
@@ -65,6 +123,7 @@ fn source_from_code(c: u32) -> Option<JointSource> {
         layout::SOURCE_FUSED => JointSource::Fused,
         layout::SOURCE_MODEL => JointSource::Model,
         layout::SOURCE_CONTROLLER => JointSource::Controller,
+        layout::SOURCE_NATIVE_HAND => JointSource::NativeHand,
         _ => return None,
     })
 }
@@ -239,6 +298,54 @@ mod tests {
             }
         }
         Skeleton { time: Timestamp(5_000_000_000), joints }
+    }
+
+    fn native_hand() -> NativeHand {
+        NativeHand {
+            side: HandSide::Right,
+            time_ns: 7,
+            joints: (0..NATIVE_HAND_JOINTS)
+                .map(|i| crate::control::NativeHandJoint {
+                    position: [i as f64 * 0.01, 1.0, -0.3],
+                    orientation: [0.0, 0.6, 0.0, 0.8],
+                    radius: 0.01,
+                    flags: if i == 5 { layout::JOINT_VALID } else { 3 },
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_native_hand_becomes_an_engine_sample_and_bad_ones_are_refused() {
+        let s = native_hand_sample(&native_hand(), 9).unwrap();
+        assert_eq!((s.side, s.time, s.arrival), (Side::Right, Timestamp(7), Timestamp(9)));
+        assert!(s.joints.iter().all(|j| j.valid));
+        assert_eq!(s.joints.iter().filter(|j| j.tracked).count(), NATIVE_HAND_JOINTS - 1);
+        assert!((s.joints[3].stage_from_joint.translation.vector.x - 0.03).abs() < 1e-12);
+        // The JSON a consumer sends decodes back to the same hand.
+        let m = crate::Message::HandJoints { hand: native_hand() };
+        let back: crate::Message =
+            serde_json::from_slice(&serde_json::to_vec(&m).unwrap()).unwrap();
+        assert_eq!(back, m);
+        type Corrupt = fn(&mut NativeHand);
+        let cases: [(Corrupt, HandRejection); 6] = [
+            (|h| h.joints.truncate(25), HandRejection::JointCount),
+            (|h| h.joints.push(h.joints[0]), HandRejection::JointCount),
+            (|h| h.joints[4].position[2] = f64::NAN, HandRejection::NonFinite),
+            (|h| h.joints[25].radius = -0.01, HandRejection::NonFinite),
+            (|h| h.joints[0].orientation = [0.0; 4], HandRejection::BadRotation),
+            (|h| h.joints[9].orientation = [0.0, 0.0, 0.0, 1.5], HandRejection::BadRotation),
+        ];
+        for (corrupt, why) in cases {
+            let mut h = native_hand();
+            corrupt(&mut h);
+            assert_eq!(native_hand_sample(&h, 0), Err(why));
+        }
+        // A flag without VALID is never tracked.
+        let mut h = native_hand();
+        h.joints[2].flags = layout::JOINT_TRACKED;
+        let s = native_hand_sample(&h, 0).unwrap();
+        assert!(!s.joints[2].valid && !s.joints[2].tracked);
     }
 
     #[test]

@@ -34,8 +34,12 @@
 //! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
 //!   with its noise inflated to the gate, so a real change is followed instead of refused
 //!   forever. A joint's correction per update is capped, so a reacquired joint glides back.
+//! - The hands are the relaxed hand model on the hand segment (the controller), unless the
+//!   runtime's own hand tracking is a finger source ([`fingers`]): then they are its joints,
+//!   blended in and out without jumps.
 
 pub mod filter;
+pub mod fingers;
 pub mod one_euro;
 pub mod points;
 pub mod smooth;
@@ -95,6 +99,8 @@ pub struct FusionConfig {
     pub extrapolate_output: bool,
     /// How corrections are blended into the output.
     pub blend: smooth::BlendConfig,
+    /// The runtime's hand tracking as a finger source.
+    pub fingers: fingers::FingerConfig,
 }
 
 impl Default for FusionConfig {
@@ -112,6 +118,7 @@ impl Default for FusionConfig {
             start_wait_s: 1.0,
             extrapolate_output: false,
             blend: smooth::BlendConfig::default(),
+            fingers: fingers::FingerConfig::default(),
         }
     }
 }
@@ -219,6 +226,8 @@ pub struct SkeletonFusion {
     /// Systems whose calibration is in a fault state (the calibrator believes the system was
     /// moved and is building a new answer): their samples are not fused meanwhile.
     faulted: Vec<SystemId>,
+    /// Per side: the blend between the native hand tracking and the relaxed model.
+    fingers: [fingers::FingerBlend; 2],
 }
 
 fn segment_of_role(role: DeviceRole) -> Option<Segment> {
@@ -285,6 +294,7 @@ impl SkeletonFusion {
             reset_at: None,
             blend: smooth::OutputBlend::new(config.blend),
             faulted: Vec::new(),
+            fingers: Default::default(),
             config,
         }
     }
@@ -1063,6 +1073,12 @@ impl SkeletonFusion {
             if let Some((_, d)) = moved.iter().find(|(s, _)| *s == j.segment) {
                 j.stage_from_joint = d * j.stage_from_joint;
             }
+        }
+        // Last: the native hands are in stage already, not on the blended segments.
+        for side in Side::BOTH {
+            let input = ctx.streams.hand(side);
+            let f = &mut self.fingers[side as usize];
+            f.apply(&self.config.fingers, input, ctx.now, t_out, side, &mut sk.joints);
         }
         Some(sk)
     }

@@ -372,3 +372,115 @@ fn dropouts_never_make_a_joint_jump() {
     assert!(worst_affected < 0.05, "{worst_affected}");
     assert!(untracked_checked > 20, "{untracked_checked}");
 }
+
+/// A runtime with head and controllers only, and its own hand tracking for the left hand from
+/// 1 s to 3 s whose fingers curl (each joint moved by its own offset, varying in time): the
+/// fused left hand becomes the native joints (tracked where the runtime said so, source
+/// NativeHand), then falls back to the relaxed controller-anchored model when the samples
+/// stop, losing tracked; no joint ever steps more than 20 mm in one 90 Hz engine step while the
+/// controller stands still. The right hand, without native data, stays the model throughout.
+#[test]
+fn a_native_hand_drives_the_fingers_and_falls_back_smoothly() {
+    use crate::pipeline::{Engine, EngineConfig, Stages};
+    use crate::stream::{HandJointSample, HandSample, Rejection, Sample, StreamInfo, StreamOrigin};
+    use crate::time::Timestamp;
+    let mut st = Stages::null();
+    st.fusion = Box::new(SkeletonFusion::default());
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    let devices = [
+        (DeviceRole::Head, Vector3::new(0.0, 1.6, 0.0)),
+        (DeviceRole::LeftHand, Vector3::new(0.25, 1.0, -0.3)),
+        (DeviceRole::RightHand, Vector3::new(-0.25, 1.0, -0.3)),
+    ];
+    let ids: Vec<_> = devices
+        .iter()
+        .map(|(role, _)| {
+            engine.register_stream(StreamInfo {
+                name: role.name().into(),
+                origin: StreamOrigin::Runtime { role: *role },
+                kind: StreamKind::Pose,
+            })
+        })
+        .collect();
+    let left = |sk: &Skeleton| -> Vec<FusedJoint> {
+        HandJoint::ALL.iter().map(|j| *sk.hand(Side::Left, *j).unwrap()).collect()
+    };
+    let curl = |t: f64, k: usize| {
+        // Fully curled when the samples stop, so the fall-back has the most to cover.
+        let c = 0.5 - 0.5 * (1.5 * std::f64::consts::PI * (t - 1.0)).cos();
+        Vector3::new(0.0, -0.04 * c * k as f64 / 25.0, 0.015 + 0.03 * c * (k % 5) as f64 / 4.0)
+    };
+    let mut model: Option<Vec<FusedJoint>> = None;
+    let mut prev: Option<Vec<FusedJoint>> = None;
+    let (mut worst_step, mut checked_native, mut checked_back) = (0.0f64, 0, 0);
+    for k in 0..(5 * 90) {
+        let t = k as f64 / 90.0;
+        let now = Timestamp::from_secs_f64(t);
+        for (id, (_, p)) in ids.iter().zip(&devices) {
+            let pose = Isometry3::from_parts((*p).into(), UnitQuaternion::identity());
+            let value = Measurement::Pose { pose, cov: Measurement::pose_cov(0.001, 0.001) };
+            let s = Sample { stream: *id, arrival: now, source_time: Some(now), value };
+            engine.push(s).unwrap();
+        }
+        let native = model.as_ref().filter(|_| (1.0..3.0).contains(&t)).map(|m| {
+            let joints = std::array::from_fn(|j| HandJointSample {
+                stage_from_joint: Translation3::from(curl(t, j)) * m[j].stage_from_joint,
+                radius: 0.01,
+                valid: true,
+                // The runtime says it did not see the little finger's tip.
+                tracked: j != HandJoint::LittleTip.index(),
+            });
+            HandSample { side: Side::Left, time: now, arrival: now, joints }
+        });
+        if let Some(n) = &native {
+            engine.push_hand(n).unwrap();
+            let mut bad = *n;
+            bad.joints[3].stage_from_joint.translation.vector.x = f64::NAN;
+            assert_eq!(engine.push_hand(&bad), Err(Rejection::NonFinite));
+        }
+        let sk = engine.step(now).skeleton.clone().expect("a body from head and controllers");
+        let hand = left(&sk);
+        if t < 1.0 {
+            assert!(hand.iter().all(|j| j.source == JointSource::Controller && !j.tracked));
+            model = Some(hand.clone());
+        }
+        if let Some(p) = &prev {
+            for (a, b) in hand.iter().zip(p) {
+                let d = (a.stage_from_joint.translation.vector
+                    - b.stage_from_joint.translation.vector)
+                    .norm();
+                worst_step = worst_step.max(d);
+            }
+        }
+        if let (Some(n), true) = (&native, t > 1.5) {
+            for (j, (f, s)) in hand.iter().zip(&n.joints).enumerate() {
+                let e = (f.stage_from_joint.translation.vector
+                    - s.stage_from_joint.translation.vector)
+                    .norm();
+                assert!(e < 1e-3, "joint {j} at {t}: {e}");
+                assert_eq!(f.source, JointSource::NativeHand);
+                assert_eq!(f.tracked, s.tracked, "joint {j}");
+                assert!(f.valid && f.radius > 0.0);
+            }
+            checked_native += 1;
+        }
+        if t > 3.6 {
+            for (f, m) in hand.iter().zip(model.as_ref().unwrap()) {
+                let e = (f.stage_from_joint.translation.vector
+                    - m.stage_from_joint.translation.vector)
+                    .norm();
+                assert!(e < 1e-3, "{t}: {e}");
+                assert!(!f.tracked && f.source == JointSource::Controller);
+            }
+            checked_back += 1;
+        }
+        let right: Vec<_> =
+            HandJoint::ALL.iter().map(|j| *sk.hand(Side::Right, *j).unwrap()).collect();
+        assert!(right.iter().all(|j| j.source == JointSource::Controller && !j.tracked));
+        prev = Some(hand);
+    }
+    println!("largest step of a left-hand joint: {:.1} mm", worst_step * 1e3);
+    assert!(checked_native > 100 && checked_back > 100, "{checked_native} {checked_back}");
+    assert!(worst_step < 0.02, "{worst_step}");
+    assert!(engine.snapshot().stats.rejected_non_finite > 100);
+}

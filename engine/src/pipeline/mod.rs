@@ -20,7 +20,7 @@ mod streams;
 pub use snapshot::*;
 pub use streams::*;
 
-use crate::stream::{Rejection, Sample, StreamId, StreamInfo, SystemId, SystemInfo};
+use crate::stream::{HandSample, Rejection, Sample, StreamId, StreamInfo, SystemId, SystemInfo};
 use crate::time::Timestamp;
 
 /// What every stage sees in a step.
@@ -225,6 +225,11 @@ impl Engine {
             }
             Err(r) => Err(r),
         }
+    }
+
+    /// Feeds one hand of the runtime's own hand tracking (see [`Streams::push_hand`]).
+    pub fn push_hand(&mut self, sample: &HandSample) -> Result<(), Rejection> {
+        self.streams.push_hand(sample)
     }
 
     /// Runs every stage at `now` (host clock) and returns the new snapshot.

@@ -172,6 +172,8 @@ pub enum JointSource {
     Model,
     /// A hand with no finger source: a relaxed hand anchored at the controller.
     Controller,
+    /// A hand joint from the runtime's own hand tracking (XR_EXT_hand_tracking), fresh.
+    NativeHand,
 }
 
 /// One fused joint, in stage space, at the snapshot's skeleton time.

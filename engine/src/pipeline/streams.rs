@@ -4,13 +4,18 @@
 //! else the arrival time. External streams therefore sit `latency` late on the host clock; a
 //! stage that wants them on the runtime's time base asks with [`Streams::query_at`] and the
 //! system's latency, which looks up `t + latency`.
+//!
+//! The runtime's own hand tracking ([`HandSample`], 26 joints at once) is not a stream: its
+//! newest two samples per side are kept ([`Streams::hand`]) for the fusion stage's finger path.
 
 use nalgebra::Isometry3;
 
 use super::EngineStats;
 use crate::history::{HistoryError, Lookup, PoseHistory};
+use crate::skeleton::Side;
 use crate::stream::{
-    Measurement, Rejection, Sample, StreamId, StreamInfo, StreamKind, SystemId, SystemInfo,
+    HandSample, Measurement, Rejection, Sample, StreamId, StreamInfo, StreamKind, SystemId,
+    SystemInfo,
 };
 use crate::time::{Duration, Timestamp};
 
@@ -31,7 +36,17 @@ pub struct Streams {
     capacity: usize,
     systems: Vec<SystemInfo>,
     streams: Vec<StreamState>,
+    /// Per side (left, right): the newest native hand sample and the one before it.
+    hands: [HandInput; 2],
     stats: EngineStats,
+}
+
+/// The newest native hand samples of one side.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct HandInput {
+    pub latest: Option<HandSample>,
+    /// The sample before `latest` (for velocities).
+    pub previous: Option<HandSample>,
 }
 
 impl Streams {
@@ -40,6 +55,7 @@ impl Streams {
             capacity: history_capacity.max(2),
             systems: Vec::new(),
             streams: Vec::new(),
+            hands: [HandInput::default(); 2],
             stats: EngineStats::default(),
         }
     }
@@ -104,9 +120,34 @@ impl Streams {
         }
     }
 
-    /// Validates and stores one sample; refused samples are counted by reason.
-    pub fn push(&mut self, sample: &Sample) -> Result<(), Rejection> {
-        let r = self.try_push(sample);
+    /// The native hand samples of `side`.
+    pub fn hand(&self, side: Side) -> &HandInput {
+        &self.hands[side as usize]
+    }
+
+    /// Validates and keeps one native hand sample: non-finite values or non-unit rotations are
+    /// [`Rejection::NonFinite`], a sample older than the side's newest [`Rejection::TooOld`]
+    /// (both counted like stream samples).
+    pub fn push_hand(&mut self, sample: &HandSample) -> Result<(), Rejection> {
+        let h = &mut self.hands[sample.side as usize];
+        let r = if !sample.is_valid() {
+            Err(Rejection::NonFinite)
+        } else if h.latest.is_some_and(|l| sample.time < l.time) {
+            Err(Rejection::TooOld)
+        } else {
+            let mut s = *sample;
+            for j in s.joints.iter_mut() {
+                let q = j.stage_from_joint.rotation.into_inner();
+                j.stage_from_joint.rotation = nalgebra::UnitQuaternion::new_normalize(q);
+            }
+            h.previous = h.latest.replace(s);
+            Ok(())
+        };
+        self.count(r);
+        r
+    }
+
+    fn count(&mut self, r: Result<(), Rejection>) {
         match r {
             Ok(()) => self.stats.accepted += 1,
             Err(Rejection::UnknownStream) => self.stats.rejected_unknown_stream += 1,
@@ -114,6 +155,12 @@ impl Streams {
             Err(Rejection::NonFinite) => self.stats.rejected_non_finite += 1,
             Err(Rejection::TooOld) => self.stats.rejected_too_old += 1,
         }
+    }
+
+    /// Validates and stores one sample; refused samples are counted by reason.
+    pub fn push(&mut self, sample: &Sample) -> Result<(), Rejection> {
+        let r = self.try_push(sample);
+        self.count(r);
         r
     }
 
