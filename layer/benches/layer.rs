@@ -2,7 +2,9 @@
 //! `xrLocateSpace`, `xrLocateViews` and `xrSyncActions` called directly on the fake vs through
 //! the pointers the layer hands out, and the full cost of `xrLocateHandJointsEXT` and
 //! `xrLocateBodyJointsFB` answered from a live snapshot (a test writer kept alive by a
-//! heartbeat thread).
+//! heartbeat thread). With a runtime that has XR_EXT_hand_tracking itself, the runtime's
+//! `xrLocateHandJointsEXT` called directly vs through the layer, which pushes the joints to a
+//! stand-in hub and answers with the snapshot's hand (its joints marked as native).
 //!
 //! `cargo bench -p xrfusion-layer --bench layer`
 #![allow(unsafe_code)]
@@ -61,7 +63,11 @@ fn skeleton(t: i64) -> Skeleton {
         .collect();
     for side in Side::BOTH {
         for joint in HandJoint::ALL {
-            joints.push(j(JointId::Hand { side, joint }, Vector3::new(0.2, 1.2, -0.3)));
+            let mut h = j(JointId::Hand { side, joint }, Vector3::new(0.2, 1.2, -0.3));
+            // From native data, so the native path answers with it (the emulated path does
+            // the same work whatever the source).
+            h.source = JointSource::NativeHand;
+            joints.push(h);
         }
     }
     Skeleton { time: Timestamp(t), joints }
@@ -259,8 +265,49 @@ fn bench(c: &mut Criterion) {
         })
     });
 
+    // The runtime's own hand tracking: forwarded, pushed to the (stand-in) hub, answered fused.
+    let (hub, hands, hub_stop) = fake::harness::stand_in_hub(dir.path());
+    fake::set_runtime_extensions(&["XR_EXT_hand_tracking", "XR_KHR_convert_timespec_time"]);
+    let native = App::new(&["XR_EXT_hand_tracking"]);
+    let native_stage = native.reference_space(sys::ReferenceSpaceType::STAGE);
+    let (_, nh) = native.hand_tracker(sys::HandEXT::LEFT);
+    let direct: pfn::LocateHandJointsEXT = fake_fn(native.instance, "xrLocateHandJointsEXT");
+    let layered: pfn::LocateHandJointsEXT = native.f("xrLocateHandJointsEXT");
+    let mut nli = li;
+    nli.base_space = native_stage;
+    let start = std::time::Instant::now();
+    // SAFETY: valid pointers.
+    while hands.try_recv().is_err() && unsafe { layered(nh, &nli, &mut hl) } == sys::Result::SUCCESS
+    {
+        assert!(start.elapsed().as_secs() < 5, "the layer never reached the stand-in hub");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { layered(nh, &nli, &mut hl) }, sys::Result::SUCCESS);
+    // The snapshot's hand is at x = 0.2 m (moving at 0.1 m/s), the runtime's first joint at 0.1.
+    assert!(joints_x(&hl) > 0.15, "the bench must measure the fused answer");
+    let drain = std::thread::spawn(move || while hands.recv().is_ok() {});
+    for (name, f) in [("runtime", direct), ("through_layer (pushed, fused)", layered)] {
+        let mut lt = nli;
+        c.bench_function(&format!("xrLocateHandJointsEXT native/{name}"), |b| {
+            b.iter(|| {
+                lt.time = sys::Time::from_nanos(lt.time.as_nanos() + 1);
+                // SAFETY: valid pointers.
+                unsafe { f(nh, &lt, black_box(&mut hl)) }
+            })
+        });
+    }
+    hub_stop.store(true, Ordering::Relaxed);
+    let _ = hub.join();
+    let _ = drain.join();
     stop.store(true, Ordering::Relaxed);
     let _ = hb.join();
+}
+
+/// The first joint's x in a located hand.
+fn joints_x(l: &sys::HandJointLocationsEXT) -> f32 {
+    // SAFETY: the bench's own array of 26 joints.
+    unsafe { (*l.joint_locations).pose.position.x }
 }
 
 criterion_group! {

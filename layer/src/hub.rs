@@ -12,8 +12,8 @@ use std::sync::Mutex;
 use xrfusion_engine::pipeline::Skeleton;
 use xrfusion_engine::time::Timestamp;
 use xrfusion_ipc::{
-    skeleton, Consumer, ConsumerConfig, ConsumerKind, ConsumerState, DevicePose, ReadStatus,
-    SnapshotData,
+    skeleton, Consumer, ConsumerConfig, ConsumerKind, ConsumerState, DevicePose, NativeHand,
+    ReadStatus, SnapshotData,
 };
 
 /// Environment variable naming the hub's directory (tests); unset = the IPC's default
@@ -40,6 +40,9 @@ pub struct HubLink {
     /// Joints at the last query: 0 never queried, else [`HubLink::note`]'s code (drives the
     /// log lines: one per change, never one per frame).
     available: AtomicU8,
+    /// Native hand queries at the last answer: 0 none yet, 1 fused, 2 the runtime's own
+    /// (one log line per change).
+    native_answer: AtomicU8,
 }
 
 impl HubLink {
@@ -61,6 +64,7 @@ impl HubLink {
                 predicted_ns: 0,
             }),
             available: AtomicU8::new(0),
+            native_answer: AtomicU8::new(0),
         }
     }
 
@@ -108,6 +112,26 @@ impl HubLink {
             Ok(c) => c.consumer.push(poses),
             // A query holds the lock for microseconds: drop this batch rather than wait.
             Err(_) => false,
+        }
+    }
+
+    /// Queues one native hand for the hub, like [`HubLink::push`].
+    pub fn push_hand(&self, hand: NativeHand) -> bool {
+        match self.cache.try_lock() {
+            Ok(c) => c.consumer.push_hand(hand),
+            Err(_) => false,
+        }
+    }
+
+    /// Notes how a native hand query was answered: one stderr line whenever that changes.
+    pub fn note_native_answer(&self, fused: bool) {
+        let code = if fused { 1 } else { 2 };
+        if self.native_answer.swap(code, Ordering::Relaxed) != code {
+            crate::log(if fused {
+                "native hand tracking: answering with the hub's fused hands"
+            } else {
+                "native hand tracking: answering with the runtime's own hands"
+            });
         }
     }
 

@@ -329,6 +329,77 @@ pub fn fill_htc_skeleton(
 }
 
 /// Which hand a `XrHandEXT` names.
+/// The runtime's own located joints (`located`, in the query's base space, as its
+/// `xrLocateHandJointsEXT` returned them) as the hub's native hand in stage space, true at
+/// `host_ns`. A joint without both VALID bits (or with an unusable pose) goes as invalid at the
+/// identity, so the hand as a whole still validates.
+pub fn native_hand(
+    side: Side,
+    host_ns: i64,
+    base_from_stage: &Isometry3<f64>,
+    located: &[sys::HandJointLocationEXT],
+) -> xrfusion_ipc::NativeHand {
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    let valid =
+        sys::SpaceLocationFlags::ORIENTATION_VALID | sys::SpaceLocationFlags::POSITION_VALID;
+    let tracked =
+        sys::SpaceLocationFlags::ORIENTATION_TRACKED | sys::SpaceLocationFlags::POSITION_TRACKED;
+    let stage_from_base = base_from_stage.inverse();
+    let joints = located
+        .iter()
+        .map(|l| {
+            let pose = crate::convert::pose_from_xr(&l.pose)
+                .filter(|_| l.location_flags.contains(valid) && l.radius.is_finite());
+            let Some(p) = pose else {
+                return xrfusion_ipc::NativeHandJoint {
+                    position: [0.0; 3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                    radius: 0.0,
+                    flags: 0,
+                };
+            };
+            let p = stage_from_base * p;
+            let q = p.rotation.quaternion();
+            let mut flags = JOINT_VALID;
+            if l.location_flags.contains(tracked) {
+                flags |= JOINT_TRACKED;
+            }
+            xrfusion_ipc::NativeHandJoint {
+                position: p.translation.vector.into(),
+                orientation: [q.i, q.j, q.k, q.w],
+                radius: (l.radius as f64).max(0.0),
+                flags,
+            }
+        })
+        .collect();
+    let side = match side {
+        Side::Left => xrfusion_ipc::HandSide::Left,
+        Side::Right => xrfusion_ipc::HandSide::Right,
+    };
+    xrfusion_ipc::NativeHand { side, time_ns: host_ns, joints }
+}
+
+/// Whether the skeleton's `side` hand comes from a fresh native hand (every joint present,
+/// valid, with a radius, the wrist's source [`JointSource::NativeHand`]): then the layer
+/// answers the app's native query with it; otherwise the runtime's answer stands.
+pub fn has_native_hand(sk: &Skeleton, side: Side) -> bool {
+    let mut n = 0;
+    for j in &sk.joints {
+        if let JointId::Hand { side: s, joint } = j.id {
+            if s == side {
+                if !j.valid || j.radius <= 0.0 {
+                    return false;
+                }
+                if joint == HandJoint::Wrist && j.source != JointSource::NativeHand {
+                    return false;
+                }
+                n += 1;
+            }
+        }
+    }
+    n == HAND_JOINT_COUNT
+}
+
 pub fn side_of(hand: sys::HandEXT) -> Option<Side> {
     match hand {
         sys::HandEXT::LEFT => Some(Side::Left),

@@ -159,11 +159,19 @@ pub struct TrackerState {
     pub data_sources: Option<Vec<i32>>,
 }
 
+/// One of the runtime's own hand trackers (native XR_EXT_hand_tracking), keyed by its handle.
+#[derive(Debug)]
+pub struct NativeHandTracker {
+    pub side: Side,
+    pub session: Arc<SessionState>,
+}
+
 type Map<T> = LazyLock<RwLock<HashMap<u64, Arc<T>>>>;
 
 static INSTANCES: Map<InstanceState> = LazyLock::new(Default::default);
 static SESSIONS: Map<SessionState> = LazyLock::new(Default::default);
 static TRACKERS: Map<TrackerState> = LazyLock::new(Default::default);
+static NATIVE_HANDS: Map<NativeHandTracker> = LazyLock::new(Default::default);
 static NEXT_HANDLE: AtomicU64 = AtomicU64::new(1);
 /// The next gipa of the newest instance: lets `xrEnumerateInstanceExtensionProperties` asked
 /// through us with a NULL instance call down.
@@ -238,6 +246,19 @@ pub fn remove_session(h: sys::Session) -> Option<Arc<SessionState>> {
 
 fn remove_trackers_of(h: sys::Session) {
     TRACKERS.write().unwrap_or_else(|e| e.into_inner()).retain(|_, t| t.session.handle != h);
+    NATIVE_HANDS.write().unwrap_or_else(|e| e.into_inner()).retain(|_, t| t.session.handle != h);
+}
+
+pub fn add_native_hand(raw: u64, t: NativeHandTracker) {
+    NATIVE_HANDS.write().unwrap_or_else(|e| e.into_inner()).insert(raw, Arc::new(t));
+}
+
+pub fn native_hand(raw: u64) -> Option<Arc<NativeHandTracker>> {
+    get(&NATIVE_HANDS, raw)
+}
+
+pub fn remove_native_hand(raw: u64) {
+    NATIVE_HANDS.write().unwrap_or_else(|e| e.into_inner()).remove(&raw);
 }
 
 /// Registers a tracker and returns its new handle: unique, non-zero, never reused, with the

@@ -1420,3 +1420,134 @@ fn joints_go_inactive_when_the_hub_hangs_without_a_clean_exit() {
     drop(hub);
     app.destroy();
 }
+
+// ---- native hand tracking as a fusion source -------------------------------------------------
+
+/// `sk` with its `side` hand's joints marked as coming from `source`.
+fn with_hand_source(mut sk: Skeleton, side: Side, source: JointSource) -> Skeleton {
+    for j in sk.joints.iter_mut() {
+        if matches!(j.id, JointId::Hand { side: s, .. } if s == side) {
+            j.source = source;
+        }
+    }
+    sk
+}
+
+fn xyz(p: &sys::Posef) -> Vector3<f64> {
+    Vector3::new(p.position.x as f64, p.position.y as f64, p.position.z as f64)
+}
+
+/// A runtime with its own XR_EXT_hand_tracking: every located hand is pushed to the hub in
+/// STAGE (from a LOCAL query here, so the layer's conversion shows), and the app gets the hub's
+/// fused hand (predicted, velocities filled) while that hand comes from the native data; with a
+/// controller-modelled hub hand or a dead hub the runtime's answer is untouched (inactive when
+/// the runtime's is and the hub has nothing), and a hub hand from native data answers even a
+/// query the runtime just lost.
+#[test]
+fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
+    let dir = private_dir();
+    // A stand-in hub: the control socket (collecting hands) and the snapshot.
+    let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
+    let t0 = xrfusion_ipc::host_now_ns();
+    let hub =
+        publish(dir.path(), &with_hand_source(skeleton(t0), Side::Left, JointSource::NativeHand));
+    fake::set_runtime_extensions(&["XR_EXT_hand_tracking", "XR_KHR_convert_timespec_time"]);
+    let app = app_at(dir.path(), &["XR_EXT_hand_tracking"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let (r, t) = app.hand_tracker(sys::HandEXT::LEFT);
+    assert_eq!(r, sys::Result::SUCCESS);
+    assert_eq!(t.into_raw(), fake::NATIVE_HAND_TRACKER);
+    let mut joints = harness::empty_hand_joints();
+
+    // 1. The pushed hand: the runtime's joints in STAGE, at the query's host time.
+    let start = std::time::Instant::now();
+    let (pushed, query_ns) = loop {
+        let q = now();
+        assert_eq!(locate_hand(&app, t, local, q, &mut joints, None).0, sys::Result::SUCCESS);
+        if let Ok(h) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
+            break (h, q.as_nanos());
+        }
+        assert!(start.elapsed().as_secs() < 5, "no hand reached the hub");
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hub_thread.join().unwrap();
+    assert_eq!(pushed.side, xrfusion_ipc::HandSide::Left);
+    assert!(pushed.time_ns <= query_ns && pushed.time_ns > t0, "the query's time");
+    assert_eq!(pushed.joints.len(), 26);
+    for (k, j) in pushed.joints.iter().enumerate() {
+        let e = (Vector3::from(j.position) - fake::native_joint_in_world(k)).norm();
+        assert!(e < 1e-5, "joint {k} in stage: {e}");
+        assert_eq!(
+            j.flags,
+            xrfusion_ipc::layout::JOINT_VALID | xrfusion_ipc::layout::JOINT_TRACKED
+        );
+        assert!((j.radius - 0.01).abs() < 1e-6);
+    }
+
+    // 2. The hub's hand comes from the native data: the app gets it, predicted, with its
+    // velocities (0.5 m/s along x), not the runtime's (1 m/s along y).
+    let sk = skeleton(t0);
+    let q = now();
+    let mut vels = harness::hand_velocities(sys::SpaceVelocityFlags::EMPTY);
+    let mut v = harness::velocities_of(&mut vels, 26);
+    let (r, active) = locate_hand(&app, t, stage, q, &mut joints, Some(&mut v));
+    assert!(r == sys::Result::SUCCESS && active);
+    let dt = (q.as_nanos() - t0) as f64 * 1e-9;
+    for (k, j) in joints.iter().enumerate() {
+        let want =
+            sk.hand(Side::Left, HandJoint::ALL[k]).unwrap().stage_from_joint.translation.vector
+                + Vector3::new(0.5 * dt, 0.0, 0.0);
+        assert!((xyz(&j.pose) - want).norm() < 1e-4, "fused joint {k}");
+        assert!((vels[k].linear_velocity.x - 0.5).abs() < 1e-6 && vels[k].linear_velocity.y == 0.0);
+    }
+
+    // 3. A hub hand modelled from the controller: the runtime's answer, untouched.
+    let hub = {
+        drop(hub);
+        publish(
+            dir.path(),
+            &with_hand_source(skeleton(now().as_nanos()), Side::Left, JointSource::Controller),
+        )
+    };
+    let untouched = |app: &App, joints: &mut Vec<sys::HandJointLocationEXT>| {
+        let start = std::time::Instant::now();
+        loop {
+            let (r, active) = locate_hand(app, t, stage, now(), joints, None);
+            assert_eq!(r, sys::Result::SUCCESS);
+            let native = joints
+                .iter()
+                .enumerate()
+                .all(|(k, j)| (xyz(&j.pose) - fake::native_joint_in_world(k)).norm() < 1e-5);
+            if native {
+                return active;
+            }
+            // The reader picks the new file up within its reopen period.
+            assert!(start.elapsed().as_secs() < 3, "still fused");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    assert!(untouched(&app, &mut joints), "the runtime's active hand");
+    // The runtime loses the hand and the hub has nothing from native data: inactive.
+    fake::set_native_hand_active(false);
+    let (_, active) = locate_hand(&app, t, stage, now(), &mut joints, None);
+    assert!(!active);
+    assert!(joints.iter().all(|j| j.location_flags == sys::SpaceLocationFlags::EMPTY));
+    // ... but a fresh hub hand from native data (the runtime lost it only now) answers.
+    drop(hub);
+    let hub = publish(
+        dir.path(),
+        &with_hand_source(skeleton(now().as_nanos()), Side::Left, JointSource::NativeHand),
+    );
+    let start = std::time::Instant::now();
+    while !locate_hand(&app, t, stage, now(), &mut joints, None).1 {
+        assert!(start.elapsed().as_secs() < 3, "the hub's hand never answered");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    fake::set_native_hand_active(true);
+    // 4. A dead hub: the runtime's answer, untouched.
+    drop(hub);
+    assert!(untouched(&app, &mut joints));
+    app.destroy();
+}

@@ -57,14 +57,7 @@ pub(crate) fn owner(name: &str) -> Option<Ext> {
 }
 
 pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
-    macro_rules! f {
-        ($f:expr, $t:ty) => {{
-            let f: $t = $f;
-            // SAFETY: function pointers all have the generic pointer's size; the caller casts
-            // it back to the type of the name it asked for.
-            Some(unsafe { std::mem::transmute::<$t, pfn::VoidFunction>(f) })
-        }};
-    }
+    use super::void_fn as f;
     match name {
         "xrCreateHandTrackerEXT" => f!(create_hand_tracker, pfn::CreateHandTrackerEXT),
         "xrDestroyHandTrackerEXT" => f!(destroy_hand_tracker, pfn::DestroyHandTrackerEXT),

@@ -33,14 +33,7 @@ use crate::state::{
 };
 
 pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
-    macro_rules! f {
-        ($f:expr, $t:ty) => {{
-            let f: $t = $f;
-            // SAFETY: function pointers all have the generic pointer's size; the caller casts
-            // it back to the type of the name it asked for.
-            Some(unsafe { std::mem::transmute::<$t, pfn::VoidFunction>(f) })
-        }};
-    }
+    use super::void_fn as f;
     match name {
         "xrDestroyInstance" => f!(destroy_instance, pfn::DestroyInstance),
         "xrGetSystemProperties" => f!(get_system_properties, pfn::GetSystemProperties),

@@ -10,7 +10,8 @@
 //! - [`get_instance_proc_addr`] returns the layer's hooks ([`hooks`]) and emulated functions
 //!   ([`emulated`], only for extensions the app enabled; otherwise `XR_ERROR_FUNCTION_UNSUPPORTED`)
 //!   and forwards every other name untouched, so `xrLocateSpace`, `xrLocateViews`, `xrEndFrame`
-//!   and the rest cost the app nothing.
+//!   and the rest cost the app nothing. A runtime's own XR_EXT_hand_tracking, when the app
+//!   enabled it, goes through [`native`]: forwarded, its joints fed to the hub and answered fused.
 //!
 //! Contract of every entry point: it catches panics ([`entry`], [`catch`]); a panic switches
 //! its instance to bypass (hooks forward untouched, joints inactive) and is logged once; the
@@ -21,6 +22,7 @@
 
 pub mod emulated;
 pub mod hooks;
+pub mod native;
 pub mod next;
 
 use std::ffi::{c_char, CStr, CString};
@@ -41,6 +43,18 @@ use crate::ext::{self, Ext};
 use crate::hub::HubLink;
 use crate::state::{self, InstanceState};
 use crate::LAYER_NAME;
+
+/// A hook as the loader's generic function pointer, `Some(..)`; the caller casts it back to `$t`,
+/// the type of the name it asked for.
+macro_rules! void_fn {
+    ($f:expr, $t:ty) => {{
+        let f: $t = $f;
+        // SAFETY: function pointers all have the generic pointer's size; the caller casts it
+        // back to the type of the name it asked for.
+        Some(unsafe { std::mem::transmute::<$t, sys::pfn::VoidFunction>(f) })
+    }};
+}
+pub(crate) use void_fn;
 
 /// Runs an entry point's body; a panic becomes `XR_ERROR_RUNTIME_FAILURE` (and is logged).
 pub(crate) fn entry(hook: &str, f: impl FnOnce() -> sys::Result) -> sys::Result {
@@ -386,7 +400,7 @@ pub unsafe extern "system" fn create_api_layer_instance(
         }
         if plan.native_hand_tracking {
             crate::log(&format!(
-                "{runtime_name} has XR_EXT_hand_tracking: the app's hand trackers pass through to it (the hub IPC carries no hand joints from consumers, so they are not fused)"
+                "{runtime_name} has XR_EXT_hand_tracking: the app's hand trackers are the runtime's; their joints feed the hub and the app gets the fused hands while the hub has them"
             ));
         }
         state::add_instance(InstanceState {
@@ -526,6 +540,10 @@ fn lookup(
                 return (sys::Result::ERROR_FUNCTION_UNSUPPORTED, None);
             }
             if let Some(f) = emulated::function(s) {
+                return (sys::Result::SUCCESS, Some(f));
+            }
+        } else if e == Ext::HandTracking && inst.plan.native_hand_tracking {
+            if let Some(f) = native::function(s) {
                 return (sys::Result::SUCCESS, Some(f));
             }
         }

@@ -30,6 +30,10 @@ pub struct Next {
     pub poll_event: Option<pfn::PollEvent>,
     pub convert_time_to_timespec: Option<pfn::ConvertTimeToTimespecTimeKHR>,
     pub convert_timespec_to_time: Option<pfn::ConvertTimespecTimeToTimeKHR>,
+    /// The runtime's own XR_EXT_hand_tracking (resolved only when it was enabled).
+    pub create_hand_tracker: Option<pfn::CreateHandTrackerEXT>,
+    pub destroy_hand_tracker: Option<pfn::DestroyHandTrackerEXT>,
+    pub locate_hand_joints: Option<pfn::LocateHandJointsEXT>,
 }
 
 /// Resolves `name` (NUL-terminated) through `gipa` as the function type `T`.
@@ -92,6 +96,9 @@ impl Next {
             poll_event: get!("xrPollEvent"),
             convert_time_to_timespec: get!("xrConvertTimeToTimespecTimeKHR"),
             convert_timespec_to_time: get!("xrConvertTimespecTimeToTimeKHR"),
+            create_hand_tracker: get!("xrCreateHandTrackerEXT"),
+            destroy_hand_tracker: get!("xrDestroyHandTrackerEXT"),
+            locate_hand_joints: get!("xrLocateHandJointsEXT"),
         }
     }
 }

@@ -288,3 +288,56 @@ pub fn empty_hand_joints() -> Vec<sys::HandJointLocationEXT> {
         26
     ]
 }
+
+/// A stand-in hub's control side in `dir`: accepts consumers, welcomes them, and hands every
+/// native hand they push to the returned channel, until the stop flag is set.
+pub fn stand_in_hub(
+    dir: &std::path::Path,
+) -> (
+    std::thread::JoinHandle<()>,
+    std::sync::mpsc::Receiver<xrfusion_ipc::NativeHand>,
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+) {
+    use std::sync::atomic::Ordering;
+    use xrfusion_ipc::Message;
+    let listener = xrfusion_ipc::transport::Listener::bind(dir).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopped = stop.clone();
+    let t = std::thread::spawn(move || {
+        let mut conns = Vec::new();
+        while !stopped.load(Ordering::Relaxed) {
+            if let Ok(Some(c)) = listener.accept() {
+                c.set_read_timeout(Some(std::time::Duration::from_millis(1))).unwrap();
+                conns.push(c);
+            }
+            let mut idle = true;
+            conns.retain_mut(|c| loop {
+                match c.recv() {
+                    Ok(Some(Message::Hello { .. })) => {
+                        let welcome = Message::Welcome {
+                            protocol: xrfusion_ipc::PROTOCOL_VERSION,
+                            consumer_id: 1,
+                            snapshot_path: String::new(),
+                            clock: "CLOCK_MONOTONIC".into(),
+                        };
+                        if c.send(&welcome).is_err() {
+                            return false;
+                        }
+                    }
+                    Ok(Some(Message::HandJoints { hand })) => {
+                        idle = false;
+                        let _ = tx.send(hand);
+                    }
+                    Ok(Some(_)) => idle = false,
+                    Ok(None) => return true,
+                    Err(_) => return false,
+                }
+            });
+            if idle {
+                std::thread::sleep(std::time::Duration::from_millis(2));
+            }
+        }
+    });
+    (t, rx, stop)
+}

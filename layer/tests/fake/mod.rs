@@ -244,6 +244,12 @@ pub unsafe extern "system" fn gipa(
         "xrCreateHandTrackerEXT" if native_hands => {
             f!(native_create_hand_tracker, pfn::CreateHandTrackerEXT)
         }
+        "xrDestroyHandTrackerEXT" if native_hands => {
+            f!(native_destroy_hand_tracker, pfn::DestroyHandTrackerEXT)
+        }
+        "xrLocateHandJointsEXT" if native_hands => {
+            f!(native_locate_hand_joints, pfn::LocateHandJointsEXT)
+        }
         "xrConvertTimeToTimespecTimeKHR" if timespec => {
             f!(time_to_timespec, pfn::ConvertTimeToTimespecTimeKHR)
         }
@@ -681,6 +687,78 @@ unsafe extern "system" fn native_create_hand_tracker(
 ) -> sys::Result {
     // SAFETY: valid out pointer.
     unsafe { *out = sys::HandTrackerEXT::from_raw(NATIVE_HAND_TRACKER) };
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn native_destroy_hand_tracker(t: sys::HandTrackerEXT) -> sys::Result {
+    if t.into_raw() == NATIVE_HAND_TRACKER {
+        sys::Result::SUCCESS
+    } else {
+        sys::Result::ERROR_HANDLE_INVALID
+    }
+}
+
+/// Where the fake's native hand joint `j` is, in the world (= STAGE) frame.
+pub fn native_joint_in_world(j: usize) -> Vector3<f64> {
+    Vector3::new(0.1 + 0.01 * j as f64, 1.3, -0.4)
+}
+
+static NATIVE_HAND_ACTIVE: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(true);
+
+/// Whether the fake's native hand tracking sees the hand.
+pub fn set_native_hand_active(on: bool) {
+    NATIVE_HAND_ACTIVE.store(on, Ordering::Relaxed);
+}
+
+/// The fake's native hand: joints at [`native_joint_in_world`] with the identity rotation, all
+/// four flags and a 1 cm radius while active (velocities 1 m/s along +Y if chained); every flag
+/// cleared while inactive.
+unsafe extern "system" fn native_locate_hand_joints(
+    t: sys::HandTrackerEXT,
+    info: *const sys::HandJointsLocateInfoEXT,
+    locations: *mut sys::HandJointLocationsEXT,
+) -> sys::Result {
+    if t.into_raw() != NATIVE_HAND_TRACKER {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    }
+    // SAFETY: the app's valid structs.
+    let (i, l) = unsafe { (&*info, &mut *locations) };
+    let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    let active = NATIVE_HAND_ACTIVE.load(Ordering::Relaxed);
+    l.is_active = active.into();
+    // SAFETY: the app's array of joint_count joints.
+    let joints =
+        unsafe { std::slice::from_raw_parts_mut(l.joint_locations, l.joint_count as usize) };
+    for (j, o) in joints.iter_mut().enumerate() {
+        let world_from_joint = Isometry3::from_parts(
+            Translation3::from(native_joint_in_world(j)),
+            UnitQuaternion::identity(),
+        );
+        o.pose = posef(&(base.inverse() * world_from_joint));
+        o.radius = 0.01;
+        o.location_flags = if active {
+            sys::SpaceLocationFlags::ORIENTATION_VALID
+                | sys::SpaceLocationFlags::POSITION_VALID
+                | sys::SpaceLocationFlags::ORIENTATION_TRACKED
+                | sys::SpaceLocationFlags::POSITION_TRACKED
+        } else {
+            sys::SpaceLocationFlags::EMPTY
+        };
+    }
+    if !l.next.is_null() {
+        // SAFETY: the tests chain only XrHandJointVelocitiesEXT.
+        let v = unsafe { &mut *l.next.cast::<sys::HandJointVelocitiesEXT>() };
+        // SAFETY: its array of joint_count velocities.
+        let vs =
+            unsafe { std::slice::from_raw_parts_mut(v.joint_velocities, v.joint_count as usize) };
+        for o in vs {
+            o.velocity_flags = sys::SpaceVelocityFlags::LINEAR_VALID;
+            o.linear_velocity = sys::Vector3f { x: 0.0, y: 1.0, z: 0.0 };
+            o.angular_velocity = sys::Vector3f::default();
+        }
+    }
     sys::Result::SUCCESS
 }
 

@@ -1,0 +1,158 @@
+//! XR_EXT_hand_tracking when the runtime has it natively and the app enabled it: the app's
+//! trackers are the runtime's own handles and every call goes down the chain; on top of that,
+//! each successful `xrLocateHandJointsEXT`
+//!
+//! 1. pushes the located joints to the hub (moved into the layer's STAGE space with
+//!    `xrLocateSpace(stage, base)` at the query's time, the time converted to host time like the
+//!    native device poses; never blocking: [`crate::hub::HubLink::push_hand`]), and
+//! 2. when the hub's newest snapshot is fresh and its hand of that side comes from a fresh
+//!    native hand ([`joints::has_native_hand`]), and the session is FOCUSED, overwrites the
+//!    runtime's answer with the fused joints, predicted to the query's time, in its base space,
+//!    with the spec's flags and the chained `XrHandJointVelocitiesEXT` filled.
+//!
+//! No hub, a dead hub, a stale snapshot or a hand the hub does not drive from the native data:
+//! the runtime's answer is untouched. A runtime error is returned as it is, with nothing added.
+
+use std::sync::atomic::Ordering;
+
+use openxr_sys as sys;
+use sys::pfn;
+#[allow(unused_imports)]
+use sys::Handle as _;
+use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
+
+use super::hooks::{locate, xr_to_host};
+use super::{catch, entry, find_out};
+use crate::joints;
+use crate::state::{self, InstanceState, NativeHandTracker};
+
+const MISSING: sys::Result = sys::Result::ERROR_FUNCTION_UNSUPPORTED;
+
+pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
+    use super::void_fn as f;
+    match name {
+        "xrCreateHandTrackerEXT" => f!(create_hand_tracker, pfn::CreateHandTrackerEXT),
+        "xrDestroyHandTrackerEXT" => f!(destroy_hand_tracker, pfn::DestroyHandTrackerEXT),
+        "xrLocateHandJointsEXT" => f!(locate_hand_joints, pfn::LocateHandJointsEXT),
+        _ => None,
+    }
+}
+
+unsafe extern "system" fn create_hand_tracker(
+    session: sys::Session,
+    info: *const sys::HandTrackerCreateInfoEXT,
+    out: *mut sys::HandTrackerEXT,
+) -> sys::Result {
+    entry("xrCreateHandTrackerEXT", || {
+        let s = state::session(session);
+        let Some(inst) = s.as_ref().map(|s| s.instance.clone()).or_else(state::any_instance) else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.create_hand_tracker else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        let r = unsafe { f(session, info, out) };
+        if let (sys::Result::SUCCESS, Some(s), false) = (r, s, info.is_null() || out.is_null()) {
+            catch(&inst, "xrCreateHandTrackerEXT", || {
+                // SAFETY: non-null; the runtime accepted the struct and wrote the handle.
+                let (hand, raw) = unsafe { ((*info).hand, (*out).into_raw()) };
+                if let Some(side) = joints::side_of(hand) {
+                    state::add_native_hand(raw, NativeHandTracker { side, session: s });
+                }
+            });
+        }
+        r
+    })
+}
+
+unsafe extern "system" fn destroy_hand_tracker(t: sys::HandTrackerEXT) -> sys::Result {
+    entry("xrDestroyHandTrackerEXT", || {
+        let ours = state::native_hand(t.into_raw());
+        let inst = ours.as_ref().map(|o| o.session.instance.clone()).or_else(state::any_instance);
+        let Some(f) = inst.and_then(|i| i.next.destroy_hand_tracker) else { return MISSING };
+        // SAFETY: the app's handle, forwarded unchanged.
+        let r = unsafe { f(t) };
+        if r == sys::Result::SUCCESS {
+            state::remove_native_hand(t.into_raw());
+        }
+        r
+    })
+}
+
+unsafe extern "system" fn locate_hand_joints(
+    tracker: sys::HandTrackerEXT,
+    info: *const sys::HandJointsLocateInfoEXT,
+    locations: *mut sys::HandJointLocationsEXT,
+) -> sys::Result {
+    entry("xrLocateHandJointsEXT", || {
+        let t = state::native_hand(tracker.into_raw());
+        let Some(inst) =
+            t.as_ref().map(|t| t.session.instance.clone()).or_else(state::any_instance)
+        else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.locate_hand_joints else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        let r = unsafe { f(tracker, info, locations) };
+        if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
+            if !info.is_null() && !locations.is_null() && !inst.bypassed() {
+                catch(&inst, "xrLocateHandJointsEXT", || {
+                    inst.maybe_test_panic("xrLocateHandJointsEXT");
+                    // SAFETY: non-null, and valid: the runtime just answered the same call.
+                    unsafe { feed_and_fuse(&inst, &t, &*info, &mut *locations) }
+                });
+            }
+        }
+        r
+    })
+}
+
+/// Pushes the runtime's answer to the hub and overwrites it with the fused hand if the hub has
+/// one from the native data.
+///
+/// # Safety
+/// `l` is the app's output struct the runtime just filled successfully (its arrays and chain
+/// valid for this call).
+unsafe fn feed_and_fuse(
+    inst: &InstanceState,
+    t: &NativeHandTracker,
+    i: &sys::HandJointsLocateInfoEXT,
+    l: &mut sys::HandJointLocationsEXT,
+) {
+    let s = &t.session;
+    if l.joint_count as usize != HAND_JOINT_COUNT
+        || l.joint_locations.is_null()
+        || s.stage == sys::Space::NULL
+    {
+        return;
+    }
+    let Ok(Some((base_from_stage, _))) = locate(inst, s.stage, i.base_space, i.time) else {
+        return;
+    };
+    // SAFETY: the app's array of 26 joints (count checked), just written by the runtime.
+    let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, HAND_JOINT_COUNT) };
+    let host = xr_to_host(inst, i.time);
+    if l.is_active == sys::TRUE {
+        inst.hub.push_hand(joints::native_hand(t.side, host, &base_from_stage, out));
+    }
+    if !s.focused.load(Ordering::Relaxed) {
+        return;
+    }
+    // SAFETY: the app's output chain (valid: the runtime walked it).
+    let vel = unsafe { find_out(l.next, sys::StructureType::HAND_JOINT_VELOCITIES_EXT) }
+        .map(|p| p.cast::<sys::HandJointVelocitiesEXT>())
+        // SAFETY: the node's type says it is this struct.
+        .map(|p| unsafe { &mut *p })
+        .filter(|v| v.joint_count as usize == HAND_JOINT_COUNT && !v.joint_velocities.is_null())
+        // SAFETY: the app's array of 26 velocities (count checked).
+        .map(|v| unsafe { std::slice::from_raw_parts_mut(v.joint_velocities, HAND_JOINT_COUNT) });
+    let fused = inst.hub.with_skeleton_at(host, |sk| match sk {
+        Some(sk) if joints::has_native_hand(sk, t.side) => {
+            joints::fill_hand(Some(sk), t.side, Some(&base_from_stage), None, out, vel).active
+        }
+        _ => false,
+    });
+    if fused {
+        l.is_active = sys::TRUE;
+    }
+    inst.hub.note_native_answer(fused);
+}
