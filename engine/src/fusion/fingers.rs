@@ -21,8 +21,11 @@
 //! hand is fresh and to 0 once it is stale, at a rate bounded so that the blend alone moves no
 //! joint faster than [`FingerConfig::max_blend_speed_mps`] (and takes at least
 //! [`FingerConfig::min_blend_s`]); meanwhile the last native hand is held in `W`'s frame, so it
-//! follows the controller. Joints are tracked only while fresh and where the runtime said
-//! tracked; their source is [`JointSource::NativeHand`] while fresh.
+//! follows the controller. Joints are tracked only while fresh, fully blended in (α = 1) and
+//! where the runtime said tracked; their source is [`JointSource::NativeHand`] then, and the
+//! model's (controller or model) while blending: a consumer holding the native hand itself
+//! (the layer on such a runtime) answers with the fused hand only from then on, so it never
+//! sees the blend, only the native hand before and the fused one after.
 
 use nalgebra::{Isometry3, Vector3};
 
@@ -200,12 +203,14 @@ impl FingerBlend {
                 _ => j.stage_from_joint = wrist * interp(&model[k], &target[k], a),
             }
             j.radius += (radii[k] - j.radius) * a;
-            if let Some(s) = &fresh {
+            j.position_sigma += (NATIVE_POSITION_SIGMA_M - j.position_sigma) * a;
+            j.rotation_sigma += (NATIVE_ROTATION_SIGMA_RAD - j.rotation_sigma) * a;
+            // Native only once fully blended in: a consumer that has the native hand itself
+            // (the layer on such a runtime) keeps it until then, so it never sees the blend.
+            if let (Some(s), true) = (&fresh, a >= 1.0) {
                 let n = &s.joints[k];
                 j.tracked = n.valid && n.tracked;
                 j.source = JointSource::NativeHand;
-                j.position_sigma += (NATIVE_POSITION_SIGMA_M - j.position_sigma) * a;
-                j.rotation_sigma += (NATIVE_ROTATION_SIGMA_RAD - j.rotation_sigma) * a;
             }
         }
     }

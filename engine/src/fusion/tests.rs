@@ -443,6 +443,9 @@ fn a_native_hand_drives_the_fingers_and_falls_back_smoothly() {
         if t < 1.0 {
             assert!(hand.iter().all(|j| j.source == JointSource::Controller && !j.tracked));
             model = Some(hand.clone());
+        } else if t < 1.15 {
+            // Blending in: still the model's, never claimed as observed.
+            assert!(hand.iter().all(|j| j.source == JointSource::Controller && !j.tracked), "{t}");
         }
         if let Some(p) = &prev {
             for (a, b) in hand.iter().zip(p) {
