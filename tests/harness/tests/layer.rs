@@ -252,9 +252,23 @@ mod hub {
     }
 }
 
+/// What a probe run with a hub gives: the probe's JSON, its stderr, the environment, and the
+/// (last) hub's status.
+struct HubRun {
+    json: Value,
+    stderr: String,
+    status: Value,
+}
+
 /// Runs the probe through `loader` against the demo scenario with a hub fed by the scenario
-/// player; `kill_at_s`: shut the hub down at that scenario time and restart it 3 s later.
-fn probe_with_hub(loader: &str, duration_s: f64, kill_at_s: Option<f64>) -> (Value, String, XrEnv) {
+/// player; `kill_at_s`: shut the hub down at that scenario time and restart it 3 s later;
+/// `native_hands`: the mock runtime has its own hand tracking, whose fingers curl.
+fn probe_with_hub(
+    loader: &str,
+    duration_s: f64,
+    kill_at_s: Option<f64>,
+    native_hands: bool,
+) -> HubRun {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
     let mut env = env_with_layer();
@@ -266,6 +280,10 @@ fn probe_with_hub(loader: &str, duration_s: f64, kill_at_s: Option<f64>) -> (Val
     env.set("XRFUSION_MOCK_EPOCH_NS", epoch.to_string());
     env.set("XRFUSION_MOCK_SCENARIO", path.to_string_lossy());
     env.set("XRFUSION_MOCK_SEED", scenario.seed.to_string());
+    if native_hands {
+        env.set("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "1");
+        env.set("XRFUSION_MOCK_NATIVE_FINGER_CURL", "1");
+    }
     let h = hub::start(&sim, &hub_dir);
     let addrs = Arc::new(Mutex::new(hub::addrs(&h)));
     let mut h = Some(h);
@@ -325,7 +343,7 @@ fn probe_with_hub(loader: &str, duration_s: f64, kill_at_s: Option<f64>) -> (Val
     assert!(j["fatal"].is_null(), "{}", j["fatal"]);
     let errors = env.validation_errors();
     assert!(errors.is_empty(), "validation errors:\n{}", env.validation_output());
-    (j, out.stderr, env)
+    HubRun { json: j, stderr: out.stderr, status }
 }
 
 /// `xrfusion simulate`'s fused-joint mean error on the demo scenario (mm) and its calibration
@@ -349,7 +367,7 @@ fn simulate_reference() -> (f64, f64) {
 fn the_probe_gets_active_fused_joints_from_a_hub_through_both_loaders() {
     let (sim_err_mm, cal_s) = simulate_reference();
     for loader in ["static", DEBIAN_LOADER] {
-        let (j, stderr, _env) = probe_with_hub(loader, 14.0, None);
+        let HubRun { json: j, stderr, .. } = probe_with_hub(loader, 14.0, None, false);
         let sets = &j["sets"];
         let names = ["hand_left", "hand_right", "fb_body", "meta_full_body", "htc_body", "bd_body"];
         for name in names {
@@ -380,7 +398,7 @@ fn the_probe_gets_active_fused_joints_from_a_hub_through_both_loaders() {
 
 #[test]
 fn killing_the_hub_mid_run_makes_joints_inactive_until_it_restarts() {
-    let (j, stderr, _env) = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0));
+    let HubRun { json: j, stderr, .. } = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), false);
     // The app kept running to a clean exit (checked in probe_with_hub); the layer saw the hub
     // come, go and come back, one line each.
     let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
@@ -405,6 +423,68 @@ fn killing_the_hub_mid_run_makes_joints_inactive_until_it_restarts() {
     let (active, located) =
         (s["frames_active"].as_u64().unwrap(), s["frames_located"].as_u64().unwrap());
     assert!(active > 0 && active + 150 < located, "about 3 s of 90 Hz frames inactive: {s}");
+}
+
+/// The mean distance (mm) of the curled truth's hand joints from the same hand relaxed, over
+/// the run's scenario times: what the relaxed model scores at best (placed on the true wrist).
+fn relaxed_model_error_mm(duration_s: f64) -> f64 {
+    use xrfusion_engine::skeleton::Side;
+    use xrfusion_mock_runtime::truth::{load_scenario, Truth};
+    let (_, path) = hub::scenario();
+    let sc = load_scenario(Some(&path)).unwrap();
+    let relaxed = Truth::new(&sc, sc.seed, 0).unwrap();
+    let curled = Truth::new(&sc, sc.seed, 0).unwrap().with_finger_curl(true);
+    let (mut sum, mut n) = (0.0, 0);
+    for k in 0..(duration_s * 90.0) as i64 {
+        let t = k * 1_000_000_000 / 90;
+        for side in Side::BOTH {
+            for (a, b) in relaxed.hand_joints(side, t).iter().zip(curled.hand_joints(side, t)) {
+                sum += (a.0.translation.vector - b.0.translation.vector).norm();
+                n += 1;
+            }
+        }
+    }
+    sum / n as f64 * 1e3
+}
+
+/// A runtime with its own hand tracking whose fingers curl: through the layer with a hub the
+/// app gets the hub's fused hands (the layer says so), they follow the curled native fingers
+/// (error against the truth well below what the relaxed model would score), and the hub counted
+/// the layer's native hands. With the hub killed mid-run the app keeps an active hand every
+/// frame: the runtime's own joints, untouched.
+#[test]
+fn a_native_hand_tracker_is_fused_and_the_app_gets_the_curled_fingers() {
+    let relaxed_mm = relaxed_model_error_mm(14.0);
+    for loader in ["static", DEBIAN_LOADER] {
+        let HubRun { json: j, stderr, status } = probe_with_hub(loader, 14.0, None, true);
+        assert!(
+            stderr.contains("answering with the hub's fused hands"),
+            "{loader}: the fused answer was never used\n{stderr}"
+        );
+        assert!(status["native"]["hands"]["accepted"].as_u64().unwrap() > 500, "{status}");
+        for hand in ["hand_left", "hand_right"] {
+            let s = &j["sets"][hand];
+            eprintln!("{loader}: {hand}: {s} (relaxed model at best {relaxed_mm:.1} mm)");
+            let located = s["frames_located"].as_u64().unwrap();
+            assert_eq!(s["frames_active"].as_u64().unwrap(), located, "{loader}: {hand}: {s}");
+            let mean = s["mean_mm"].as_f64().unwrap();
+            assert!(
+                mean < 0.25 * relaxed_mm,
+                "{loader}: {hand} {mean:.1} mm vs the relaxed model's {relaxed_mm:.1} mm"
+            );
+        }
+    }
+    let HubRun { json: j, stderr, .. } = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), true);
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
+    let fused = lines.iter().position(|l| l.contains("the hub's fused hands"));
+    let own = lines.iter().rposition(|l| l.contains("the runtime's own hands"));
+    assert!(
+        fused.zip(own).is_some_and(|(f, o)| o > f),
+        "fused, then the runtime's own once the hub died: {lines:#?}"
+    );
+    let s = &j["sets"]["hand_left"];
+    assert_eq!(s["frames_active"], s["frames_located"], "never inactive: {s}");
+    assert!(s["mean_mm"].as_f64().unwrap() < 0.25 * relaxed_mm, "{s}");
 }
 
 #[test]

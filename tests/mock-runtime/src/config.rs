@@ -19,6 +19,9 @@ pub struct Config {
     pub exit_after_frames: Option<u64>,
     /// `XRFUSION_MOCK_NATIVE_HAND_TRACKING=1`: offer XR_EXT_hand_tracking.
     pub native_hand_tracking: bool,
+    /// `XRFUSION_MOCK_NATIVE_FINGER_CURL=1`: the truth's fingers (and so the native joints) curl
+    /// over time (`Truth::with_finger_curl`).
+    pub finger_curl: bool,
     /// `XRFUSION_MOCK_REPORT`: where to write the JSON counters at `xrDestroyInstance`.
     pub report: Option<PathBuf>,
     /// `XRFUSION_MOCK_RATE_HZ` (default 90): display rate that `xrWaitFrame` paces to.
@@ -33,6 +36,7 @@ impl Default for Config {
             epoch_ns: None,
             exit_after_frames: None,
             native_hand_tracking: false,
+            finger_curl: false,
             report: None,
             rate_hz: DEFAULT_RATE_HZ,
         }
@@ -63,10 +67,10 @@ impl Config {
         c.epoch_ns = num("XRFUSION_MOCK_EPOCH_NS", get("XRFUSION_MOCK_EPOCH_NS"))?;
         c.exit_after_frames =
             num("XRFUSION_MOCK_EXIT_AFTER_FRAMES", get("XRFUSION_MOCK_EXIT_AFTER_FRAMES"))?;
-        c.native_hand_tracking = matches!(
-            get("XRFUSION_MOCK_NATIVE_HAND_TRACKING").as_deref().map(str::trim),
-            Some("1" | "true" | "yes" | "on")
-        );
+        let on =
+            |k: &str| matches!(get(k).as_deref().map(str::trim), Some("1" | "true" | "yes" | "on"));
+        c.native_hand_tracking = on("XRFUSION_MOCK_NATIVE_HAND_TRACKING");
+        c.finger_curl = on("XRFUSION_MOCK_NATIVE_FINGER_CURL");
         c.report = get("XRFUSION_MOCK_REPORT").filter(|s| !s.is_empty()).map(PathBuf::from);
         if let Some(r) = num::<f64>("XRFUSION_MOCK_RATE_HZ", get("XRFUSION_MOCK_RATE_HZ"))? {
             if !(r.is_finite() && (1.0..=1000.0).contains(&r)) {
@@ -98,13 +102,14 @@ mod tests {
             ("XRFUSION_MOCK_EPOCH_NS", "123"),
             ("XRFUSION_MOCK_EXIT_AFTER_FRAMES", "300"),
             ("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "1"),
+            ("XRFUSION_MOCK_NATIVE_FINGER_CURL", "on"),
             ("XRFUSION_MOCK_REPORT", "/tmp/r.json"),
             ("XRFUSION_MOCK_RATE_HZ", "120"),
         ])
         .unwrap();
         assert_eq!(c.scenario.as_deref(), Some(std::path::Path::new("/x/s.toml")));
         assert_eq!((c.seed, c.epoch_ns, c.exit_after_frames), (7, Some(123), Some(300)));
-        assert!(c.native_hand_tracking);
+        assert!(c.native_hand_tracking && c.finger_curl);
         assert_eq!(c.rate_hz, 120.0);
         assert!(!cfg(&[("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "0")]).unwrap().native_hand_tracking);
     }

@@ -48,6 +48,7 @@
 //! | `XRFUSION_MOCK_EPOCH_NS` | host CLOCK_MONOTONIC ns at which scenario time 0 is (share one clock with a scenario player) | instance creation |
 //! | `XRFUSION_MOCK_EXIT_AFTER_FRAMES` | after N `xrEndFrame`s the session goes to STOPPING, then EXITING | never |
 //! | `XRFUSION_MOCK_NATIVE_HAND_TRACKING` | `1`: offer `XR_EXT_hand_tracking`, joints from the truth (hand segment + the engine's relaxed hand) | off |
+//! | `XRFUSION_MOCK_NATIVE_FINGER_CURL` | `1`: the truth's fingers, and so the native joints, curl and open over time (`truth::curl_hand`) | off |
 //! | `XRFUSION_MOCK_REPORT` | write JSON counters ([`report::Report`]: frames, calls per function, errors returned) at `xrDestroyInstance` | none |
 //! | `XRFUSION_MOCK_RATE_HZ` | display rate of `xrWaitFrame` | 90 |
 //!

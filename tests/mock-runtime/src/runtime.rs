@@ -430,11 +430,13 @@ impl Runtime {
             xr::Result::ERROR_RUNTIME_FAILURE
         })?;
         let epoch = config.epoch_ns.unwrap_or_else(now_ns);
-        let truth = Truth::new(&scenario, config.seed, epoch).map_err(|e| {
-            self.report.config_errors.push(e.clone());
-            eprintln!("xrfusion mock runtime: {e}");
-            xr::Result::ERROR_RUNTIME_FAILURE
-        })?;
+        let truth = Truth::new(&scenario, config.seed, epoch)
+            .map(|t| t.with_finger_curl(config.finger_curl))
+            .map_err(|e| {
+                self.report.config_errors.push(e.clone());
+                eprintln!("xrfusion mock runtime: {e}");
+                xr::Result::ERROR_RUNTIME_FAILURE
+            })?;
         // LOCAL: gravity aligned at the head's pose at scenario time 0, with the head's heading.
         let head0 = truth
             .device_pose(DeviceRole::Head, epoch)

@@ -14,7 +14,10 @@
 //! runtime device is `stage_from_sim_device · sim_from_xr` ([`Truth::device_pose`]). Hand
 //! joints are built in the XR_EXT_hand_tracking frames directly: the wrist is the hand *segment*
 //! composed with `skeleton::hand_segment_from_xr_wrist`, the fingers the engine's relaxed hand
-//! ([`skeleton::relaxed_hand`] at [`HAND_SCALE`]). Body joints follow `skeleton::joint_sets`.
+//! ([`skeleton::relaxed_hand`] at [`HAND_SCALE`]), curled over time when
+//! [`Truth::with_finger_curl`] is on (`XRFUSION_MOCK_NATIVE_FINGER_CURL=1`), so that a hand
+//! following the native joints is distinguishable from the relaxed model. Body joints follow
+//! `skeleton::joint_sets`.
 
 use std::path::Path;
 
@@ -50,18 +53,63 @@ pub fn load_scenario(path: Option<&Path>) -> Result<Scenario, String> {
     }
 }
 
+/// Period of the procedural finger curl (s): open, fist, open.
+pub const CURL_PERIOD_S: f64 = 1.5;
+/// Flexion of each finger joint at the fist (rad); three joints per finger make ~2 rad.
+pub const CURL_MAX_RAD: f64 = 0.7;
+
+/// The finger chains in `XrHandJointEXT` indices, from the metacarpal to the tip.
+const FINGERS: [&[usize]; 5] = [
+    &[2, 3, 4, 5],
+    &[6, 7, 8, 9, 10],
+    &[11, 12, 13, 14, 15],
+    &[16, 17, 18, 19, 20],
+    &[21, 22, 23, 24, 25],
+];
+
+/// `local` (wrist-frame joints) with every finger flexed by `angle` at each joint past the
+/// metacarpal: about the joint's own X axis, towards the palm (-Y; the tip lies along -Z).
+pub fn curl_hand(local: &mut [Isometry3<f64>; HAND_JOINT_COUNT], angle: f64) {
+    let orig = *local;
+    let bend = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), -angle);
+    for chain in FINGERS {
+        for k in 1..chain.len() {
+            let (parent, child) = (chain[k - 1], chain[k]);
+            let rel = orig[parent].inverse() * orig[child];
+            let b = if k >= 2 { bend } else { UnitQuaternion::identity() };
+            local[child] = local[parent] * Isometry3::from_parts(Translation3::identity(), b) * rel;
+        }
+    }
+}
+
 /// A scenario played on the host clock.
 #[derive(Debug)]
 pub struct Truth {
     sim: Simulation,
     epoch_ns: i64,
+    finger_curl: bool,
 }
 
 impl Truth {
     /// Plays `scenario` with `seed`, scenario time 0 at host time `epoch_ns`.
     pub fn new(scenario: &Scenario, seed: u64, epoch_ns: i64) -> Result<Truth, String> {
         let sim = Simulation::new(scenario, seed).map_err(|e| e.to_string())?;
-        Ok(Truth { sim, epoch_ns })
+        Ok(Truth { sim, epoch_ns, finger_curl: false })
+    }
+
+    /// Curls the fingers procedurally over time ([`curl_hand`], period [`CURL_PERIOD_S`]).
+    pub fn with_finger_curl(mut self, on: bool) -> Truth {
+        self.finger_curl = on;
+        self
+    }
+
+    /// The flexion of each finger joint at `t_ns` (0 without the curl).
+    pub fn curl_angle(&self, t_ns: i64) -> f64 {
+        if !self.finger_curl {
+            return 0.0;
+        }
+        let phase = self.scenario_s(t_ns) / CURL_PERIOD_S * std::f64::consts::TAU;
+        CURL_MAX_RAD * (0.5 - 0.5 * phase.cos())
     }
 
     pub fn simulation(&self) -> &Simulation {
@@ -103,7 +151,8 @@ impl Truth {
     /// order) with its radius.
     pub fn hand_joints(&self, side: Side, t_ns: i64) -> [(Isometry3<f64>, f64); HAND_JOINT_COUNT] {
         let wrist = self.wrist_pose(side, t_ns);
-        let local = relaxed_hand(side, HAND_SCALE);
+        let mut local = relaxed_hand(side, HAND_SCALE);
+        curl_hand(&mut local, self.curl_angle(t_ns));
         let mut out = [(Isometry3::identity(), 0.0); HAND_JOINT_COUNT];
         for j in HandJoint::ALL {
             out[j.index()] = (wrist * local[j.index()], HAND_JOINT_RADII_M[j.index()] * HAND_SCALE);
@@ -187,6 +236,38 @@ mod tests {
         let l = sim.motion.segment_pose(Segment::LeftShoulder, t_s).translation.vector;
         let right_dir = head.rotation * Vector3::x();
         assert!(right_dir.dot(&(r - l).normalize()) > 0.5, "view +X {right_dir} vs shoulders");
+    }
+
+    #[test]
+    fn curled_fingers_keep_their_bone_lengths_and_close_towards_the_palm() {
+        let open = truth();
+        let curled = truth().with_finger_curl(true);
+        let quarter = open.epoch_ns() + (CURL_PERIOD_S * 0.5e9) as i64;
+        assert_eq!(open.curl_angle(quarter), 0.0);
+        assert!((curled.curl_angle(quarter) - CURL_MAX_RAD).abs() < 1e-9);
+        assert!(curled.curl_angle(open.epoch_ns()).abs() < 1e-12, "open at scenario time 0");
+        let (a, b) =
+            (open.hand_joints(Side::Left, quarter), curled.hand_joints(Side::Left, quarter));
+        for chain in FINGERS {
+            for w in chain.windows(2) {
+                let len = |h: &[(Isometry3<f64>, f64)]| {
+                    (h[w[1]].0.translation.vector - h[w[0]].0.translation.vector).norm()
+                };
+                assert!((len(&a) - len(&b)).abs() < 1e-9, "bone {w:?}");
+            }
+        }
+        // A small flexion moves the middle tip towards the palm side (-Y of the wrist frame);
+        // the fist brings it several cm closer to the wrist.
+        let tip = HandJoint::MiddleTip.index();
+        let relaxed = relaxed_hand(Side::Left, HAND_SCALE);
+        let mut bent = relaxed;
+        curl_hand(&mut bent, 0.2);
+        let d = bent[tip].translation.vector - relaxed[tip].translation.vector;
+        assert!(d.y < -0.01, "{d}");
+        let reach = |h: &[(Isometry3<f64>, f64)]| {
+            (h[tip].0.translation.vector - h[HandJoint::Wrist.index()].0.translation.vector).norm()
+        };
+        assert!(reach(&a) - reach(&b) > 0.03, "{} -> {}", reach(&a), reach(&b));
     }
 
     #[test]

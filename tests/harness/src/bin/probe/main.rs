@@ -224,7 +224,8 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
     let cfg = Config::from_env()?;
     rep.epoch_from_env = cfg.epoch_ns.is_some();
     rep.epoch_ns = args.epoch_ns.or(cfg.epoch_ns).unwrap_or(created_ns);
-    let truth = Truth::new(&load_scenario(cfg.scenario.as_deref())?, cfg.seed, rep.epoch_ns)?;
+    let truth = Truth::new(&load_scenario(cfg.scenario.as_deref())?, cfg.seed, rep.epoch_ns)?
+        .with_finger_curl(cfg.finger_curl);
 
     let system = instance
         .system(xr::FormFactor::HEAD_MOUNTED_DISPLAY)
