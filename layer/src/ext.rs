@@ -84,7 +84,8 @@ pub struct ExtPlan {
     pub emulated: ExtSet,
     /// Emulated and enabled by the app: their functions are handed out.
     pub enabled: ExtSet,
-    /// The runtime has XR_EXT_hand_tracking and the app enabled it: calls pass through.
+    /// The runtime has XR_EXT_hand_tracking and the app enabled it: calls go down to it, and
+    /// the layer feeds and answers from the hub on top (`abi::native`).
     pub native_hand_tracking: bool,
     /// XR_KHR_convert_timespec_time is enabled on the runtime (by the app or added by us).
     pub timespec: bool,

@@ -5,7 +5,9 @@
 //! attach and sync, and pushes them to the hub, and (3) answers XR_EXT_hand_tracking,
 //! XR_EXT_hand_tracking_data_source, XR_FB_body_tracking, XR_META_body_tracking_full_body,
 //! XR_HTC_body_tracking and XR_BD_body_tracking from the hub's fused skeleton when the runtime
-//! lacks them. It never hurts the app: a panic switches its instance to pass-through, and no
+//! lacks them. (4) When the runtime has XR_EXT_hand_tracking itself, the app's calls still go to
+//! it, the located joints become another source for the hub, and the app gets the fused hand
+//! while the hub drives it from them ([`abi::native`]). It never hurts the app: a panic switches its instance to pass-through, and no
 //! hub, a dead hub or a refused protocol only makes the joints inactive (one stderr line).
 //!
 //! Frames: joints and device poses are in the runtime's STAGE space (the layer's own STAGE
