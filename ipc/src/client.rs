@@ -67,7 +67,7 @@ pub struct ConsumerStats {
     pub dropped_disconnected: u64,
     /// Poses with NaN or infinite values, removed before sending (JSON cannot carry them).
     pub dropped_non_finite: u64,
-    /// Native hands refused before sending (see [`crate::skeleton::native_hand_sample`]).
+    /// Native hands refused before sending ([`crate::skeleton::validate_native_hand`]).
     pub dropped_invalid_hands: u64,
     pub connects: u64,
 }
@@ -150,7 +150,7 @@ impl Consumer {
     /// Queues one native hand for the hub, like [`Consumer::push`]; a malformed hand (wrong
     /// joint count, NaN, a zero quaternion) is dropped and counted instead.
     pub fn push_hand(&self, hand: NativeHand) -> bool {
-        if crate::skeleton::native_hand_sample(&hand, 0).is_err() {
+        if crate::skeleton::validate_native_hand(&hand).is_err() {
             self.shared.invalid_hands.fetch_add(1, Ordering::Relaxed);
             return false;
         }

@@ -31,39 +31,44 @@ pub enum HandRejection {
     BadRotation,
 }
 
-/// A consumer's native hand as the engine's sample (rotations normalised), arrived at
-/// `arrival_ns`; a malformed hand is refused whole, never partly trusted.
-pub fn native_hand_sample(h: &NativeHand, arrival_ns: i64) -> Result<HandSample, HandRejection> {
+/// Checks a consumer's native hand without converting it (what a consumer runs before
+/// sending): `Ok` exactly when [`native_hand_sample`] would accept it.
+pub fn validate_native_hand(h: &NativeHand) -> Result<(), HandRejection> {
     if h.joints.len() != NATIVE_HAND_JOINTS {
         return Err(HandRejection::JointCount);
     }
-    let mut joints = [HandJointSample {
-        stage_from_joint: Isometry3::identity(),
-        radius: 0.0,
-        valid: false,
-        tracked: false,
-    }; HAND_JOINT_COUNT];
-    for (o, j) in joints.iter_mut().zip(&h.joints) {
+    for j in &h.joints {
         let finite =
             j.position.iter().chain(&j.orientation).chain([&j.radius]).all(|v| v.is_finite());
         if !finite || j.radius < 0.0 {
             return Err(HandRejection::NonFinite);
         }
         let [x, y, z, w] = j.orientation;
-        let q = Quaternion::new(w, x, y, z);
-        if (q.norm() - 1.0).abs() > 0.01 {
+        if (Quaternion::new(w, x, y, z).norm() - 1.0).abs() > 0.01 {
             return Err(HandRejection::BadRotation);
         }
-        *o = HandJointSample {
+    }
+    Ok(())
+}
+
+/// A consumer's native hand as the engine's sample (rotations normalised), arrived at
+/// `arrival_ns`; a malformed hand ([`validate_native_hand`]) is refused whole, never partly
+/// trusted.
+pub fn native_hand_sample(h: &NativeHand, arrival_ns: i64) -> Result<HandSample, HandRejection> {
+    validate_native_hand(h)?;
+    let joints = std::array::from_fn(|k| {
+        let j = &h.joints[k];
+        let [x, y, z, w] = j.orientation;
+        HandJointSample {
             stage_from_joint: Isometry3::from_parts(
                 Translation3::from(Vector3::from(j.position)),
-                UnitQuaternion::from_quaternion(q),
+                UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z)),
             ),
             radius: j.radius,
             valid: j.flags & layout::JOINT_VALID != 0,
             tracked: j.flags & layout::JOINT_VALID != 0 && j.flags & layout::JOINT_TRACKED != 0,
-        };
-    }
+        }
+    });
     let side = match h.side {
         HandSide::Left => Side::Left,
         HandSide::Right => Side::Right,
@@ -340,6 +345,7 @@ mod tests {
             let mut h = native_hand();
             corrupt(&mut h);
             assert_eq!(native_hand_sample(&h, 0), Err(why));
+            assert_eq!(validate_native_hand(&h), Err(why));
         }
         // A flag without VALID is never tracked.
         let mut h = native_hand();
