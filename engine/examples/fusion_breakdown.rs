@@ -9,7 +9,9 @@
 //! (mean, the mean error vector's norm = bias, the rest = noise), the fused error against the
 //! truth one system latency earlier (to tell lag from bias), and the raw external sample of
 //! the same segment scored at the present and at its own (past) time; plus the largest
-//! frame-to-frame jump beyond the true motion and when it happened.
+//! frame-to-frame jump beyond the true motion and when it happened. `BIAS=1` also prints each
+//! segment's mean error vector in its true frame; `ORACLE=1` runs the real fusion stage behind
+//! oracle latency, identification and calibration (to tell fusion errors from theirs).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -194,7 +196,15 @@ fn main() {
             }
         }
     }
-    let report = sim.run(Stages::standard(), &mut h);
+    let stages = if std::env::var("ORACLE").is_ok() {
+        let mut st = xrfusion_engine::sim::oracle_stages(sim.clone(), Default::default());
+        st.fusion = Box::new(xrfusion_engine::fusion::SkeletonFusion::default());
+        st
+    } else {
+        Stages::standard()
+    };
+    let report = sim.run(stages, &mut h);
+
     println!(
         "{:<18} {:>7} {:>7} {:>7} {:>8} {:>8} {:>8} {:>8} {:>6}",
         "segment", "mean", "bias", "noise", "vs past", "ext now", "ext pst", "jump", "at s"
@@ -230,6 +240,10 @@ fn main() {
             a.jump_t,
             a.rot / a.n
         );
+        if std::env::var("BIAS").is_ok() {
+            let b = a.vec / a.n * 1e3;
+            eprintln!("bias of {} in its true frame (mm): {:.0?}", s.name(), b.as_slice());
+        }
     }
     println!("mean over segments {:.1} mm", tot / n);
     println!("report fusion: {}", serde_json::to_string(&report.fusion).unwrap_or_default());

@@ -237,6 +237,24 @@ fn quasi_rigid(s: Segment) -> bool {
     matches!(s, Spine | Chest | UpperChest | LeftShoulder | RightShoulder)
 }
 
+/// The ancestor of `s` in whose frame `s`'s joint may be learned as a fixed bone vector: the
+/// nearest one for which `measured` holds, reached only across quasi-rigid segments (a moving
+/// joint in between, such as the shoulder joint between the chest and the elbow, makes the
+/// vector no bone).
+fn bone_reference(s: Segment, measured: impl Fn(Segment) -> bool) -> Option<Segment> {
+    let mut anc = s.parent();
+    while let Some(a) = anc {
+        if measured(a) {
+            return Some(a);
+        }
+        if !quasi_rigid(a) {
+            return None;
+        }
+        anc = a.parent();
+    }
+    None
+}
+
 /// Process noise (angular-acceleration density, rad²/s³) per segment: the spine is stiff,
 /// the extremities fast.
 fn segment_process_noise(s: Segment) -> f64 {
@@ -550,19 +568,13 @@ impl SkeletonFusion {
             let Some((pj, StreamKind::Pose | StreamKind::Position)) = latest[s.index()] else {
                 continue;
             };
-            let mut anc = s.parent();
-            while let Some(a) = anc {
-                if anc != s.parent() && !quasi_rigid(a) {
-                    break;
+            let measured = |a: Segment| matches!(latest[a.index()], Some((_, StreamKind::Pose)));
+            if let Some(a) = bone_reference(s, measured) {
+                let Some((pa, _)) = latest[a.index()] else { continue };
+                let v = pa.rotation.inverse() * (pj.translation.vector - pa.translation.vector);
+                if self.bone_learn[s.index()].is_none() {
+                    self.bone_learn[s.index()] = Some((a.index(), v, 1.0));
                 }
-                if let Some((pa, StreamKind::Pose)) = latest[a.index()] {
-                    let v = pa.rotation.inverse() * (pj.translation.vector - pa.translation.vector);
-                    if self.bone_learn[s.index()].is_none() {
-                        self.bone_learn[s.index()] = Some((a.index(), v, 1.0));
-                    }
-                    break;
-                }
-                anc = a.parent();
             }
         }
         self.hands = Some([
@@ -654,32 +666,24 @@ impl SkeletonFusion {
                 // Learn the bone vector from the nearest named ancestor's own measurement at
                 // the same time (interpolated in its history), never from the fused pose, which
                 // would feed the estimate back into itself.
-                let mut anc = src.segment.parent();
-                while let Some(a) = anc {
-                    if anc != src.segment.parent() && !quasi_rigid(a) {
-                        // A moving joint in between: the vector to a farther ancestor is no bone.
-                        break;
-                    }
-                    if let Some(sa) = self.named_stream[a.index()] {
-                        if let Some((cal, lat)) = self.system_view.get(&src.system) {
-                            let raw = ctx
-                                .streams
-                                .query_at(sa, m.t, *lat, Duration::from_millis(20))
-                                .into_value();
-                            if let Some(ext) = raw {
-                                let ga = cal * ext;
-                                let v = ga.rotation.inverse()
-                                    * (m.pose.translation.vector - ga.translation.vector);
-                                let e = self.bone_learn[k].get_or_insert((a.index(), v, 0.0));
-                                if e.0 == a.index() {
-                                    e.2 = (e.2 + 1.0).min(600.0);
-                                    e.1 += (v - e.1) / e.2;
-                                }
-                            }
+                let named = |a: Segment| self.named_stream[a.index()].is_some();
+                let reference = bone_reference(src.segment, named)
+                    .and_then(|a| Some((a, self.named_stream[a.index()]?)));
+                if let (Some((a, sa)), Some((cal, lat))) =
+                    (reference, self.system_view.get(&src.system))
+                {
+                    let raw =
+                        ctx.streams.query_at(sa, m.t, *lat, Duration::from_millis(20)).into_value();
+                    if let Some(ext) = raw {
+                        let ga = cal * ext;
+                        let v = ga.rotation.inverse()
+                            * (m.pose.translation.vector - ga.translation.vector);
+                        let e = self.bone_learn[k].get_or_insert((a.index(), v, 0.0));
+                        if e.0 == a.index() {
+                            e.2 = (e.2 + 1.0).min(600.0);
+                            e.1 += (v - e.1) / e.2;
                         }
-                        break;
                     }
-                    anc = a.parent();
                 }
             }
             _ => {}

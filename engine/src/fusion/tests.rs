@@ -135,26 +135,12 @@ fn updates_pull_the_chain_and_shrink_uncertainty() {
 /// sets are active with the spec's flags. Oracle latency/identification/calibration.
 #[test]
 fn anchors_match_the_runtime_and_sets_are_active() {
-    use crate::pipeline::{Engine, EngineConfig};
     use crate::skeleton::joint_sets::{locate_body, locate_hand, JointSet};
     let sc = Scenario::load(&shared().join("scenarios/kinect-skeleton.toml")).unwrap();
     let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
-    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
-    st.fusion = Box::new(SkeletonFusion::default());
-    let mut engine = Engine::new(EngineConfig::default(), st);
-    sim.register(&mut engine);
-    let samples = sim.generate();
-    let mut next = 0;
     let mut checked = 0;
     let mut out = Vec::new();
-    for k in 0..(10.0 * 90.0) as usize {
-        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
-        while next < samples.len() && samples[next].sample.arrival <= now {
-            let _ = engine.push(samples[next].sample);
-            next += 1;
-        }
-        let snap = engine.step(now);
-        let Some(sk) = snap.skeleton.clone() else { continue };
+    run_with_oracle(&sim, 10.0, |now, engine, sk| {
         for d in &sim.devices {
             let seg = match d.role {
                 crate::stream::DeviceRole::Head => Segment::Head,
@@ -169,24 +155,24 @@ fn anchors_match_the_runtime_and_sets_are_active() {
             // The runtime pose through the offset learned from the Kinect joints puts the
             // fused head and hands on the true segments (the runtime is the precise truth the user
             // sees; the offset is what fusion adds).
-            let truth = sim.motion.segment_pose(seg, now.as_secs_f64());
+            let truth = sim.motion.segment_pose(seg, now);
             let dev_in_joint = j.stage_from_joint.inverse() * runtime;
             assert!(dev_in_joint.translation.vector.norm() < 0.5);
-            if now.as_secs_f64() > 5.0 {
+            if now > 5.0 {
                 let e = (j.stage_from_joint.translation.vector - truth.translation.vector).norm();
-                assert!(e < 0.015, "{seg} at {now}: {e}");
+                assert!(e < 0.015, "{seg} at {now} s: {e}");
             }
             checked += 1;
         }
-        assert!(locate_body(Some(&sk), JointSet::MetaFullBody, &mut out));
+        assert!(locate_body(Some(sk), JointSet::MetaFullBody, &mut out));
         assert_eq!(out.len(), 84);
         assert!(out.iter().all(|l| l.orientation_valid && l.position_valid));
-        let (active, hand) = locate_hand(Some(&sk), Side::Left);
+        let (active, hand) = locate_hand(Some(sk), Side::Left);
         assert!(active);
         // No finger source: valid, never tracked, from the controller.
         assert!(hand.iter().all(|l| l.position_valid && !l.position_tracked && l.radius > 0.0));
         assert!(hand.iter().all(|l| l.source == JointSource::Controller));
-    }
+    });
     assert!(checked > 2000, "{checked}");
 }
 
@@ -198,17 +184,12 @@ fn anchors_match_the_runtime_and_sets_are_active() {
 /// the step beyond the true motion alone stays bounded too (looser: it also holds the coasting).
 #[test]
 fn a_stopped_system_loses_tracked_and_stays_valid() {
-    use crate::pipeline::{Engine, EngineConfig};
     let path = shared().join("scenarios/kinect-skeleton.toml");
     let text = std::fs::read_to_string(&path).unwrap()
         + "\n[[systems.events]]\nat_s = 20.0\nstop = true\n";
     let sc = Scenario::parse(&text, &path).unwrap();
     let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
-    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
-    st.fusion = Box::new(SkeletonFusion::default());
-    let mut engine = Engine::new(EngineConfig::default(), st);
-    sim.register(&mut engine);
-    let samples = sim.generate();
+    let (mut engine, samples) = oracle_engine(&sim);
     let mut next = 0;
     type Frame = (Vec<Vector3<f64>>, Vec<Vector3<f64>>);
     let mut prev: Option<Frame> = None;
@@ -276,7 +257,6 @@ fn a_stopped_system_loses_tracked_and_stays_valid() {
 /// tracked, and every joint stays valid.
 #[test]
 fn dropouts_never_make_a_joint_jump() {
-    use crate::pipeline::{Engine, EngineConfig};
     let path = shared().join("scenarios/kinect-skeleton.toml");
     let text = std::fs::read_to_string(&path)
         .unwrap()
@@ -287,11 +267,7 @@ fn dropouts_never_make_a_joint_jump() {
         );
     let sc = Scenario::parse(&text, &path).unwrap();
     let sim = Arc::new(Simulation::new(&sc, 7).unwrap());
-    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
-    st.fusion = Box::new(SkeletonFusion::default());
-    let mut engine = Engine::new(EngineConfig::default(), st);
-    sim.register(&mut engine);
-    let samples = sim.generate();
+    let (mut engine, samples) = oracle_engine(&sim);
     let kinect = &sim.systems[0];
     let gap_of = |seg: Segment, t: f64| {
         kinect
@@ -371,4 +347,67 @@ fn dropouts_never_make_a_joint_jump() {
     // of the 100-900 mm snaps of reacquired joints.
     assert!(worst_affected < 0.05, "{worst_affected}");
     assert!(untracked_checked > 20, "{untracked_checked}");
+}
+
+/// An engine with oracle latency, identification and calibration and the real fusion stage,
+/// registered for `sim`, and the samples `sim` generates.
+fn oracle_engine(sim: &Arc<Simulation>) -> (crate::pipeline::Engine, Vec<crate::sim::SimSample>) {
+    use crate::pipeline::{Engine, EngineConfig};
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SkeletonFusion::default());
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    sim.register(&mut engine);
+    (engine, sim.generate())
+}
+
+/// Runs `sim` through oracle latency, identification and calibration and the real fusion stage
+/// at 90 Hz for `duration_s`, calling `each` with every frame's time (s), the engine and the
+/// skeleton.
+fn run_with_oracle(
+    sim: &Arc<Simulation>,
+    duration_s: f64,
+    mut each: impl FnMut(f64, &crate::pipeline::Engine, &Skeleton),
+) {
+    let (mut engine, samples) = oracle_engine(sim);
+    let mut next = 0;
+    for k in 0..(duration_s * 90.0) as usize {
+        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        if let Some(sk) = engine.step(now).skeleton.clone() {
+            each(now.as_secs_f64(), &engine, &sk);
+        }
+    }
+}
+
+/// An arm seen at both ends stays on the truth: on the demo scenario (a Kinect-class skeleton
+/// that sees the chest, the elbows and the hands, but not the shoulders; controllers in the
+/// hands) the fused elbows stay within a few centimetres of the true ones. The elbow's bone
+/// used to be "learned" in the chest's frame across the moving shoulder joint, which put the
+/// elbows 11-15 cm off.
+#[test]
+fn an_arm_seen_at_both_ends_fuses_near_the_truth() {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tools/scenarios/demo.toml");
+    let sc = Scenario::load(&path).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let elbows = [Segment::LeftLowerArm, Segment::RightLowerArm];
+    let (mut sum, mut n) = ([0.0; 2], 0.0);
+    run_with_oracle(&sim, 20.0, |t, _, sk| {
+        if t < 8.0 {
+            return;
+        }
+        for (e, s) in sum.iter_mut().zip(elbows) {
+            let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+            *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+        }
+        n += 1.0;
+    });
+    assert!(n > 900.0, "{n}");
+    let mean = sum.map(|s| s / n);
+    println!("mean elbow error: left {:.1} mm, right {:.1} mm", mean[0] * 1e3, mean[1] * 1e3);
+    // The Kinect's own elbow samples are 15 mm noisy and 65 ms late (about 30 mm at the
+    // present); the bug gave 110-145 mm.
+    assert!(mean.iter().all(|&e| e < 0.07), "{mean:?}");
 }
