@@ -7,7 +7,9 @@
 //! long as the noise parameters use it too; time in seconds.
 //!
 //! The filter state is `[p; v; b]`: the point, its velocity and the drifting stream's offset
-//! (`z_drift = p + b`), with white acceleration on `p` and a random walk on `b`. The precise
+//! (`z_drift = p + b`), with white acceleration on `p` and a mean-reverting (Ornstein-Uhlenbeck)
+//! offset `b`: the drifting stream's calibration is right on average, its error wanders away and
+//! back with a correlation time `drift_tau_s` (a plain random walk when that is infinite). The precise
 //! stream measures `p` with a confidence (`R / confidence`), gated by Mahalanobis distance; while
 //! it sees the point the offset is learned, and when it loses it the drifting stream carries the
 //! point on from where the precise one left it, instead of jumping to its own biased position.
@@ -46,8 +48,11 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometry3<f64>> 
 pub struct PointFusionConfig {
     /// White-acceleration density of the point (unit²/s³).
     pub accel_density: f64,
-    /// Random-walk density of the drifting stream's offset (unit²/s).
+    /// Diffusion density of the drifting stream's offset (unit²/s).
     pub drift_density: f64,
+    /// Correlation time of that offset (s): it reverts to zero with this time constant, so its
+    /// stationary variance is `drift_density · drift_tau_s / 2`. `f64::INFINITY`: a random walk.
+    pub drift_tau_s: f64,
     /// 1σ noise of the precise and the drifting stream (unit).
     pub precise_sigma: f64,
     pub drifting_sigma: f64,
@@ -81,9 +86,16 @@ impl PointFusion {
         if dt == 0.0 {
             return;
         }
+        let decay = (-dt / self.cfg.drift_tau_s).exp();
+        let drift_q = if self.cfg.drift_tau_s.is_finite() {
+            self.cfg.drift_density * self.cfg.drift_tau_s / 2.0 * (1.0 - decay * decay)
+        } else {
+            self.cfg.drift_density * dt
+        };
         let mut f = M9::identity();
         for i in 0..3 {
             f[(i, i + 3)] = dt;
+            f[(i + 6, i + 6)] = decay;
         }
         let mut q = M9::zeros();
         let qa = self.cfg.accel_density;
@@ -92,7 +104,7 @@ impl PointFusion {
             q[(i, i + 3)] = qa * dt.powi(2) / 2.0;
             q[(i + 3, i)] = q[(i, i + 3)];
             q[(i + 3, i + 3)] = qa * dt;
-            q[(i + 6, i + 6)] = self.cfg.drift_density * dt;
+            q[(i + 6, i + 6)] = drift_q;
         }
         self.x = f * self.x;
         self.p = f * self.p * f.transpose() + q;
@@ -125,11 +137,18 @@ impl PointFusion {
             self.x.fixed_rows_mut::<3>(0).copy_from(&p0);
             self.x.fixed_rows_mut::<3>(6).copy_from(&(drifting - p0));
             self.p = M9::identity();
+            // Without a precise sample the offset is only known to its prior: the stationary
+            // spread of a mean-reverting drift, or a wide one for a random walk.
+            let unseen = if self.cfg.drift_tau_s.is_finite() {
+                self.cfg.drift_density * self.cfg.drift_tau_s / 2.0
+            } else {
+                100.0 * self.cfg.precise_sigma.powi(2)
+            };
             for i in 0..3 {
                 self.p[(i, i)] = self.cfg.precise_sigma.powi(2);
                 self.p[(i + 3, i + 3)] = 1e2 * self.cfg.precise_sigma.powi(2);
                 self.p[(i + 6, i + 6)] =
-                    if precise.is_some() { 2.0 } else { 100.0 } * self.cfg.precise_sigma.powi(2);
+                    if precise.is_some() { 2.0 * self.cfg.precise_sigma.powi(2) } else { unseen };
             }
             self.started = true;
             self.t = Some(t);
@@ -189,16 +208,21 @@ mod tests {
         assert!(e.rotation.angle_to(&t.rotation) < 1e-9);
     }
 
-    #[test]
-    fn drift_is_learned_and_carried_through_gaps() {
-        let cfg = PointFusionConfig {
+    /// Metres: a 1 cm precise stream, a 3 mm drifting one.
+    fn config(drift_density: f64, drift_tau_s: f64) -> PointFusionConfig {
+        PointFusionConfig {
             accel_density: 1.0,
-            drift_density: 1e-4,
+            drift_density,
+            drift_tau_s,
             precise_sigma: 0.01,
             drifting_sigma: 0.003,
             gate: 16.27,
-        };
-        let mut f = PointFusion::new(cfg);
+        }
+    }
+
+    #[test]
+    fn drift_is_learned_and_carried_through_gaps() {
+        let mut f = PointFusion::new(config(1e-4, f64::INFINITY));
         let bias = Vector3::new(0.1, -0.05, 0.02);
         let mut last = Vector3::zeros();
         for k in 0..600 {
@@ -208,5 +232,24 @@ mod tests {
             last = f.step(t, p + bias, precise) - p;
         }
         assert!(last.norm() < 0.01, "{last}");
+    }
+
+    #[test]
+    fn a_mean_reverting_offset_is_forgotten_in_a_long_gap() {
+        // The offset learned while the precise stream saw the point decays with drift_tau_s:
+        // long after the precise stream is gone the output follows the drifting stream's own
+        // (calibrated) position, shortly after it still carries the learned offset.
+        let mut f = PointFusion::new(config(2e-3, 0.5));
+        let bias = Vector3::new(0.1, -0.05, 0.02);
+        let mut offsets = Vec::new();
+        for k in 0..900 {
+            let t = k as f64 / 90.0;
+            let p = Vector3::new((t * 2.0).sin() * 0.3, 0.0, 0.0);
+            let precise = (k < 300).then_some((p, 1.0));
+            offsets.push(p + bias - f.step(t, p + bias, precise));
+        }
+        assert!((offsets[299] - bias).norm() < 0.01, "{}", offsets[299]);
+        assert!((offsets[310] - bias).norm() < 0.3 * bias.norm(), "{}", offsets[310]);
+        assert!(offsets[899].norm() < 0.01, "{}", offsets[899]);
     }
 }

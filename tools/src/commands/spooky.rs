@@ -136,6 +136,7 @@ pub fn run(args: Args) -> Result<(), String> {
         let cfg = PointFusionConfig {
             accel_density: 2.0e5,
             drift_density: 30.0,
+            drift_tau_s: f64::INFINITY,
             precise_sigma: 2.0,
             drifting_sigma: 0.5,
             gate: 16.27,
