@@ -163,3 +163,25 @@ fn demo_runs_the_built_in_scenario() {
     let r: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["scenario"], "demo");
 }
+
+/// The spooky-hands recordings are read as their data README describes them: its table (errors
+/// against OptiTrack without alignment, frames 100-500) comes out of our reading, and every
+/// frame of every hand gets a fused position.
+#[test]
+fn spooky_hands_reading_reproduces_the_data_readme() {
+    let out = xrfusion(&["evaluate-spooky-hands", shared("data/spooky-hands").to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for row in [
+        "| test1 | L | 12.2 ± 3.9 | 24.7 ± 13.8 | 26.9 ± 12.4 |",
+        "| test1 | R | 13.0 ± 3.2 | 20.3 ± 9.5 | 23.8 ± 9.0 |",
+        "| test2 | L | 14.1 ± 4.6 | 23.8 ± 14.3 | 21.4 ± 8.2 |",
+        "| test2 | R | 11.9 ± 2.6 | 26.9 ± 19.1 | 23.5 ± 9.9 |",
+        "| balltest | L | 12.0 ± 2.0 | 32.2 ± 7.8 | 22.6 ± 5.1 |",
+        "| balltest | R | 14.1 ± 4.3 | 38.0 ± 11.6 | 23.0 ± 14.3 |",
+    ] {
+        assert!(text.contains(row), "missing {row} in\n{text}");
+    }
+    for frames in ["696/696", "651/651", "752/752"] {
+        assert_eq!(text.matches(frames).count(), 2, "{frames} in\n{text}");
+    }
+}

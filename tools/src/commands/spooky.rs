@@ -3,16 +3,30 @@
 //! Neuron (IMU glove, always on, drifting) and OptiTrack (reference), wrist positions in cm in the
 //! head frame, one line per frame at ~90 Hz, no timestamps.
 //!
-//! xrfusion calibrates the Perception Neuron stream into the Leap Motion frame from the data alone
-//! (position only: a rigid fit over the frames where the Leap saw the hand, both hands pooled),
-//! fuses both per hand ([`PointFusion`]: Leap with a view-angle confidence, PN with a learned
-//! drift offset), and only for evaluation rigidly aligns each output (ours, the thesis's fused
-//! result, PN alone; one transform per output and recording, both hands pooled, fitted on the
-//! evaluated frames) to OptiTrack. Errors over frames 100-500, mean ± sd, in cm.
+//! Reading rules (each established from the files themselves, see [`load`]):
+//! - `0 0 0` is "not tracking" for every system.
+//! - The Leap reports a constant placeholder pose when it sees no hand (≈ 8.7, ±56.6, -85.1);
+//!   it is the pose that recurs to within a tenth of a millimetre, which a tracked hand never does.
+//! - OptiTrack is not in the head frame of the other files but in an axis permutation of it; the
+//!   signed permutation (rotation or mirror) is the one that puts it on the Leap where both track.
+//!
+//! With those rules the first table reproduces the data README (errors without any alignment).
+//!
+//! xrfusion then works from the Leap and PN streams alone (OptiTrack is only scored against): it
+//! estimates PN's delay against the Leap and calibrates PN into the Leap frame (a rigid fit, or a
+//! mirrored one if that explains the data better, both hands pooled, position only), estimates
+//! the statistics of PN's residual drift from the frames the Leap sees, and fuses both per hand
+//! ([`PointFusion`]: Leap with a view-angle confidence, PN with a mean-reverting drift offset that
+//! is learned where the Leap sees the hand and carried through its gaps). For evaluation every
+//! output (ours, the thesis's fused result, PN alone) gets the same treatment: one rigid
+//! alignment per output and recording, both hands pooled, fitted on the evaluated frames. Errors
+//! over frames 100-500, mean ± sd, in cm.
 
+use std::ops::Range;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Matrix3, Vector3};
 use xrfusion_engine::fusion::points::{kabsch, optical_confidence, PointFusion, PointFusionConfig};
 
 #[derive(Debug, clap::Args)]
@@ -21,43 +35,152 @@ pub struct Args {
     pub dir: PathBuf,
 }
 
-/// The Leap's "no hand" placeholder (cm): it reports this pose when it does not see the hand.
-const LEAP_IDLE: [f64; 3] = [8.7207, 56.646, -85.0709];
-const RATE_HZ: f64 = 90.0;
-const EVAL: std::ops::Range<usize> = 100..500;
+type Track = Vec<Option<Vector3<f64>>>;
 
-fn read(path: &Path) -> Result<Vec<Vector3<f64>>, String> {
+const RATE_HZ: f64 = 90.0;
+const EVAL: Range<usize> = 100..500;
+/// The largest PN delay against the Leap searched for (frames, either sign): ±110 ms.
+const MAX_LAG_FRAMES: i64 = 10;
+/// The longest separation over which PN's drift statistics are measured (frames): 2 s.
+const MAX_DRIFT_SEPARATION: usize = 180;
+
+fn read_points(path: &Path) -> Result<Vec<Vector3<f64>>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     text.lines()
-        .filter(|l| !l.trim().is_empty())
         .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
         .map(|(i, l)| {
             let v: Vec<f64> = l
                 .split_whitespace()
                 .map(|x| x.parse::<f64>())
                 .collect::<Result<_, _>>()
                 .map_err(|e| format!("{}:{}: {e}", path.display(), i + 1))?;
-            if v.len() != 3 {
-                return Err(format!("{}:{}: expected 3 numbers", path.display(), i + 1));
+            match v[..] {
+                [x, y, z] if v.iter().all(|c| c.is_finite()) => Ok(Vector3::new(x, y, z)),
+                _ => Err(format!("{}:{}: expected 3 finite numbers", path.display(), i + 1)),
             }
-            Ok(Vector3::new(v[0], v[1], v[2]))
         })
         .collect()
 }
 
-fn leap_sees(p: &Vector3<f64>, left: bool) -> bool {
-    let idle =
-        Vector3::new(LEAP_IDLE[0], if left { -LEAP_IDLE[1] } else { LEAP_IDLE[1] }, LEAP_IDLE[2]);
-    (p - idle).norm() > 1.0
+/// `0 0 0` means the system did not track the hand in that frame.
+fn tracked(samples: &[Vector3<f64>]) -> Track {
+    samples.iter().map(|p| (*p != Vector3::zeros()).then_some(*p)).collect()
+}
+
+/// The Leap's "no hand" pose: the position that recurs (to 0.1 mm) in at least a tenth of the
+/// frames. A tracked hand jitters by millimetres, so it never repeats that exactly that often.
+fn placeholder(track: &Track) -> Option<Vector3<f64>> {
+    let seen: Vec<Vector3<f64>> = track.iter().flatten().copied().collect();
+    let (count, pose) = seen
+        .iter()
+        .map(|p| (seen.iter().filter(|q| (*q - p).norm() < 0.01).count(), *p))
+        .max_by_key(|(n, _)| *n)?;
+    (count * 10 >= track.len()).then_some(pose)
+}
+
+/// The Leap track with its placeholder frames marked as not tracking.
+fn leap_track(samples: &[Vector3<f64>]) -> Track {
+    let mut t = tracked(samples);
+    if let Some(idle) = placeholder(&t) {
+        for p in &mut t {
+            if p.is_some_and(|p| (p - idle).norm() < 0.01) {
+                *p = None;
+            }
+        }
+    }
+    t
+}
+
+/// An always-on stream with its rare dropouts held at the nearest earlier (or, at the start,
+/// later) sample; `None` if it never tracked.
+fn held(track: &Track) -> Option<Vec<Vector3<f64>>> {
+    let mut last = *track.iter().flatten().next()?;
+    Some(
+        track
+            .iter()
+            .map(|p| {
+                if let Some(p) = p {
+                    last = *p;
+                }
+                last
+            })
+            .collect(),
+    )
+}
+
+/// The 48 signed axis permutations (24 rotations, 24 mirrors).
+fn axis_swaps() -> Vec<Matrix3<f64>> {
+    let perms = [[0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]];
+    let mut out = Vec::new();
+    for p in perms {
+        for signs in 0..8 {
+            let mut m = Matrix3::zeros();
+            for (row, &col) in p.iter().enumerate() {
+                m[(row, col)] = if signs >> row & 1 == 1 { -1.0 } else { 1.0 };
+            }
+            out.push(m);
+        }
+    }
+    out
 }
 
 struct Hand {
-    opti: Vec<Vector3<f64>>,
-    leap: Vec<Vector3<f64>>,
+    left: bool,
+    /// OptiTrack in the head frame (after the axis swap).
+    opti: Track,
+    leap: Track,
     pn: Vec<Vector3<f64>>,
     thesis: Vec<Vector3<f64>>,
-    left: bool,
+}
+
+struct Recording {
+    hands: Vec<Hand>,
+    /// The axis swap that maps the OptiTrack files into the head frame.
+    opti_axes: Matrix3<f64>,
+}
+
+/// The recording in `dir`: both hands, every file cut to the shortest, the OptiTrack axis swap
+/// chosen as the one with the smallest mean distance to the Leap over the frames both track.
+fn load(dir: &Path) -> Result<Recording, String> {
+    let mut raw = Vec::new();
+    for (s, pn, left) in [("l", "PN_LeftHand", true), ("r", "PN_RightHand", false)] {
+        let file = |name: String| read_points(&dir.join(name));
+        raw.push((
+            left,
+            tracked(&file(format!("Optitrack_hand_{s}.csv"))?),
+            leap_track(&file(format!("LeapPosition_hand_{s}.csv"))?),
+            tracked(&file(format!("{pn}.csv"))?),
+            tracked(&file(format!("Fused_hand_{s}.csv"))?),
+        ));
+    }
+    let n = raw.iter().map(|h| h.1.len().min(h.2.len()).min(h.3.len()).min(h.4.len())).min();
+    let n = n.unwrap_or(0);
+    let both: Vec<(Vector3<f64>, Vector3<f64>)> =
+        raw.iter().flat_map(|h| (0..n).filter_map(|i| Some((h.1[i]?, h.2[i]?)))).collect();
+    let mean_distance = |m: &Matrix3<f64>| {
+        both.iter().map(|(o, l)| (m * o - l).norm()).sum::<f64>() / both.len() as f64
+    };
+    let opti_axes = axis_swaps()
+        .into_iter()
+        .min_by(|a, b| mean_distance(a).total_cmp(&mean_distance(b)))
+        .filter(|_| !both.is_empty())
+        .ok_or_else(|| format!("{}: OptiTrack and the Leap never track together", dir.display()))?;
+    let always = |t: &Track, what: &str| {
+        held(&t[..n].to_vec()).ok_or_else(|| format!("{}: {what} never tracks", dir.display()))
+    };
+    let mut hands = Vec::new();
+    for (left, opti, leap, pn, thesis) in raw {
+        hands.push(Hand {
+            left,
+            opti: opti[..n].iter().map(|o| o.map(|o| opti_axes * o)).collect(),
+            leap: leap[..n].to_vec(),
+            pn: always(&pn, "Perception Neuron")?,
+            thesis: always(&thesis, "the thesis's fused output")?,
+        });
+    }
+    Ok(Recording { hands, opti_axes })
 }
 
 fn stats(e: &[f64]) -> (f64, f64) {
@@ -67,130 +190,378 @@ fn stats(e: &[f64]) -> (f64, f64) {
     (m, v.sqrt())
 }
 
-/// Errors (cm) of each hand's output after one rigid alignment of both hands to OptiTrack.
+/// The evaluated frames of a hand: frames 100-500 where OptiTrack tracks.
+fn evaluated(h: &Hand) -> impl Iterator<Item = (usize, Vector3<f64>)> + '_ {
+    EVAL.filter_map(|i| Some((i, (*h.opti.get(i)?)?)))
+}
+
+/// Errors (cm) of each hand's output without any alignment (the data README's numbers), on the
+/// evaluated frames where the output has a position.
+fn raw_errors(h: &Hand, out: impl Fn(usize) -> Option<Vector3<f64>>) -> Vec<f64> {
+    evaluated(h).filter_map(|(i, o)| Some((out(i)? - o).norm())).collect()
+}
+
+/// Errors (cm) of each hand's output after one rigid alignment of both hands to OptiTrack,
+/// fitted on the evaluated frames.
 fn aligned_errors(hands: &[Hand], out: &[Vec<Vector3<f64>>]) -> Vec<Vec<f64>> {
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    for (h, o) in hands.iter().zip(out) {
-        for i in EVAL {
-            if i < h.opti.len() && h.opti[i] != Vector3::zeros() {
-                a.push(o[i]);
-                b.push(h.opti[i]);
-            }
-        }
-    }
-    let t = kabsch(&a, &b).unwrap_or_else(nalgebra::Isometry3::identity);
+    let pairs: Vec<(Vector3<f64>, Vector3<f64>)> =
+        hands.iter().zip(out).flat_map(|(h, o)| evaluated(h).map(|(i, r)| (o[i], r))).collect();
+    let (a, b): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
+    let t = kabsch(&a, &b).unwrap_or_else(Isometry3::identity);
     hands
         .iter()
         .zip(out)
         .map(|(h, o)| {
-            EVAL.filter(|&i| i < h.opti.len() && h.opti[i] != Vector3::zeros())
-                .map(|i| (t.transform_point(&o[i].into()).coords - h.opti[i]).norm())
+            evaluated(h).map(|(i, r)| (t.transform_point(&o[i].into()).coords - r).norm()).collect()
+        })
+        .collect()
+}
+
+/// PN sample `i` delayed by `lag` frames (`pn[i + lag]` is what PN reported about frame `i`),
+/// clamped to the recording.
+fn pn_at(pn: &[Vector3<f64>], i: usize, lag: i64) -> Vector3<f64> {
+    pn[(i as i64 + lag).clamp(0, pn.len() as i64 - 1) as usize]
+}
+
+/// PN in the Leap frame, from the Leap and PN data alone.
+struct Calibration {
+    /// PN's delay behind the Leap (frames).
+    lag: i64,
+    leap_from_pn: Isometry3<f64>,
+    /// Median PN → Leap residual (cm).
+    residual: f64,
+}
+
+impl Calibration {
+    fn pn(&self, pn: &[Vector3<f64>], i: usize) -> Vector3<f64> {
+        self.leap_from_pn.transform_point(&pn_at(pn, i, self.lag).into()).coords
+    }
+}
+
+/// The rigid fit of `a` onto `b` that ignores gross outliers (PN glitches, a Leap that confused
+/// the hands): refitted three times on the pairs within three times the median residual. Returns
+/// the transform and the median residual.
+fn robust_fit(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Isometry3<f64>, f64)> {
+    let residuals = |t: &Isometry3<f64>| -> Vec<f64> {
+        a.iter().zip(b).map(|(p, q)| (t.transform_point(&(*p).into()).coords - q).norm()).collect()
+    };
+    let median = |r: &[f64]| {
+        let mut r = r.to_vec();
+        r.sort_by(f64::total_cmp);
+        r[r.len() / 2]
+    };
+    let mut t = kabsch(a, b)?;
+    for _ in 0..3 {
+        let r = residuals(&t);
+        let cut = 3.0 * median(&r);
+        let (ka, kb): (Vec<_>, Vec<_>) =
+            a.iter().zip(b).zip(&r).filter(|(_, e)| **e <= cut).map(|((p, q), _)| (*p, *q)).unzip();
+        t = kabsch(&ka, &kb)?;
+    }
+    Some((t, median(&residuals(&t))))
+}
+
+/// The delay and rigid transform that best map PN onto the Leap over the frames the Leap sees a
+/// hand (both hands pooled; smallest median residual of [`robust_fit`]). Both are in the game
+/// engine's head frame, so no mirror is fitted: [`same_handedness`] checks that from the data.
+fn calibrate(hands: &[Hand]) -> Option<Calibration> {
+    let mut best: Option<Calibration> = None;
+    for lag in -MAX_LAG_FRAMES..=MAX_LAG_FRAMES {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for h in hands {
+            for (i, l) in h.leap.iter().enumerate() {
+                if let Some(l) = l {
+                    a.push(pn_at(&h.pn, i, lag));
+                    b.push(*l);
+                }
+            }
+        }
+        let Some((t, residual)) = robust_fit(&a, &b) else { continue };
+        if best.as_ref().is_none_or(|c| residual < c.residual) {
+            best = Some(Calibration { lag, leap_from_pn: t, residual });
+        }
+    }
+    best
+}
+
+/// Whether the Leap and PN agree on which side each hand is (the left hand at smaller y than the
+/// right one in both, on average over the frames the Leap sees them).
+fn same_handedness(hands: &[Hand]) -> bool {
+    let side = |h: &Hand| {
+        let seen: Vec<usize> = (0..h.leap.len()).filter(|&i| h.leap[i].is_some()).collect();
+        let mean = |f: &dyn Fn(usize) -> f64| {
+            seen.iter().map(|&i| f(i)).sum::<f64>() / seen.len().max(1) as f64
+        };
+        (mean(&|i| h.leap[i].map_or(0.0, |l| l.y)), mean(&|i| h.pn[i].y))
+    };
+    let [l, r] = [&hands[0], &hands[1]].map(side);
+    (l.0 < r.0) == (l.1 < r.1)
+}
+
+/// PN's residual drift in the Leap frame as a mean-reverting process, from the frames the Leap
+/// sees: the structure function of the offset `d = leap - pn` per axis,
+/// `D(k) = E|d(i+k) - d(i)|² / 3 = 2σ_n² + 2σ_b²(1 - e^{-k·dt/τ})`, fitted over separations up to
+/// 2 s (least squares in `σ_n², σ_b²` for each τ on a log grid). Returns (σ_b², τ s).
+fn drift_model(hands: &[Hand], cal: &Calibration) -> Option<(f64, f64)> {
+    let mut d = vec![(0.0, 0usize); MAX_DRIFT_SEPARATION + 1];
+    for h in hands {
+        let off: Track =
+            h.leap.iter().enumerate().map(|(i, l)| l.map(|l| l - cal.pn(&h.pn, i))).collect();
+        for (k, dk) in d.iter_mut().enumerate().skip(1) {
+            for i in 0..off.len().saturating_sub(k) {
+                if let (Some(a), Some(b)) = (off[i], off[i + k]) {
+                    dk.0 += (b - a).norm_squared() / 3.0;
+                    dk.1 += 1;
+                }
+            }
+        }
+    }
+    let pts: Vec<(f64, f64, f64)> = d
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, n))| *n > 0)
+        .map(|(k, (s, n))| (k as f64 / RATE_HZ, s / *n as f64, *n as f64))
+        .collect();
+    let mut best: Option<(f64, f64, f64)> = None;
+    for step in 0..=60 {
+        let tau = 0.02 * 10f64.powf(step as f64 / 20.0); // 20 ms .. 20 s
+                                                         // Weighted least squares for D = a + b·g(k), g = 1 - e^{-t/τ}.
+        let (mut sw, mut sg, mut sgg, mut sd, mut sgd) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(t, dv, w) in &pts {
+            let g = 1.0 - (-t / tau).exp();
+            sw += w;
+            sg += w * g;
+            sgg += w * g * g;
+            sd += w * dv;
+            sgd += w * g * dv;
+        }
+        let det = sw * sgg - sg * sg;
+        if det <= 0.0 {
+            continue;
+        }
+        let b = ((sw * sgd - sg * sd) / det).max(0.0);
+        let a = ((sd - b * sg) / sw).max(0.0);
+        let sse: f64 =
+            pts.iter().map(|&(t, dv, w)| w * (a + b * (1.0 - (-t / tau).exp()) - dv).powi(2)).sum();
+        if best.is_none_or(|(e, _, _)| sse < e) {
+            best = Some((sse, b / 2.0, tau));
+        }
+    }
+    best.map(|(_, var, tau)| (var, tau))
+}
+
+/// The white noise (1σ, cm) of a stream from its second differences over consecutive tracked
+/// frames: `var(x[i-1] - 2x[i] + x[i+1]) = 6σ²` for white noise (motion adds to it, so this is an
+/// upper bound at 90 Hz hand speeds).
+fn white_sigma<'a>(tracks: impl Iterator<Item = &'a Track>) -> Option<f64> {
+    let (mut s, mut n) = (0.0, 0usize);
+    for t in tracks {
+        for w in t.windows(3) {
+            if let [Some(a), Some(b), Some(c)] = w {
+                s += (a - 2.0 * b + c).norm_squared() / 3.0;
+                n += 1;
+            }
+        }
+    }
+    (n > 0).then(|| (s / n as f64 / 6.0).sqrt())
+}
+
+/// The fused wrist per hand (Leap frame), one position per frame.
+fn fuse(hands: &[Hand], cal: &Calibration, cfg: PointFusionConfig) -> Vec<Vec<Vector3<f64>>> {
+    hands
+        .iter()
+        .map(|h| {
+            let mut f = PointFusion::new(cfg);
+            (0..h.pn.len())
+                .map(|i| {
+                    // The Leap looks forward (+x) from the headset: ~70° half field of view,
+                    // reliable to ~60 cm.
+                    let precise = h.leap[i].map(|z| {
+                        (z, optical_confidence(&z, &Vector3::x(), 70f64.to_radians(), 60.0))
+                    });
+                    f.step(i as f64 / RATE_HZ, cal.pn(&h.pn, i), precise)
+                })
                 .collect()
         })
         .collect()
 }
 
+fn fmt(s: (f64, f64)) -> String {
+    format!("{:.1} ± {:.1}", s.0, s.1)
+}
+
 pub fn run(args: Args) -> Result<(), String> {
-    println!("| recording | hand | Leap (when tracking) | Perception Neuron | thesis fused | xrfusion | frames with a position |");
+    const RECORDINGS: [&str; 3] = ["test1", "test2", "balltest"];
+    let mut recs = Vec::new();
+    for name in RECORDINGS {
+        recs.push(load(&args.dir.join(name))?);
+    }
+
+    println!(
+        "Reading check: errors against OptiTrack without any alignment (the data README's table)"
+    );
+    println!();
+    println!("| recording | hand | Leap (when tracking) | Perception Neuron | thesis fused | Leap tracks | OptiTrack axes (head = M · file) |");
     println!("|---|---|---|---|---|---|---|");
+    for (name, rec) in RECORDINGS.iter().zip(&recs) {
+        let m = rec.opti_axes;
+        for h in &rec.hands {
+            let seen = h.leap.iter().filter(|l| l.is_some()).count();
+            println!(
+                "| {name} | {} | {} | {} | {} | {:.0}% | [{:+.0} {:+.0} {:+.0}; {:+.0} {:+.0} {:+.0}; {:+.0} {:+.0} {:+.0}] |",
+                if h.left { "L" } else { "R" },
+                fmt(stats(&raw_errors(h, |i| h.leap[i]))),
+                fmt(stats(&raw_errors(h, |i| Some(h.pn[i])))),
+                fmt(stats(&raw_errors(h, |i| Some(h.thesis[i])))),
+                100.0 * seen as f64 / h.leap.len().max(1) as f64,
+                m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)],
+                m[(2, 0)], m[(2, 1)], m[(2, 2)],
+            );
+        }
+    }
+    println!();
+    println!("| recording | hand | Perception Neuron | thesis fused | xrfusion | frames with a position | PN delay | PN → Leap median residual | drift σ, τ |");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let mut all_ok = true;
-    for rec in ["test1", "test2", "balltest"] {
-        let d = args.dir.join(rec);
-        let mut hands = Vec::new();
-        for (s, pn, left) in [("l", "PN_LeftHand", true), ("r", "PN_RightHand", false)] {
-            hands.push(Hand {
-                opti: read(&d.join(format!("Optitrack_hand_{s}.csv")))?,
-                leap: read(&d.join(format!("LeapPosition_hand_{s}.csv")))?,
-                pn: read(&d.join(format!("{pn}.csv")))?,
-                thesis: read(&d.join(format!("Fused_hand_{s}.csv")))?,
-                left,
-            });
+    let (mut frames, mut fuse_time) = (0usize, 0.0);
+    let started = Instant::now();
+    for (name, rec) in RECORDINGS.iter().zip(&recs) {
+        let hands = &rec.hands;
+        if !same_handedness(hands) {
+            return Err(format!("{name}: the Leap and PN disagree on which hand is left"));
         }
-        // Calibration PN -> Leap from the data alone: frames where the Leap saw a hand.
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        for h in &hands {
-            for i in 0..h.leap.len().min(h.pn.len()) {
-                if leap_sees(&h.leap[i], h.left) {
-                    a.push(h.pn[i]);
-                    b.push(h.leap[i]);
-                }
-            }
-        }
-        // Handedness from the data: the Leap's frame may be mirrored against the glove's (the
-        // README warns of it); fit both and keep the one the rigid fit explains better.
-        let mirror = |v: &Vector3<f64>| Vector3::new(v.x, -v.y, v.z);
-        let rms = |t: &nalgebra::Isometry3<f64>, b: &[Vector3<f64>]| {
-            (a.iter()
-                .zip(b)
-                .map(|(p, q)| (t.transform_point(&(*p).into()).coords - q).norm_squared())
-                .sum::<f64>()
-                / a.len().max(1) as f64)
-                .sqrt()
-        };
-        let bm: Vec<Vector3<f64>> = b.iter().map(mirror).collect();
-        let direct = kabsch(&a, &b).ok_or("too few frames where the Leap sees a hand")?;
-        let mirrored = kabsch(&a, &bm).ok_or("too few frames where the Leap sees a hand")?;
-        let flip = rms(&mirrored, &bm) < rms(&direct, &b);
-        let leap_from_pn = if flip { mirrored } else { direct };
-        let leap_at = |v: &Vector3<f64>| if flip { mirror(v) } else { *v };
+        let cal = calibrate(hands)
+            .ok_or_else(|| format!("{name}: too few frames where the Leap sees a hand"))?;
+        let (drift_var, drift_tau) =
+            drift_model(hands, &cal).ok_or_else(|| format!("{name}: no drift statistics"))?;
+        let leap_sigma = white_sigma(hands.iter().map(|h| &h.leap)).unwrap_or(1.0);
+        let pn_tracks: Vec<Track> = hands
+            .iter()
+            .map(|h| (0..h.pn.len()).map(|i| Some(cal.pn(&h.pn, i))).collect())
+            .collect();
+        let pn_sigma = white_sigma(pn_tracks.iter()).unwrap_or(1.0);
         let cfg = PointFusionConfig {
+            // Hand accelerations of a few m/s² (cm²/s³).
             accel_density: 2.0e5,
-            drift_density: 30.0,
-            drift_tau_s: f64::INFINITY,
-            precise_sigma: 2.0,
-            drifting_sigma: 0.5,
+            drift_density: 2.0 * drift_var / drift_tau,
+            drift_tau_s: drift_tau,
+            precise_sigma: leap_sigma,
+            drifting_sigma: pn_sigma,
+            // χ²₃ 99.9 %
             gate: 16.27,
         };
-        let mut outs = Vec::new();
-        for h in &hands {
-            let mut f = PointFusion::new(cfg);
-            let n = h.pn.len().min(h.leap.len());
-            let mut o = Vec::with_capacity(n);
-            for i in 0..n {
-                let pn = leap_from_pn.transform_point(&h.pn[i].into()).coords;
-                // The Leap looks forward (+x) from the headset, ~70° half field of view, ~60 cm.
-                let precise = leap_sees(&h.leap[i], h.left).then(|| {
-                    let z = leap_at(&h.leap[i]);
-                    (z, optical_confidence(&z, &Vector3::x(), 70f64.to_radians(), 60.0))
-                });
-                o.push(f.step(i as f64 / RATE_HZ, pn, precise));
-            }
-            outs.push(o);
-        }
-        eprintln!(
-            "{rec}: Leap frame {} relative to the glove",
-            if flip { "mirrored (y)" } else { "same handedness" }
-        );
-        let ours = aligned_errors(&hands, &outs);
+        let t0 = Instant::now();
+        let outs = fuse(hands, &cal, cfg);
+        fuse_time += t0.elapsed().as_secs_f64();
+        frames += outs.iter().map(Vec::len).sum::<usize>();
+        let ours = aligned_errors(hands, &outs);
         let thesis =
-            aligned_errors(&hands, &hands.iter().map(|h| h.thesis.clone()).collect::<Vec<_>>());
-        let pn = aligned_errors(&hands, &hands.iter().map(|h| h.pn.clone()).collect::<Vec<_>>());
+            aligned_errors(hands, &hands.iter().map(|h| h.thesis.clone()).collect::<Vec<_>>());
+        let pn = aligned_errors(hands, &hands.iter().map(|h| h.pn.clone()).collect::<Vec<_>>());
         for (k, h) in hands.iter().enumerate() {
-            // The Leap alone, where it tracks (as in the data README, no alignment).
-            let leap: Vec<f64> = EVAL
-                .filter(|&i| h.opti[i] != Vector3::zeros() && leap_sees(&h.leap[i], h.left))
-                .map(|i| (h.leap[i] - h.opti[i]).norm())
-                .collect();
-            let (o, t, p, l) = (stats(&ours[k]), stats(&thesis[k]), stats(&pn[k]), stats(&leap));
+            let (o, t, p) = (stats(&ours[k]), stats(&thesis[k]), stats(&pn[k]));
             let ok = o.0 < t.0 && o.0 < p.0;
             all_ok &= ok;
             println!(
-                "| {rec} | {} | {:.1} ± {:.1} | {:.1} ± {:.1} | {:.1} ± {:.1} | **{:.1} ± {:.1}**{} | {}/{} |",
+                "| {name} | {} | {} | {} | **{}**{} | {}/{} | {:.0} ms | {:.1} | {:.1}, {:.2} s |",
                 if h.left { "L" } else { "R" },
-                l.0, l.1, p.0, p.1, t.0, t.1, o.0, o.1,
+                fmt(p),
+                fmt(t),
+                fmt(o),
                 if ok { "" } else { " (not better)" },
                 outs[k].len(),
-                outs[k].len()
+                h.pn.len(),
+                cal.lag as f64 * 1000.0 / RATE_HZ,
+                cal.residual,
+                drift_var.sqrt(),
+                drift_tau,
             );
         }
     }
     println!(
-        "\nerrors against OptiTrack over frames 100-500 in cm, mean ± sd; PN, thesis and xrfusion \
-         each after one rigid alignment (both hands) to OptiTrack; Leap as recorded"
+        "\nerrors against OptiTrack over frames 100-500 in cm, mean ± sd; every column after one \
+         rigid alignment (both hands pooled) per output and recording, fitted on those frames"
+    );
+    println!(
+        "timing: {frames} hand-frames fused in {:.1} ms ({:.2} µs per hand-frame); calibration, \
+         drift estimation, fusion and scoring of all recordings {:.0} ms",
+        fuse_time * 1e3,
+        fuse_time * 1e6 / frames.max(1) as f64,
+        started.elapsed().as_secs_f64() * 1e3
     );
     if all_ok {
         Ok(())
     } else {
         Err("xrfusion did not beat both the thesis's fused result and PN alone on every row".into())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn write(dir: &Path, name: &str, rows: &[[f64; 3]]) {
+        let text: String = rows.iter().map(|r| format!("{} {} {}\n", r[0], r[1], r[2])).collect();
+        std::fs::write(dir.join(name), text).unwrap();
+    }
+
+    /// A tiny recording: OptiTrack stored as (head y, -head x, head z); the Leap reports a
+    /// placeholder pose in 8 of 12 frames and `0 0 0` in one.
+    #[test]
+    fn reading_rules_placeholder_zero_frames_and_opti_axes() {
+        let dir = std::env::temp_dir().join(format!("xrfusion-spooky-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let n = 12;
+        for (s, pn, side) in [("l", "PN_LeftHand", -1.0), ("r", "PN_RightHand", 1.0)] {
+            // The hand in the head frame (x forward, y toward the right hand, z up).
+            let hand: Vec<[f64; 3]> =
+                (0..n).map(|i| [40.0 + i as f64, side * (20.0 + i as f64 * 0.5), -20.0]).collect();
+            let opti: Vec<[f64; 3]> = hand.iter().map(|h| [-h[1], h[0], h[2]]).collect();
+            let idle = [8.72, side * 56.65, -85.07];
+            let leap: Vec<[f64; 3]> = (0..n)
+                .map(|i| match i {
+                    3 => [0.0; 3],
+                    4..=6 => [hand[i][0] + 1.0, hand[i][1], hand[i][2]],
+                    _ => idle,
+                })
+                .collect();
+            write(&dir, &format!("Optitrack_hand_{s}.csv"), &opti);
+            write(&dir, &format!("LeapPosition_hand_{s}.csv"), &leap);
+            write(&dir, &format!("{pn}.csv"), &hand);
+            write(&dir, &format!("Fused_hand_{s}.csv"), &hand);
+        }
+        let rec = load(&dir).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        for h in &rec.hands {
+            let seen: Vec<usize> = (0..n).filter(|&i| h.leap[i].is_some()).collect();
+            assert_eq!(seen, vec![4, 5, 6], "left {}", h.left);
+            // OptiTrack lands on the PN (true) hand exactly, with the left hand at y < 0.
+            for i in 0..n {
+                assert!((h.opti[i].unwrap() - h.pn[i]).norm() < 1e-9);
+            }
+            assert_eq!(h.opti[0].unwrap().y < 0.0, h.left);
+        }
+        assert!((rec.opti_axes.determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_lines_are_a_clear_error() {
+        let dir = std::env::temp_dir().join(format!("xrfusion-spooky-bad-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("a.csv"), "1 2 3\n1 2\n").unwrap();
+        std::fs::write(dir.join("b.csv"), "1 2 NaN\n").unwrap();
+        let a = read_points(&dir.join("a.csv")).unwrap_err();
+        let b = read_points(&dir.join("b.csv")).unwrap_err();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(a.contains("a.csv:2"), "{a}");
+        assert!(b.contains("b.csv:1"), "{b}");
+    }
+
+    #[test]
+    fn held_fills_dropouts_of_an_always_on_stream() {
+        let p = |x: f64| Some(Vector3::new(x, 0.0, 0.0));
+        let h = held(&vec![None, p(1.0), None, p(3.0)]).unwrap();
+        assert_eq!(h.iter().map(|v| v.x).collect::<Vec<_>>(), vec![1.0, 1.0, 1.0, 3.0]);
+        assert!(held(&vec![None, None]).is_none());
     }
 }
