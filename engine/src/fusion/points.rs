@@ -6,19 +6,19 @@
 //! precise one's frame with [`kabsch`] first). Units: whatever length unit the caller uses, as
 //! long as the noise parameters use it too; time in seconds.
 //!
-//! The filter state is `[p; v; b]`: the point, its velocity and the drifting stream's offset
-//! (`z_drift = p + b`), with white acceleration on `p` and a mean-reverting (Ornstein-Uhlenbeck)
-//! offset `b`: the drifting stream's calibration is right on average, its error wanders away and
-//! back with a correlation time `drift_tau_s` (a plain random walk when that is infinite). The precise
-//! stream measures `p` with a confidence (`R / confidence`), gated by Mahalanobis distance; while
-//! it sees the point the offset is learned, and when it loses it the drifting stream carries the
-//! point on from where the precise one left it, instead of jumping to its own biased position.
+//! A complementary filter: the drifting stream's motion is trusted, its offset is not. The state
+//! is that offset `b` (`z_drift = p + b`, so the point is `p = z_drift - b`), a mean-reverting
+//! (Ornstein-Uhlenbeck) process: the drifting stream's calibration is right on average and its
+//! error wanders away and back with a correlation time `drift_tau_s` (a plain random walk when
+//! that is infinite). Each precise sample measures the offset as `z_drift - z_precise`, with a
+//! confidence (`R / confidence`), gated by Mahalanobis distance. While it sees the point the offset is
+//! learned; when it loses it the drifting stream carries the point on from where the precise one
+//! left it, and the learned offset fades out over `drift_tau_s` instead of being trusted forever.
+//! Separating motion from offset needs nothing but this split: with the point's own motion in
+//! the state too, a filter cannot tell the drifting stream's motion from its drift during a gap
+//! when the drift is as fast as the motion.
 
-use nalgebra::{Isometry3, Matrix3, SMatrix, SVector, Translation3, UnitQuaternion, Vector3};
-
-type M9 = SMatrix<f64, 9, 9>;
-type V9 = SVector<f64, 9>;
-type M3x9 = SMatrix<f64, 3, 9>;
+use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
 /// The rigid transform `T` minimising Σ |T·a_i - b_i|² (Kabsch/Umeyama without scale, with the
 /// reflection case corrected). `None` with fewer than 3 pairs or a degenerate cloud.
@@ -46,82 +46,84 @@ pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometry3<f64>> 
 /// Noise parameters of [`PointFusion`] (in the caller's length unit).
 #[derive(Clone, Copy, Debug)]
 pub struct PointFusionConfig {
-    /// White-acceleration density of the point (unit²/s³).
-    pub accel_density: f64,
     /// Diffusion density of the drifting stream's offset (unit²/s).
     pub drift_density: f64,
     /// Correlation time of that offset (s): it reverts to zero with this time constant, so its
     /// stationary variance is `drift_density · drift_tau_s / 2`. `f64::INFINITY`: a random walk.
     pub drift_tau_s: f64,
-    /// 1σ noise of the precise and the drifting stream (unit).
+    /// 1σ noise of the precise stream (unit), per axis.
     pub precise_sigma: f64,
-    pub drifting_sigma: f64,
-    /// Mahalanobis² gate for the precise stream (χ²₃ 99.9 %).
+    /// Mahalanobis² gate for the precise stream (χ²₃ 99.9 %: 16.27). The offset's prior must
+    /// cover the real one: an offset beyond the gate of the prior is never learned.
     pub gate: f64,
+    /// The fastest the applied offset may change at a hand-over (unit/s): the correction the
+    /// precise stream brings when it finds the point again after a gap is blended in at this
+    /// speed instead of in one frame (`f64::INFINITY`: no blending). Once the applied offset has
+    /// caught up, the precise stream's corrections apply at once while it keeps tracking.
+    pub max_offset_speed: f64,
+}
+
+impl PointFusionConfig {
+    /// The offset's variance per axis before the precise stream has seen the point: its
+    /// stationary spread, or a wide one for a random walk.
+    fn prior_variance(&self) -> f64 {
+        if self.drift_tau_s.is_finite() {
+            self.drift_density * self.drift_tau_s / 2.0
+        } else {
+            1e4 * self.precise_sigma.powi(2)
+        }
+    }
 }
 
 /// The fused point.
 #[derive(Clone, Debug)]
 pub struct PointFusion {
     cfg: PointFusionConfig,
-    x: V9,
-    p: M9,
+    /// The drifting stream's offset and its variance per axis (isotropic, as the noise is).
+    b: Vector3<f64>,
+    var: f64,
     t: Option<f64>,
-    started: bool,
+    /// The offset applied to the drifting stream: the estimate, or catching up with it at
+    /// `max_offset_speed` during a hand-over.
+    applied: Vector3<f64>,
+    /// The precise stream was used in the previous step.
+    was_seen: bool,
+    /// A hand-over is being blended in.
+    blending: bool,
+    position: Vector3<f64>,
 }
 
 impl PointFusion {
     pub fn new(cfg: PointFusionConfig) -> Self {
-        PointFusion { cfg, x: V9::zeros(), p: M9::identity() * 1e6, t: None, started: false }
+        PointFusion {
+            cfg,
+            b: Vector3::zeros(),
+            var: cfg.prior_variance(),
+            t: None,
+            applied: Vector3::zeros(),
+            was_seen: false,
+            blending: false,
+            position: Vector3::zeros(),
+        }
     }
 
     /// The fused position.
     pub fn position(&self) -> Vector3<f64> {
-        self.x.fixed_rows::<3>(0).into_owned()
+        self.position
     }
 
-    fn predict(&mut self, t: f64) {
+    /// Advances the offset to `t`; returns the time step.
+    fn predict(&mut self, t: f64) -> f64 {
         let dt = self.t.map_or(0.0, |t0| (t - t0).max(0.0));
         self.t = Some(t);
-        if dt == 0.0 {
-            return;
-        }
-        let decay = (-dt / self.cfg.drift_tau_s).exp();
-        let drift_q = if self.cfg.drift_tau_s.is_finite() {
-            self.cfg.drift_density * self.cfg.drift_tau_s / 2.0 * (1.0 - decay * decay)
+        if self.cfg.drift_tau_s.is_finite() {
+            let decay = (-dt / self.cfg.drift_tau_s).exp();
+            self.b *= decay;
+            self.var = decay * decay * self.var + self.cfg.prior_variance() * (1.0 - decay * decay);
         } else {
-            self.cfg.drift_density * dt
-        };
-        let mut f = M9::identity();
-        for i in 0..3 {
-            f[(i, i + 3)] = dt;
-            f[(i + 6, i + 6)] = decay;
+            self.var += self.cfg.drift_density * dt;
         }
-        let mut q = M9::zeros();
-        let qa = self.cfg.accel_density;
-        for i in 0..3 {
-            q[(i, i)] = qa * dt.powi(3) / 3.0;
-            q[(i, i + 3)] = qa * dt.powi(2) / 2.0;
-            q[(i + 3, i)] = q[(i, i + 3)];
-            q[(i + 3, i + 3)] = qa * dt;
-            q[(i + 6, i + 6)] = drift_q;
-        }
-        self.x = f * self.x;
-        self.p = f * self.p * f.transpose() + q;
-    }
-
-    fn update(&mut self, h: &M3x9, z: &Vector3<f64>, r: f64, gate: f64) -> bool {
-        let y = z - h * self.x;
-        let s = h * self.p * h.transpose() + Matrix3::identity() * r;
-        let Some(si) = s.try_inverse() else { return false };
-        if y.dot(&(si * y)) > gate {
-            return false;
-        }
-        let k = self.p * h.transpose() * si;
-        self.x += k * y;
-        self.p = (M9::identity() - k * h) * self.p;
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        true
+        dt
     }
 
     /// One frame at `t` seconds: the drifting stream's sample (always), the precise stream's
@@ -132,42 +134,31 @@ impl PointFusion {
         drifting: Vector3<f64>,
         precise: Option<(Vector3<f64>, f64)>,
     ) -> Vector3<f64> {
-        if !self.started {
-            let p0 = precise.map_or(drifting, |p| p.0);
-            self.x.fixed_rows_mut::<3>(0).copy_from(&p0);
-            self.x.fixed_rows_mut::<3>(6).copy_from(&(drifting - p0));
-            self.p = M9::identity();
-            // Without a precise sample the offset is only known to its prior: the stationary
-            // spread of a mean-reverting drift, or a wide one for a random walk.
-            let unseen = if self.cfg.drift_tau_s.is_finite() {
-                self.cfg.drift_density * self.cfg.drift_tau_s / 2.0
-            } else {
-                100.0 * self.cfg.precise_sigma.powi(2)
-            };
-            for i in 0..3 {
-                self.p[(i, i)] = self.cfg.precise_sigma.powi(2);
-                self.p[(i + 3, i + 3)] = 1e2 * self.cfg.precise_sigma.powi(2);
-                self.p[(i + 6, i + 6)] =
-                    if precise.is_some() { 2.0 * self.cfg.precise_sigma.powi(2) } else { unseen };
-            }
-            self.started = true;
-            self.t = Some(t);
-            return self.position();
-        }
-        self.predict(t);
-        let mut hd = M3x9::zeros();
-        let mut hp = M3x9::zeros();
-        for i in 0..3 {
-            hd[(i, i)] = 1.0;
-            hd[(i, i + 6)] = 1.0;
-            hp[(i, i)] = 1.0;
-        }
-        self.update(&hd, &drifting, self.cfg.drifting_sigma.powi(2), f64::INFINITY);
+        let dt = self.predict(t);
+        let mut seen = false;
         if let Some((z, conf)) = precise {
-            let c = conf.clamp(0.05, 1.0);
-            self.update(&hp, &z, self.cfg.precise_sigma.powi(2) / c, self.cfg.gate);
+            let r = self.cfg.precise_sigma.powi(2) / conf.clamp(0.05, 1.0);
+            let y = drifting - z - self.b;
+            let s = self.var + r;
+            if y.norm_squared() / s <= self.cfg.gate {
+                let k = self.var / s;
+                self.b += k * y;
+                self.var *= 1.0 - k;
+                seen = true;
+            }
         }
-        self.position()
+        self.blending |= seen && !self.was_seen;
+        self.was_seen = seen;
+        let step = self.b - self.applied;
+        let max = self.cfg.max_offset_speed * dt;
+        if self.blending && step.norm() > max {
+            self.applied += step * (max / step.norm());
+        } else {
+            self.applied = self.b;
+            self.blending = false;
+        }
+        self.position = drifting - self.applied;
+        self.position
     }
 }
 
@@ -208,15 +199,14 @@ mod tests {
         assert!(e.rotation.angle_to(&t.rotation) < 1e-9);
     }
 
-    /// Metres: a 1 cm precise stream, a 3 mm drifting one.
+    /// Metres: a 1 cm precise stream.
     fn config(drift_density: f64, drift_tau_s: f64) -> PointFusionConfig {
         PointFusionConfig {
-            accel_density: 1.0,
             drift_density,
             drift_tau_s,
             precise_sigma: 0.01,
-            drifting_sigma: 0.003,
             gate: 16.27,
+            max_offset_speed: f64::INFINITY,
         }
     }
 
@@ -239,7 +229,8 @@ mod tests {
         // The offset learned while the precise stream saw the point decays with drift_tau_s:
         // long after the precise stream is gone the output follows the drifting stream's own
         // (calibrated) position, shortly after it still carries the learned offset.
-        let mut f = PointFusion::new(config(2e-3, 0.5));
+        // Stationary spread 10 cm: the 11 cm bias is within the gate of the prior.
+        let mut f = PointFusion::new(config(0.04, 0.5));
         let bias = Vector3::new(0.1, -0.05, 0.02);
         let mut offsets = Vec::new();
         for k in 0..900 {
@@ -251,5 +242,28 @@ mod tests {
         assert!((offsets[299] - bias).norm() < 0.01, "{}", offsets[299]);
         assert!((offsets[310] - bias).norm() < 0.3 * bias.norm(), "{}", offsets[310]);
         assert!(offsets[899].norm() < 0.01, "{}", offsets[899]);
+    }
+
+    #[test]
+    fn a_hand_over_is_blended_at_the_offset_speed_limit() {
+        // The drifting stream's bias changes during a gap; when the precise stream finds the
+        // point again the correction is blended in at max_offset_speed, then tracks at once.
+        let mut f = PointFusion::new(PointFusionConfig {
+            max_offset_speed: 0.9, // 1 cm per frame at 90 Hz
+            ..config(1e-2, f64::INFINITY)
+        });
+        let p = Vector3::new(0.4, 0.0, 0.0);
+        let mut out = Vec::new();
+        for k in 0..300 {
+            let bias = if k < 150 { Vector3::zeros() } else { Vector3::new(0.0, 0.1, 0.0) };
+            let precise = (!(100..200).contains(&k)).then_some((p, 1.0));
+            out.push(f.step(k as f64 / 90.0, p + bias, precise));
+        }
+        let steps: Vec<f64> = out.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+        // The bias change itself passes through unseen (the drifting stream moved).
+        assert!((steps[149] - 0.1).abs() < 1e-9, "{}", steps[149]);
+        let handover = steps[199..].iter().copied().fold(0.0, f64::max);
+        assert!(handover <= 0.01 + 1e-9, "{handover}");
+        assert!((out[299] - p).norm() < 1e-3, "{}", out[299]);
     }
 }

@@ -13,11 +13,14 @@
 //! With those rules the first table reproduces the data README (errors without any alignment).
 //!
 //! xrfusion then works from the Leap and PN streams alone (OptiTrack is only scored against): it
-//! estimates PN's delay against the Leap and calibrates PN into the Leap frame (a rigid fit, or a
-//! mirrored one if that explains the data better, both hands pooled, position only), estimates
-//! the statistics of PN's residual drift from the frames the Leap sees, and fuses both per hand
-//! ([`PointFusion`]: Leap with a view-angle confidence, PN with a mean-reverting drift offset that
-//! is learned where the Leap sees the hand and carried through its gaps). For evaluation every
+//! estimates PN's delay against the Leap and calibrates PN into the Leap frame (a rigid fit robust
+//! to PN's glitches, both hands pooled, position only; both share the game engine's head frame,
+//! which the data confirms), estimates the statistics of PN's residual drift from the frames the
+//! Leap sees, and fuses both per hand
+//! ([`PointFusion`], a complementary filter: PN's motion, PN's offset from the Leap learned where
+//! the Leap sees the hand with a view-angle confidence, carried through the Leap's gaps and fading
+//! out with the drift's correlation time; the correction at a hand-over is blended in at 2 cm per
+//! frame). Every frame gets a position (PN's dropouts are held). For evaluation every
 //! output (ours, the thesis's fused result, PN alone) gets the same treatment: one rigid
 //! alignment per output and recording, both hands pooled, fitted on the evaluated frames. Errors
 //! over frames 100-500, mean ± sd, in cm.
@@ -350,7 +353,7 @@ fn drift_model(hands: &[Hand], cal: &Calibration) -> Option<(f64, f64)> {
     best.map(|(_, var, tau)| (var, tau))
 }
 
-/// The white noise (1σ, cm) of a stream from its second differences over consecutive tracked
+/// The white noise (1σ, cm) of a tracked stream from its second differences over consecutive
 /// frames: `var(x[i-1] - 2x[i] + x[i+1]) = 6σ²` for white noise (motion adds to it, so this is an
 /// upper bound at 90 Hz hand speeds).
 fn white_sigma<'a>(tracks: impl Iterator<Item = &'a Track>) -> Option<f64> {
@@ -384,6 +387,11 @@ fn fuse(hands: &[Hand], cal: &Calibration, cfg: PointFusionConfig) -> Vec<Vec<Ve
                 .collect()
         })
         .collect()
+}
+
+/// The largest frame-to-frame step of a trajectory (cm).
+fn largest_step(track: &[Vector3<f64>]) -> f64 {
+    track.windows(2).map(|w| (w[1] - w[0]).norm()).fold(0.0, f64::max)
 }
 
 fn fmt(s: (f64, f64)) -> String {
@@ -420,8 +428,8 @@ pub fn run(args: Args) -> Result<(), String> {
         }
     }
     println!();
-    println!("| recording | hand | Perception Neuron | thesis fused | xrfusion | frames with a position | PN delay | PN → Leap median residual | drift σ, τ |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| recording | hand | Perception Neuron | thesis fused | xrfusion | frames with a position | largest step (cm/frame): xrfusion / PN / thesis | PN delay | PN → Leap median residual | drift σ, τ |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let mut all_ok = true;
     let (mut frames, mut fuse_time) = (0usize, 0.0);
     let started = Instant::now();
@@ -435,20 +443,15 @@ pub fn run(args: Args) -> Result<(), String> {
         let (drift_var, drift_tau) =
             drift_model(hands, &cal).ok_or_else(|| format!("{name}: no drift statistics"))?;
         let leap_sigma = white_sigma(hands.iter().map(|h| &h.leap)).unwrap_or(1.0);
-        let pn_tracks: Vec<Track> = hands
-            .iter()
-            .map(|h| (0..h.pn.len()).map(|i| Some(cal.pn(&h.pn, i))).collect())
-            .collect();
-        let pn_sigma = white_sigma(pn_tracks.iter()).unwrap_or(1.0);
         let cfg = PointFusionConfig {
-            // Hand accelerations of a few m/s² (cm²/s³).
-            accel_density: 2.0e5,
             drift_density: 2.0 * drift_var / drift_tau,
             drift_tau_s: drift_tau,
             precise_sigma: leap_sigma,
-            drifting_sigma: pn_sigma,
             // χ²₃ 99.9 %
             gate: 16.27,
+            // A hand-over moves the hand by at most 2 cm per frame (the fusion's bound on jumps
+            // at dropouts, issue 5), 180 cm/s at 90 Hz.
+            max_offset_speed: 2.0 * RATE_HZ,
         };
         let t0 = Instant::now();
         let outs = fuse(hands, &cal, cfg);
@@ -463,7 +466,7 @@ pub fn run(args: Args) -> Result<(), String> {
             let ok = o.0 < t.0 && o.0 < p.0;
             all_ok &= ok;
             println!(
-                "| {name} | {} | {} | {} | **{}**{} | {}/{} | {:.0} ms | {:.1} | {:.1}, {:.2} s |",
+                "| {name} | {} | {} | {} | **{}**{} | {}/{} | {:.0} / {:.0} / {:.0} | {:.0} ms | {:.1} | {:.1}, {:.2} s |",
                 if h.left { "L" } else { "R" },
                 fmt(p),
                 fmt(t),
@@ -471,6 +474,9 @@ pub fn run(args: Args) -> Result<(), String> {
                 if ok { "" } else { " (not better)" },
                 outs[k].len(),
                 h.pn.len(),
+                largest_step(&outs[k]),
+                largest_step(&h.pn),
+                largest_step(&h.thesis),
                 cal.lag as f64 * 1000.0 / RATE_HZ,
                 cal.residual,
                 drift_var.sqrt(),
