@@ -409,19 +409,19 @@ pub fn run(args: Args) -> Result<(), String> {
         "Reading check: errors against OptiTrack without any alignment (the data README's table)"
     );
     println!();
-    println!("| recording | hand | Leap (when tracking) | Perception Neuron | thesis fused | Leap tracks | OptiTrack axes (head = M · file) |");
+    println!("| recording | hand | Leap (when tracking) | Perception Neuron | thesis fused | Leap tracks (frames 100-500) | OptiTrack axes (head = M · file) |");
     println!("|---|---|---|---|---|---|---|");
     for (name, rec) in RECORDINGS.iter().zip(&recs) {
         let m = rec.opti_axes;
         for h in &rec.hands {
-            let seen = h.leap.iter().filter(|l| l.is_some()).count();
+            let seen = EVAL.filter(|&i| h.leap.get(i).is_some_and(Option::is_some)).count();
             println!(
                 "| {name} | {} | {} | {} | {} | {:.0}% | [{:+.0} {:+.0} {:+.0}; {:+.0} {:+.0} {:+.0}; {:+.0} {:+.0} {:+.0}] |",
                 if h.left { "L" } else { "R" },
                 fmt(stats(&raw_errors(h, |i| h.leap[i]))),
                 fmt(stats(&raw_errors(h, |i| Some(h.pn[i])))),
                 fmt(stats(&raw_errors(h, |i| Some(h.thesis[i])))),
-                100.0 * seen as f64 / h.leap.len().max(1) as f64,
+                100.0 * seen as f64 / EVAL.len() as f64,
                 m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)],
                 m[(2, 0)], m[(2, 1)], m[(2, 2)],
             );
