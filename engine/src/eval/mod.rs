@@ -174,8 +174,11 @@ struct SystemTrack {
     final_state: Option<CalibrationState>,
     final_degenerate: Option<String>,
     final_latency: Option<(f64, f64)>,
-    /// Max fused-joint jump per interval after a move.
+    /// Max fused-joint jump per interval after a move ([`jump_beyond_motion`]).
     max_jump: Vec<Option<f64>>,
+    /// Max fused-joint step beyond the true step alone per interval after a move (the first
+    /// implementation of `max_jump_mm`, kept for comparison).
+    max_beyond_truth: Vec<Option<f64>>,
     /// Max frame-to-frame step of the served calibration per interval after a move.
     max_step: Vec<Option<f64>>,
     previous_served: Option<Isometry3<f64>>,
@@ -204,6 +207,8 @@ pub struct Evaluator {
     fusion_frames: Vec<FusionFrame>,
     /// The previous frame's fused and true joint positions.
     previous_joints: Option<(JointPositions, JointPositions)>,
+    /// The previous frame's fused step per joint (fused position minus the one before).
+    previous_steps: JointPositions,
     last_t: Option<f64>,
     any_link_stage: bool,
     any_latency_stage: bool,
@@ -215,6 +220,22 @@ pub struct Evaluator {
     first_motion: Option<f64>,
     /// The first motion of each device (indexed like [`EvalSetup::devices`]).
     device_first_motion: Vec<Option<f64>>,
+}
+
+/// How far one frame-to-frame step of a fused joint (`step`, m) jumps beyond the motion itself:
+/// what it differs by from the true step of the same joint *and* from the joint's own previous
+/// step (the smaller of the two). A step that follows the truth is motion; so is one that
+/// continues the joint's own motion (a joint that lost its sensor and coasts, or lags a fast
+/// kick it never saw, is inaccurate, not jumping: its error counts in the fusion errors). What
+/// remains is a step neither explains: a correction snapping into the output. Without a previous
+/// step (the first scored frame) the true step alone is the reference.
+pub fn jump_beyond_motion(
+    step: &Vector3<f64>,
+    true_step: &Vector3<f64>,
+    previous_step: Option<&Vector3<f64>>,
+) -> f64 {
+    let beyond_truth = (step - true_step).norm();
+    previous_step.map_or(beyond_truth, |p| beyond_truth.min((step - p).norm()))
 }
 
 /// Calibration error of `estimate` against `truth` (both `stage_from_ext`), as (metres at the
@@ -241,6 +262,7 @@ impl Evaluator {
                     settling: vec![Settling::default(); m + 1],
                     detected: vec![None; m],
                     max_jump: vec![None; m],
+                    max_beyond_truth: vec![None; m],
                     max_step: vec![None; m],
                     ..Default::default()
                 })
@@ -248,6 +270,7 @@ impl Evaluator {
             setup,
             fusion_frames: Vec::new(),
             previous_joints: None,
+            previous_steps: Vec::new(),
             last_t: None,
             any_link_stage: false,
             any_latency_stage: false,
@@ -427,6 +450,7 @@ impl Evaluator {
     fn observe_fusion(&mut self, snap: &Snapshot, truth: &TruthFrame, t: f64) {
         let Some(sk) = &snap.skeleton else {
             self.previous_joints = None;
+            self.previous_steps.clear();
             return;
         };
         self.any_fusion = true;
@@ -488,24 +512,35 @@ impl Evaluator {
                 }
             }
         }
-        // Jumps: the fused step minus the true step, per joint, charged to the interval after
-        // the latest base move of any system.
+        // Jumps (`jump_beyond_motion`), per joint, charged to the interval after the latest base
+        // move of any system.
+        let mut steps = Vec::with_capacity(fused.len());
         if let Some((pf, pr)) = &self.previous_joints {
-            let mut jump: f64 = 0.0;
+            let (mut jump, mut beyond_truth): (f64, f64) = (0.0, 0.0);
             for ((seg, f), (_, r)) in fused.iter().zip(real.iter()) {
                 let prev = pf.iter().zip(pr.iter()).find(|((s, _), _)| s == seg);
                 if let Some(((_, f0), (_, r0))) = prev {
-                    jump = jump.max(((f - f0) - (r - r0)).norm());
+                    let step = f - f0;
+                    let own = self.previous_steps.iter().find(|(s, _)| s == seg).map(|x| x.1);
+                    jump = jump.max(jump_beyond_motion(&step, &(r - r0), own.as_ref()));
+                    beyond_truth = beyond_truth.max((step - (r - r0)).norm());
+                    steps.push((*seg, step));
                 }
             }
             for (i, sys) in self.setup.systems.iter().enumerate() {
                 let interval = sys.move_events_s.iter().filter(|&&m| m <= t).count();
                 if interval > 0 {
-                    let slot = &mut self.systems[i].max_jump[interval - 1];
-                    *slot = Some(slot.map_or(jump, |m: f64| m.max(jump)));
+                    let tr = &mut self.systems[i];
+                    for (slot, v) in [
+                        (&mut tr.max_jump[interval - 1], jump),
+                        (&mut tr.max_beyond_truth[interval - 1], beyond_truth),
+                    ] {
+                        *slot = Some(slot.map_or(v, |m: f64| m.max(v)));
+                    }
                 }
             }
         }
+        self.previous_steps = steps;
         self.previous_joints = Some((fused, real));
         self.fusion_frames.push(frame);
     }
@@ -608,6 +643,7 @@ impl Evaluator {
                     detected_s: tr.detected[k].filter(|_| present),
                     recovered_s: tr.settling[k + 1].since.filter(|_| present),
                     max_jump_mm: tr.max_jump[k].map(|m| m * 1e3),
+                    max_step_beyond_truth_mm: tr.max_beyond_truth[k].map(|m| m * 1e3),
                     max_calibration_step_mm: tr.max_step[k].filter(|_| present).map(|m| m * 1e3),
                 });
             }

@@ -92,6 +92,11 @@ pub struct FaultReport {
     pub detected_s: Option<f64>,
     pub recovered_s: Option<f64>,
     pub max_jump_mm: Option<f64>,
+    /// Extra: the largest step of any fused joint beyond the true step alone (the first
+    /// implementation of `max_jump_mm`: it also counts a joint that coasts or lags a fast motion
+    /// it never saw, without any step of its own).
+    #[serde(default)]
+    pub max_step_beyond_truth_mm: Option<f64>,
     /// Extra: the largest frame-to-frame step of the served calibration, as the displacement of
     /// points within 1 m of the working centroid (what calibrated joints would jump).
     #[serde(default)]
@@ -206,12 +211,13 @@ impl Report {
         for f in &self.faults {
             let _ = writeln!(
                 s,
-                "  {:<16} at {:.1} s: detected {} s, recovered {} s, max jump {} mm, max calibration step {} mm",
+                "  {:<16} at {:.1} s: detected {} s, recovered {} s, max jump {} mm ({} mm beyond the true step), max calibration step {} mm",
                 f.system,
                 f.at_s,
                 opt(f.detected_s, 2),
                 opt(f.recovered_s, 2),
                 opt(f.max_jump_mm, 1),
+                opt(f.max_step_beyond_truth_mm, 1),
                 opt(f.max_calibration_step_mm, 1)
             );
         }

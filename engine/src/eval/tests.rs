@@ -249,3 +249,18 @@ fn first_correct_is_measured_from_the_first_motion() {
     assert_eq!(l("s2").first_correct_s, Some(0.0));
     assert_eq!(l("s1").device_first_motion_s, Some(motion), "one device: its motion is the first");
 }
+
+/// A jump is a step neither the true motion nor the joint's own previous step explains.
+#[test]
+fn a_jump_is_a_step_beyond_the_motion() {
+    use super::jump_beyond_motion;
+    let v = |x: f64, y: f64| Vector3::new(x, y, 0.0);
+    // Following the truth, or coasting on while the truth turns: no jump.
+    assert!(jump_beyond_motion(&v(0.03, 0.0), &v(0.03, 0.0), Some(&v(0.0, 0.0))) < 1e-12);
+    assert!(jump_beyond_motion(&v(0.01, 0.0), &v(0.0, 0.08), Some(&v(0.01, 0.0))) < 1e-12);
+    // A 50 mm snap on top of either is one.
+    let j = jump_beyond_motion(&v(0.06, 0.0), &v(0.01, 0.0), Some(&v(0.01, 0.0)));
+    assert!((j - 0.05).abs() < 1e-12, "{j}");
+    // Without a previous step the truth alone is the reference.
+    assert!((jump_beyond_motion(&v(0.02, 0.0), &v(0.0, 0.0), None) - 0.02).abs() < 1e-12);
+}
