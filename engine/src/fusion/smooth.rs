@@ -16,9 +16,14 @@
 //! absorbed into the offset, which then decays with time constant `τ / (1 + speed /
 //! speed_scale)` (the joint's speed low-passed at 1 Hz: One Euro's idea, applied to the
 //! corrections, which at rest are mostly noise and in motion mostly catching up), never faster
-//! than `max_speed` (m/s) or `max_rate` (rad/s). The filter's predicted motion passes through
-//! without lag, only its corrections are spread over time, so a frame-to-frame step of the
-//! output differs from the filter's own predicted motion by at most `free + max_speed·dt`.
+//! than `max_speed` (m/s) or `max_rate` (rad/s), and with a velocity that changes by at most
+//! `max_accel` (m/s²) or `max_rate_accel` (rad/s²): a correction that reverses (the filter's
+//! estimate of a joint it barely sees swinging back and forth) turns the glide round gradually
+//! instead of reversing it in one frame, which alone changed a joint's step by twice
+//! `max_speed·dt`. The filter's predicted motion passes through without lag, only its
+//! corrections are spread over time, so a frame-to-frame step of the output differs from the
+//! filter's own predicted motion by at most `free + max_speed·dt`, and from the output's previous
+//! step (beyond the change of that predicted motion) by at most `max_accel·dt²`.
 //! Joints copied from the runtime (head, controllers) pass through untouched: they are the
 //! anchors the user sees.
 
@@ -40,6 +45,9 @@ pub struct BlendConfig {
     pub max_speed: f64,
     /// Largest correction rate of the joint's rotation (rad/s).
     pub max_rate: f64,
+    /// Largest change of the correction's velocity (m/s², rad/s²).
+    pub max_accel: f64,
+    pub max_rate_accel: f64,
     /// The part of a correction that passes through at once, per output (m, rad).
     pub free_m: f64,
     pub free_rad: f64,
@@ -56,12 +64,16 @@ impl Default for BlendConfig {
         // At rest corrections are blended with the time constant of One Euro's 1 Hz minimum
         // cutoff (the baseline's own rest setting); at 0.3 m/s twice as fast, and so on. A
         // correction never slides a joint faster than 1.5 m/s beyond its motion (17 mm per
-        // frame at 90 Hz), under the 20 mm per frame a user notices as a snap.
+        // frame at 90 Hz), under the 20 mm per frame a user notices as a snap. Its velocity
+        // changes by at most 60 m/s² (7 mm per frame at 90 Hz, so a glide turns round within
+        // 50 ms): the rest of the 20 mm is left to the filter's own predicted motion.
         BlendConfig {
             tau_s: 0.16,
             max_speed: 1.5,
             speed_scale: 0.3,
             max_rate: 4.0,
+            max_accel: 60.0,
+            max_rate_accel: 160.0,
             free_m: 0.0,
             free_rad: 0.0,
             max_offset_m: 1.0,
@@ -76,6 +88,9 @@ struct JointBlend {
     /// Offset: output = (translation o_p + x.p, rotation Exp(o_r) · x.r).
     o_p: Vector3<f64>,
     o_r: Vector3<f64>,
+    /// The velocity with which the offset currently decays (m/s, rad/s).
+    v_p: Vector3<f64>,
+    v_r: Vector3<f64>,
     /// The joint's speed, low-passed at 1 Hz (m/s).
     speed: f64,
 }
@@ -101,6 +116,25 @@ fn limit(v: Vector3<f64>, max: f64) -> Vector3<f64> {
     } else {
         v
     }
+}
+
+/// One decay step of an offset `o` over `dt` > 0: towards `o · decay`, at a speed of at most
+/// `max_speed`, with the previous decay velocity `v` changing by at most `max_accel · dt`.
+/// Returns the new offset and decay velocity.
+fn glide(
+    o: Vector3<f64>,
+    v: Vector3<f64>,
+    decay: f64,
+    max_speed: f64,
+    max_accel: f64,
+    dt: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
+    if dt <= 0.0 {
+        return (o, v);
+    }
+    let wanted = limit(o * (1.0 - decay), max_speed * dt) / dt;
+    let v = v + limit(wanted - v, max_accel * dt);
+    (o - v * dt, v)
 }
 
 impl OutputBlend {
@@ -162,11 +196,9 @@ impl OutputBlend {
             let speed = prev.speed + a * (j.linear_velocity.norm() - prev.speed);
             let tau = c.tau_s / (1.0 + speed / c.speed_scale);
             let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
-            let b = JointBlend {
-                o_p: o_p - limit(o_p * (1.0 - decay), c.max_speed * dt),
-                o_r: o_r - limit(o_r * (1.0 - decay), c.max_rate * dt),
-                speed,
-            };
+            let (o_p, v_p) = glide(o_p, prev.v_p, decay, c.max_speed, c.max_accel, dt);
+            let (o_r, v_r) = glide(o_r, prev.v_r, decay, c.max_rate, c.max_rate_accel, dt);
+            let b = JointBlend { o_p, o_r, v_p, v_r, speed };
             j.stage_from_joint = Isometry3::from_parts(
                 Translation3::from(x.translation.vector + b.o_p),
                 so3::exp(&b.o_r) * x.rotation,
@@ -231,6 +263,45 @@ mod tests {
         }
         assert!(worst < 0.02, "{worst}");
         assert!(worst > 0.005, "the step was blended, not hidden: {worst}");
+    }
+
+    /// A filter estimate that swings back and forth by 0.3 m at every 30 Hz update (a joint it
+    /// barely sees): the output glides after it, and its step changes by no more than the
+    /// acceleration bound allows from one frame to the next, never reversing at once.
+    #[test]
+    fn a_swinging_estimate_turns_the_glide_round_gradually() {
+        let mut b = OutputBlend::default();
+        let idx = Segment::LeftFoot.index();
+        let at =
+            |k: usize| Vector3::new(if (k / 3).is_multiple_of(2) { 0.15 } else { -0.15 }, 0.0, 0.0);
+        let (mut prev, mut prev_step): (Option<Vector3<f64>>, Option<Vector3<f64>>) = (None, None);
+        let (mut worst, mut moved): (f64, f64) = (0.0, 0.0);
+        for k in 0..180usize {
+            let mut before = vec![Isometry3::identity(); SEGMENT_COUNT];
+            before[idx] = Isometry3::from_parts(
+                Translation3::from(at(k.saturating_sub(1))),
+                Default::default(),
+            );
+            let mut js = [joint(at(k), Vector3::zeros())];
+            b.apply(
+                Timestamp::from_secs_f64(k as f64 / 90.0),
+                &mut js,
+                (k > 0).then_some(&before[..]),
+            );
+            let y = js[0].stage_from_joint.translation.vector;
+            if let Some(p) = prev {
+                let step = y - p;
+                moved = moved.max(step.norm());
+                if let Some(ps) = prev_step {
+                    worst = worst.max((step - ps).norm());
+                }
+                prev_step = Some(step);
+            }
+            prev = Some(y);
+        }
+        let bound = b.config.max_accel / (90.0 * 90.0);
+        assert!(worst <= bound + 1e-6, "{worst} > {bound}");
+        assert!(moved > 0.005, "the output follows: {moved}");
     }
 
     /// Ordinary motion the filter predicts passes through without lag, and runtime joints are

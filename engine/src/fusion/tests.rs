@@ -366,9 +366,9 @@ fn dropouts_never_make_a_joint_jump() {
         worst_affected * 1e3,
         worst * 1e3
     );
-    // Measured 29 mm (walking feet whose ankle is silent: they coast while the truth swings
-    // on; the target is 20 mm, not met yet) and 33 mm for any joint. The bound catches a return
-    // of the 100-900 mm snaps of reacquired joints.
-    assert!(worst_affected < 0.05, "{worst_affected}");
+    // The target: no jump over 20 mm. Measured 13.7 mm, and 16 mm for any joint (29 and 33 mm
+    // before the blend's glide turned round gradually: a foot whose ankle is silent chased the
+    // filter's swinging estimate and reversed at full speed in one frame).
+    assert!(worst_affected < 0.02, "{worst_affected}");
     assert!(untracked_checked > 20, "{untracked_checked}");
 }
