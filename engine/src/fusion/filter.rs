@@ -67,6 +67,9 @@ pub struct Body {
     pub root_tau: f64,
     /// Forward kinematics cache: `stage_from_bone` per bone.
     pub world: Vec<Isometry3<f64>>,
+    /// Whether updates apply the joint limits ([`Body::apply_limits`]); off for the output's
+    /// copy, see `SkeletonFusion::output_body`.
+    pub limits: bool,
 }
 
 /// The discrete transition and process noise of one bone over `dt` (see the module docs).
@@ -126,6 +129,7 @@ impl Body {
             root_q: 2.0,
             root_tau: 1.0,
             world: vec![Isometry3::identity(); n],
+            limits: true,
         };
         b.forward();
         b
@@ -347,6 +351,9 @@ impl Body {
     /// limit. Only the mean is projected; the covariance is left alone, so a limit never makes the
     /// filter more confident (Spooky re-added its limit as information on every update).
     pub fn apply_limits(&mut self) {
+        if !self.limits {
+            return;
+        }
         for b in self.bones.iter_mut().filter(|b| b.parent.is_some()) {
             let d = so3::minus(&b.q, &b.rest);
             let a = d.norm();

@@ -40,6 +40,30 @@ fn chain_body() -> Body {
     b
 }
 
+/// Joint limits hold in the filter and can be switched off (the output's copy, whose pull onto
+/// the anchors must stay continuous).
+#[test]
+fn joint_limits_hold_unless_switched_off() {
+    for limits in [true, false] {
+        let mut body = chain_body();
+        body.limits = limits;
+        body.bones[2].limit = 0.2;
+        let k = 2;
+        let zr = so3::exp(&Vector3::new(0.0, 1.5, 0.0)) * body.world[k].rotation;
+        let _ = body.update_rotation(
+            k,
+            &UnitQuaternion::identity(),
+            &zr,
+            &(Matrix3::identity() * 1e-6),
+            1,
+            None,
+            f64::INFINITY,
+        );
+        let from_rest = so3::minus(&body.bones[k].q, &body.bones[k].rest).norm();
+        assert_eq!(from_rest <= 0.2 + 1e-9, limits, "limits {limits}: {from_rest}");
+    }
+}
+
 #[test]
 fn point_and_rotation_jacobians_match_numeric() {
     let body = chain_body();
