@@ -40,6 +40,30 @@ fn chain_body() -> Body {
     b
 }
 
+/// Joint limits hold in the filter and can be switched off (the output's copy, whose pull onto
+/// the anchors must stay continuous).
+#[test]
+fn joint_limits_hold_unless_switched_off() {
+    for limits in [true, false] {
+        let mut body = chain_body();
+        body.limits = limits;
+        body.bones[2].limit = 0.2;
+        let k = 2;
+        let zr = so3::exp(&Vector3::new(0.0, 1.5, 0.0)) * body.world[k].rotation;
+        let _ = body.update_rotation(
+            k,
+            &UnitQuaternion::identity(),
+            &zr,
+            &(Matrix3::identity() * 1e-6),
+            1,
+            None,
+            f64::INFINITY,
+        );
+        let from_rest = so3::minus(&body.bones[k].q, &body.bones[k].rest).norm();
+        assert_eq!(from_rest <= 0.2 + 1e-9, limits, "limits {limits}: {from_rest}");
+    }
+}
+
 #[test]
 fn point_and_rotation_jacobians_match_numeric() {
     let body = chain_body();
@@ -342,10 +366,10 @@ fn dropouts_never_make_a_joint_jump() {
         worst_affected * 1e3,
         worst * 1e3
     );
-    // Measured 29 mm (walking feet whose ankle is silent: they coast while the truth swings
-    // on; the target is 20 mm, not met yet) and 33 mm for any joint. The bound catches a return
-    // of the 100-900 mm snaps of reacquired joints.
-    assert!(worst_affected < 0.05, "{worst_affected}");
+    // The target: no jump over 20 mm. Measured 13.7 mm, and 16 mm for any joint (29 and 33 mm
+    // before the blend's glide turned round gradually: a foot whose ankle is silent chased the
+    // filter's swinging estimate and reversed at full speed in one frame).
+    assert!(worst_affected < 0.02, "{worst_affected}");
     assert!(untracked_checked > 20, "{untracked_checked}");
 }
 
