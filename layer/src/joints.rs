@@ -229,12 +229,75 @@ pub fn fb_parent(joint: usize) -> i32 {
     }
 }
 
-/// The eye height (m) of the user behind `sk`: its head joint's height plus the template's
-/// eyes-above-head offset; the template's when there is no skeleton.
-pub fn eye_height(sk: Option<&Skeleton>) -> f64 {
-    sk.and_then(|s| s.body(Segment::Head))
-        .map(|h| h.stage_from_joint.translation.y + 0.09)
-        .unwrap_or(TEMPLATE_EYE_HEIGHT_M)
+/// The chain whose bone lengths give the user's standing height: head down the spine to the
+/// hips, then one leg to the ankle (each segment's bone runs from its parent's joint to its own).
+const HEIGHT_CHAIN: [Segment; 5] =
+    [Segment::Head, Segment::Neck, Segment::UpperChest, Segment::Chest, Segment::Spine];
+const LEG_CHAINS: [[Segment; 3]; 2] = [
+    [Segment::LeftUpperLeg, Segment::LeftLowerLeg, Segment::LeftFoot],
+    [Segment::RightUpperLeg, Segment::RightLowerLeg, Segment::RightFoot],
+];
+
+/// The standing eye height (m) of the user behind `sk`, from its proportions rather than its
+/// posture: the length of the head-to-ankle chain of the fused joints (averaged over both legs),
+/// times the template's eye height over the same chain. A crouching or seated user keeps their
+/// height, so the skeleton an app reads does not shrink with them. `None` without a body.
+pub fn standing_eye_height(sk: Option<&Skeleton>) -> Option<f64> {
+    let sk = sk?;
+    let length = |pos: &dyn Fn(Segment) -> Option<Vector3<f64>>| -> Option<f64> {
+        let bone = |s: Segment| Some((pos(s)? - pos(s.parent()?)?).norm());
+        let spine: f64 = HEIGHT_CHAIN.iter().map(|s| bone(*s)).sum::<Option<f64>>()?;
+        let legs: f64 = LEG_CHAINS
+            .iter()
+            .map(|leg| leg.iter().map(|s| bone(*s)).sum::<Option<f64>>())
+            .sum::<Option<f64>>()?;
+        Some(spine + legs / 2.0)
+    };
+    let fused = length(&|s| sk.body(s).map(|j| j.stage_from_joint.translation.vector))?;
+    let t = BodyTemplate::scaled(TEMPLATE_EYE_HEIGHT_M);
+    let mut tpos = [Vector3::zeros(); SEGMENT_COUNT];
+    for seg in Segment::ALL {
+        tpos[seg.index()] =
+            seg.parent().map_or(Vector3::zeros(), |p| tpos[p.index()]) + t.bones[seg.index()];
+    }
+    let template = length(&|s| Some(tpos[s.index()]))?;
+    let h = fused / template * TEMPLATE_EYE_HEIGHT_M;
+    h.is_finite().then_some(h)
+}
+
+/// How much the estimated standing eye height must move before the skeleton an app reads is
+/// replaced (a new generation): the fused bones are re-learnt continuously, and apps that
+/// rebuild their avatar on every change should not do so for millimetres.
+pub const PROPORTIONS_STEP_M: f64 = 0.02;
+
+/// The skeleton a body tracker hands out: the T-pose's scale and its generation, reported as
+/// XR_FB_body_tracking's `skeletonChangedCount` and XR_HTC_body_tracking's
+/// `skeletonGenerationId`. The generation changes only when the user's standing eye height
+/// moves by more than [`PROPORTIONS_STEP_M`] from the one last handed out.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Proportions {
+    pub eye_height_m: f64,
+    pub generation: u32,
+}
+
+impl Default for Proportions {
+    fn default() -> Self {
+        Proportions { eye_height_m: TEMPLATE_EYE_HEIGHT_M, generation: 1 }
+    }
+}
+
+impl Proportions {
+    /// Takes in the proportions of `sk` (if it has a body) and returns the current ones.
+    pub fn observe(&mut self, sk: Option<&Skeleton>) -> Proportions {
+        if let Some(h) = standing_eye_height(sk) {
+            if (h - self.eye_height_m).abs() > PROPORTIONS_STEP_M {
+                self.eye_height_m = h;
+                // Never 0: HTC's generation 0 is what an app passes before it has one.
+                self.generation = self.generation.checked_add(1).unwrap_or(1);
+            }
+        }
+        *self
+    }
 }
 
 /// The body template (scaled to `eye_height_m`) in T-pose as a skeleton, standing at the stage
@@ -302,27 +365,23 @@ pub fn t_pose(eye_height_m: f64) -> Skeleton {
 }
 
 /// The joints of `set` for `xrGetBodySkeletonFB`: the T-pose of the template scaled to the
-/// user's height (from `sk`, the fused skeleton, when there is one), at the stage origin.
-pub fn fill_fb_skeleton(
-    sk: Option<&Skeleton>,
-    set: JointSet,
-    out: &mut [sys::BodySkeletonJointFB],
-) {
+/// user's standing eye height (the tracker's current [`Proportions`]), at the stage origin.
+pub fn fill_fb_skeleton(eye_height_m: f64, set: JointSet, out: &mut [sys::BodySkeletonJointFB]) {
     let id = Isometry3::identity();
-    let tp = t_pose(eye_height(sk));
+    let tp = t_pose(eye_height_m);
     body(Some(&tp), set, out.len(), Some(&id), |i, _, p| {
         out[i] = sys::BodySkeletonJointFB { joint: i as i32, parent_joint: fb_parent(i), pose: p };
     });
 }
 
-/// The joints for `xrGetBodySkeletonHTC`: the user-scaled T-pose at the stage origin, in the
-/// base space.
+/// The joints for `xrGetBodySkeletonHTC`: the T-pose scaled to the user's standing eye height
+/// (the tracker's current [`Proportions`]) at the stage origin, in the base space.
 pub fn fill_htc_skeleton(
-    sk: Option<&Skeleton>,
+    eye_height_m: f64,
     base_from_stage: Option<&Isometry3<f64>>,
     out: &mut [sys::BodySkeletonJointHTC],
 ) {
-    let tp = t_pose(eye_height(sk));
+    let tp = t_pose(eye_height_m);
     body(Some(&tp), JointSet::HtcBody, out.len(), base_from_stage, |i, _, p| {
         out[i] = sys::BodySkeletonJointHTC { pose: p };
     });
@@ -420,7 +479,7 @@ mod tests {
     fn the_skeleton_is_a_t_pose_facing_minus_z_scaled_to_the_user() {
         let mut out =
             vec![sys::BodySkeletonJointFB { joint: 0, parent_joint: 0, pose: IDENTITY }; 84];
-        fill_fb_skeleton(None, JointSet::MetaFullBody, &mut out);
+        fill_fb_skeleton(TEMPLATE_EYE_HEIGHT_M, JointSet::MetaFullBody, &mut out);
         // FB indices: 7 HEAD, 10/15 LEFT/RIGHT_ARM_UPPER, 19/45 LEFT/RIGHT_HAND_WRIST,
         // 73/80 LEFT/RIGHT_FOOT_ANKLE.
         let (head, lw, rw) = (p(&out[7]), p(&out[19]), p(&out[45]));
@@ -432,10 +491,53 @@ mod tests {
         assert!(p(&out[73]).y < 0.2 && p(&out[80]).y < 0.2, "feet near the floor");
         // A taller user gets a bigger skeleton.
         let mut tall = out.clone();
-        let mut sk = t_pose(TEMPLATE_EYE_HEIGHT_M * 1.2);
-        sk.time = Timestamp(1);
-        fill_fb_skeleton(Some(&sk), JointSet::MetaFullBody, &mut tall);
+        fill_fb_skeleton(TEMPLATE_EYE_HEIGHT_M * 1.2, JointSet::MetaFullBody, &mut tall);
         assert!(p(&tall[7]).y > head.y * 1.1, "{} vs {}", p(&tall[7]).y, head.y);
+    }
+
+    /// `sk` moved as a whole: every joint by `offset`, then turned by `turn` about the origin.
+    fn moved(sk: &Skeleton, offset: Vector3<f64>, turn: UnitQuaternion<f64>) -> Skeleton {
+        let mut sk = sk.clone();
+        let m = Isometry3::from_parts(Translation3::identity(), turn) * Translation3::from(offset);
+        for j in &mut sk.joints {
+            j.stage_from_joint = m * j.stage_from_joint;
+        }
+        sk
+    }
+
+    #[test]
+    fn the_standing_height_comes_from_proportions_not_posture() {
+        let tall = t_pose(TEMPLATE_EYE_HEIGHT_M * 1.2);
+        let h = standing_eye_height(Some(&tall)).unwrap();
+        assert!((h - TEMPLATE_EYE_HEIGHT_M * 1.2).abs() < 0.01, "{h}");
+        // Lower (seated, crouching) or lying down: the same person, the same height.
+        let lying = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 1.4);
+        for sk in [
+            moved(&tall, Vector3::new(0.0, -0.5, 0.0), UnitQuaternion::identity()),
+            moved(&tall, Vector3::zeros(), lying),
+        ] {
+            let e = standing_eye_height(Some(&sk)).unwrap();
+            assert!((e - h).abs() < 1e-9, "{e} vs {h}");
+        }
+        let mut headless = tall.clone();
+        headless.joints.retain(|j| j.body_segment() != Some(Segment::Neck));
+        assert_eq!(standing_eye_height(Some(&headless)), None);
+        assert_eq!(standing_eye_height(None), None);
+    }
+
+    #[test]
+    fn the_generation_changes_only_when_the_height_moves_materially() {
+        let mut p = Proportions::default();
+        let template = t_pose(TEMPLATE_EYE_HEIGHT_M);
+        assert_eq!(p.observe(Some(&template)).generation, 1, "the template is the first skeleton");
+        assert_eq!(p.observe(None).generation, 1);
+        let tall = p.observe(Some(&t_pose(TEMPLATE_EYE_HEIGHT_M * 1.1)));
+        assert_eq!(tall.generation, 2);
+        assert!((tall.eye_height_m - TEMPLATE_EYE_HEIGHT_M * 1.1).abs() < 0.01);
+        // Millimetres of re-learning do not make apps rebuild their avatar.
+        let nearly = t_pose(TEMPLATE_EYE_HEIGHT_M * 1.1 + 0.01);
+        assert_eq!(p.observe(Some(&nearly)), tall);
+        assert_eq!(p.observe(Some(&template)).generation, 3);
     }
 
     #[test]

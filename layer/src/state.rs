@@ -16,6 +16,7 @@ use xrfusion_engine::skeleton::Side;
 use crate::abi::next::Next;
 use crate::ext::{Ext, ExtPlan};
 use crate::hub::HubLink;
+use crate::joints::Proportions;
 
 /// The layer's action set and pose action on one instance (created on first need).
 #[derive(Clone, Copy, Debug)]
@@ -157,6 +158,23 @@ pub struct TrackerState {
     pub session: Arc<SessionState>,
     /// XR_EXT_hand_tracking_data_source's requested sources (raw values), if given.
     pub data_sources: Option<Vec<i32>>,
+    /// A body tracker's skeleton scale and generation (unused by hand trackers).
+    pub proportions: Mutex<Proportions>,
+}
+
+impl TrackerState {
+    pub fn new(
+        kind: TrackerKind,
+        session: Arc<SessionState>,
+        data_sources: Option<Vec<i32>>,
+    ) -> Self {
+        TrackerState { kind, session, data_sources, proportions: Mutex::default() }
+    }
+
+    /// Takes in the proportions of `sk` and returns the tracker's current ones.
+    pub fn proportions(&self, sk: Option<&xrfusion_engine::pipeline::Skeleton>) -> Proportions {
+        self.proportions.lock().unwrap_or_else(|e| e.into_inner()).observe(sk)
+    }
 }
 
 /// One of the runtime's own hand trackers (native XR_EXT_hand_tracking), keyed by its handle.

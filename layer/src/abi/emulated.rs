@@ -183,11 +183,11 @@ unsafe extern "system" fn create_hand_tracker(
                     data_sources = Some(v);
                 }
             }
-            let h = state::add_tracker(TrackerState {
-                kind: TrackerKind::Hand(side),
-                session: s.clone(),
+            let h = state::add_tracker(TrackerState::new(
+                TrackerKind::Hand(side),
+                s.clone(),
                 data_sources,
-            });
+            ));
             // SAFETY: non-null (checked).
             unsafe { *out = sys::HandTrackerEXT::from_raw(h) };
             sys::Result::SUCCESS
@@ -304,11 +304,7 @@ unsafe extern "system" fn create_body_tracker_fb(
                 }
                 _ => return VALIDATION,
             };
-            let h = state::add_tracker(TrackerState {
-                kind: TrackerKind::Fb(set),
-                session: s.clone(),
-                data_sources: None,
-            });
+            let h = state::add_tracker(TrackerState::new(TrackerKind::Fb(set), s.clone(), None));
             // SAFETY: non-null (checked).
             unsafe { *out = sys::BodyTrackerFB::from_raw(h) };
             sys::Result::SUCCESS
@@ -354,16 +350,16 @@ unsafe extern "system" fn locate_body_joints_fb(
             }
             // SAFETY: the app's array of `n` joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
-            let active =
-                match query(&t, i.base_space, i.time, |sk, b| joints::fill_fb(sk, set, b, out)) {
-                    Ok(a) => a,
-                    Err(e) => return e,
-                };
+            let fill = |sk: Option<&Skeleton>, b: Option<&nalgebra::Isometry3<f64>>| {
+                (joints::fill_fb(sk, set, b, out), t.proportions(sk))
+            };
+            let (active, proportions) = match query(&t, i.base_space, i.time, fill) {
+                Ok(r) => r,
+                Err(e) => return e,
+            };
             l.is_active = active.into();
             l.confidence = if active { 1.0 } else { 0.0 };
-            // The skeleton's proportions are re-learnt continuously; scale changes are not
-            // reported yet, so the count stays at its first value.
-            l.skeleton_changed_count = 1;
+            l.skeleton_changed_count = proportions.generation;
             l.time = i.time;
             sys::Result::SUCCESS
         })
@@ -400,16 +396,13 @@ unsafe extern "system" fn get_body_skeleton_fb(
             };
             // SAFETY: the app's array of `n` joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(s.joints, n) };
-            joints::fill_fb_skeleton(sk.as_ref(), set, out);
+            joints::fill_fb_skeleton(t.proportions(sk.as_ref()).eye_height_m, set, out);
             sys::Result::SUCCESS
         })
     })
 }
 
 // ---- XR_HTC_body_tracking --------------------------------------------------------------------
-
-/// The only skeleton generation the layer hands out.
-const HTC_GENERATION: u32 = 1;
 
 unsafe extern "system" fn create_body_tracker_htc(
     session: sys::Session,
@@ -433,11 +426,7 @@ unsafe extern "system" fn create_body_tracker_htc(
             {
                 return VALIDATION;
             }
-            let h = state::add_tracker(TrackerState {
-                kind: TrackerKind::Htc,
-                session: s.clone(),
-                data_sources: None,
-            });
+            let h = state::add_tracker(TrackerState::new(TrackerKind::Htc, s.clone(), None));
             // SAFETY: non-null (checked).
             unsafe { *out = sys::BodyTrackerHTC::from_raw(h) };
             sys::Result::SUCCESS
@@ -473,14 +462,17 @@ unsafe extern "system" fn locate_body_joints_htc(
             // SAFETY: the app's array of 26 joints (count checked).
             let out =
                 unsafe { std::slice::from_raw_parts_mut(l.joint_locations, HTC_BODY_JOINT_COUNT) };
-            let (_, combined, confidence) =
-                match query(&t, i.base_space, i.time, |sk, b| joints::fill_htc(sk, b, out)) {
+            let fill = |sk: Option<&Skeleton>, b: Option<&nalgebra::Isometry3<f64>>| {
+                (joints::fill_htc(sk, b, out), t.proportions(sk))
+            };
+            let ((_, combined, confidence), proportions) =
+                match query(&t, i.base_space, i.time, fill) {
                     Ok(r) => r,
                     Err(e) => return e,
                 };
             l.combined_location_flags = combined;
             l.confidence_level = confidence;
-            l.skeleton_generation_id = HTC_GENERATION;
+            l.skeleton_generation_id = proportions.generation;
             sys::Result::SUCCESS
         })
     })
@@ -496,7 +488,9 @@ unsafe extern "system" fn get_body_skeleton_htc(
         let Some(t) = state::tracker(tracker.into_raw(), TrackerKind::Htc) else { return HANDLE };
         let inst = t.session.instance.clone();
         guarded(&inst, "xrGetBodySkeletonHTC", || {
-            if skeleton.is_null() || generation != HTC_GENERATION {
+            // Only the generation the last locate reported: an older one's skeleton is gone.
+            let current = t.proportions(None);
+            if skeleton.is_null() || generation != current.generation {
                 return VALIDATION;
             }
             // SAFETY: non-null; the app's struct for this call.
@@ -509,9 +503,9 @@ unsafe extern "system" fn get_body_skeleton_htc(
             }
             // SAFETY: the app's array of 26 joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(s.joints, HTC_BODY_JOINT_COUNT) };
-            if let Err(e) =
-                query(&t, base_space, now(&inst), |sk, b| joints::fill_htc_skeleton(sk, b, out))
-            {
+            if let Err(e) = query(&t, base_space, now(&inst), |_, b| {
+                joints::fill_htc_skeleton(current.eye_height_m, b, out)
+            }) {
                 return e;
             }
             sys::Result::SUCCESS
@@ -546,11 +540,7 @@ unsafe extern "system" fn create_body_tracker_bd(
                 sys::BodyJointSetBD::FULL_BODY_JOINTS => BD_BODY_JOINT_COUNT,
                 _ => return VALIDATION,
             };
-            let h = state::add_tracker(TrackerState {
-                kind: TrackerKind::Bd(count),
-                session: s.clone(),
-                data_sources: None,
-            });
+            let h = state::add_tracker(TrackerState::new(TrackerKind::Bd(count), s.clone(), None));
             // SAFETY: non-null (checked).
             unsafe { *out = sys::BodyTrackerBD::from_raw(h) };
             sys::Result::SUCCESS
