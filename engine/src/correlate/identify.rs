@@ -43,11 +43,12 @@
 //! tested on, the leader's own mean evidence per sample, and (b) against each competitor tested
 //! on the same device, the likelihood ratio on equal data `1.5 n (χ̄_other − χ̄_this)` per
 //! invariant: no constant terms, so a neighbour (an elbow next to the hand, the neck under the
-//! head) cannot win by a better-conditioned fit. It must also have scored `min_scored` samples,
-//! have residuals consistent with its noise model per invariant (3σ of the mean χ²), and, for a
-//! pose stream, its rotation must have been tested (position alone does not tell co-moving body
-//! points apart). A committed link stays while the assignment still gives it and its evidence
-//! stays above `keep_llr`. When `base_move_links` committed links of one system go stale
+//! head) cannot win by a better-conditioned fit. It must also have scored `min_scored` samples
+//! spread over at least `min_scored_span` (one fast swing is one relative pose of the body,
+//! however many samples it yields), have residuals consistent with its noise model per
+//! invariant (3σ of the mean χ²), and, for a pose stream, its rotation must have been tested
+//! (position alone does not tell co-moving body points apart). A committed link stays while the
+//! assignment still gives it and its evidence stays above `keep_llr`. When `base_move_links` committed links of one system go stale
 //! together (short-memory χ̄ above `stale_chi`, onsets within `base_move_window`), the base moved: every
 //! pair of the system restarts and the links are held until fresh evidence decides. The
 //! reported score is the margin.
@@ -354,6 +355,8 @@ struct Pair {
     llr: f64,
     /// Samples scored since the last reset.
     scored: u32,
+    /// Device times of the first and the latest sample scored since the last reset.
+    scored_span: Option<(Timestamp, Timestamp)>,
     /// Forgotten sums of the normalised predictive residuals `|r|²/s²` and of their weights:
     /// about 1 for a rigid link whatever the noise, more for a neighbour that only mostly
     /// follows the device (a wrist).
@@ -388,6 +391,7 @@ impl Pair {
             last_b_pos: None,
             llr: 0.0,
             scored: 0,
+            scored_span: None,
             chi: 0.0,
             chi_w: 0.0,
             chi_pos: 0.0,
@@ -650,6 +654,8 @@ impl Identifier {
                 pair.w = pair.w * cfg.forgetting + 1.0;
                 pair.tested = pair.tested * cfg.forgetting + 1.0;
                 pair.scored += 1;
+                let first = pair.scored_span.map_or(t_dev, |s| s.0);
+                pair.scored_span = Some((first, t_dev));
             }
             if e.linked == Some(pair.device) {
                 // The onset of staleness: when the fit stopped explaining the samples.
@@ -741,6 +747,7 @@ impl Identifier {
                     |p: &Pair| e.kind != StreamKind::Pose || p.chi_w >= 0.5 * cfg.min_scored as f64;
                 let committable = |p: &Pair| {
                     p.scored >= cfg.min_scored
+                        && p.scored_span.is_some_and(|s| s.1 - s.0 >= cfg.min_scored_span)
                         && rotation_tested(p)
                         && consistent(p.chi, p.chi_w)
                         && consistent(p.chi_pos, p.chi_pos_w)

@@ -10,12 +10,20 @@
 //! low-pass, so a cross-correlation peak is not biased by different sample rates. `‖v‖` is not
 //! invariant to X (the lever arm adds `ω × x`), which only lowers its correlation; it serves the
 //! position-only systems. A value bracketed by a sampling gap longer than `max_gap` (a dropout)
-//! is missing (NaN), never invented.
+//! is missing (NaN), never invented; so is a value whose span contains a jump between two
+//! consecutive samples faster than any body moves (`max_jump_omega` rad/s or `max_jump_speed`
+//! m/s: a recentred space, a looped clip). Such a spike is no motion, and it would dominate a
+//! correlation: its edges sit where each stream's samples happen to fall around the jump, not
+//! at the latency.
 
 use std::collections::VecDeque;
 
+use nalgebra::Isometry3;
+
 use crate::history::{Lookup, PoseHistory};
 use crate::time::{Duration, Timestamp};
+
+use super::CorrelationConfig;
 
 /// Grid step (ns): 10 ms.
 pub const GRID_NS: i64 = 10_000_000;
@@ -50,6 +58,10 @@ pub struct KinSeries {
     capacity: usize,
     has_rotation: bool,
     has_position: bool,
+    /// Jumps found in the history not yet behind the grid: (time before, time after), ns.
+    jumps: VecDeque<(i64, i64)>,
+    /// The newest sample already checked for a jump.
+    scanned: Option<Timestamp>,
 }
 
 fn ceil_div(a: i64, b: i64) -> i64 {
@@ -65,12 +77,39 @@ impl KinSeries {
             capacity: capacity.max(4),
             has_rotation,
             has_position,
+            jumps: VecDeque::new(),
+            scanned: None,
         }
     }
 
+    /// Records the jumps between consecutive samples newer than the last scan.
+    fn scan_jumps(&mut self, hist: &PoseHistory, cfg: &CorrelationConfig) {
+        let Some((t1, _)) = hist.latest() else { return };
+        let from = self.scanned.unwrap_or(Timestamp(i64::MIN));
+        let mut prev: Option<(Timestamp, &Isometry3<f64>)> = None;
+        for (t, p) in hist.range(from, t1) {
+            if let Some((tp, pp)) = prev {
+                // Over at least one grid step: samples bunched by arrival jitter carry their
+                // noise over a tiny interval, which is no speed.
+                let dt = (t - tp).as_secs_f64().max(GRID_NS as f64 * 1e-9);
+                let omega = pp.rotation.angle_to(&p.rotation) / dt;
+                let speed = (p.translation.vector - pp.translation.vector).norm() / dt;
+                let rot = self.has_rotation && omega > cfg.max_jump_omega;
+                let pos = self.has_position && speed > cfg.max_jump_speed;
+                if rot || pos {
+                    self.jumps.push_back((tp.0, t.0));
+                }
+            }
+            prev = Some((t, p));
+        }
+        self.scanned = Some(t1);
+    }
+
     /// Extends the series with every grid point the history now covers on both sides.
-    pub fn update(&mut self, hist: &PoseHistory, half: Duration, max_gap: Duration) {
+    pub fn update(&mut self, hist: &PoseHistory, cfg: &CorrelationConfig) {
         let (Some((t0, _)), Some((t1, _))) = (hist.oldest(), hist.latest()) else { return };
+        self.scan_jumps(hist, cfg);
+        let (half, max_gap) = (cfg.speed_half_span, cfg.max_sample_gap);
         let h = half.0.max(1);
         let mut g = ceil_div(t0.0 + h, GRID_NS);
         if let Some(n) = self.next {
@@ -86,8 +125,12 @@ impl KinSeries {
             let a = hist.query(Timestamp(c - h), Duration(-1));
             let b = hist.query(Timestamp(c + h), Duration(-1));
             let ok = |l: &Lookup<_>| l.gap().is_some_and(|gp| gp <= max_gap);
+            while self.jumps.front().is_some_and(|j| j.1 <= c - h) {
+                self.jumps.pop_front();
+            }
+            let jumped = self.jumps.iter().any(|j| j.0 < c + h);
             let kin = match (a.value(), b.value()) {
-                (Some(pa), Some(pb)) if ok(&a) && ok(&b) => {
+                (Some(pa), Some(pb)) if ok(&a) && ok(&b) && !jumped => {
                     let dt = 2.0 * h as f64 * 1e-9;
                     Kin {
                         omega: if self.has_rotation {
@@ -160,12 +203,49 @@ mod tests {
             h.push(Timestamp::from_secs_f64(t), p).unwrap();
         }
         let mut s = KinSeries::new(1000, true, true);
-        s.update(&h, Duration::from_millis(50), Duration::from_millis(100));
+        let cfg = CorrelationConfig {
+            max_sample_gap: Duration::from_millis(100),
+            ..CorrelationConfig::default()
+        };
+        s.update(&h, &cfg);
         let (g0, g1) = s.span().unwrap();
         assert!(g0 >= 5 && g1 <= 295, "{g0} {g1}");
         let v = s.get(50).unwrap();
         assert!((v.omega - 2.0).abs() < 1e-9 && (v.speed - 0.5).abs() < 1e-9, "{v:?}");
         assert!(s.get(115).unwrap().omega.is_nan());
         assert!((s.get(200).unwrap().omega - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_jump_no_body_makes_is_missing_and_fast_motion_is_not() {
+        // 100 Hz, turning at 15 rad/s (a fast wrist), with a 1 m, 60° jump at t = 1.505 s.
+        let mut h = PoseHistory::new(1000);
+        for k in 0..300 {
+            let t = k as f64 / 100.0;
+            let jumped = if k > 150 { 1.0 } else { 0.0 };
+            let q = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 15.0 * t)
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), jumped * 60f64.to_radians());
+            let p = Isometry3::from_parts(Translation3::new(jumped, 0.0, 0.0), q);
+            h.push(Timestamp::from_secs_f64(t), p).unwrap();
+        }
+        let mut s = KinSeries::new(1000, true, true);
+        // Fed in pieces, as the histories grow: a jump found in one update still removes the
+        // grid points of later ones.
+        let mut part = PoseHistory::new(1000);
+        for (t, p) in h.iter() {
+            part.push(t, *p).unwrap();
+            if part.len().is_multiple_of(7) {
+                s.update(&part, &CorrelationConfig::default());
+            }
+        }
+        s.update(&part, &CorrelationConfig::default());
+        // Grid points whose ±50 ms span contains the jump (1.50-1.51 s) are missing.
+        for g in 146..=155 {
+            assert!(s.get(g).unwrap().omega.is_nan(), "{g}: {:?}", s.get(g));
+        }
+        for g in [100, 144, 157, 250] {
+            let v = s.get(g).unwrap();
+            assert!((v.omega - 15.0).abs() < 1e-6 && v.speed < 1e-9, "{g}: {v:?}");
+        }
     }
 }

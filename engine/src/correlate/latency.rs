@@ -524,9 +524,8 @@ fn std_of(v: &[f64]) -> f64 {
 impl LatencyStage for LatencyTracker {
     fn step(&mut self, ctx: &StepContext<'_>) -> Vec<LatencyEstimate> {
         self.sync_registry(ctx);
-        let (half, gap) = (self.cfg.speed_half_span, self.cfg.max_sample_gap);
         for (id, s) in ctx.streams.all() {
-            self.series[id.0 as usize].update(&s.history, half, gap);
+            self.series[id.0 as usize].update(&s.history, &self.cfg);
         }
         let due = self.next_update.is_none_or(|t| ctx.now >= t);
         if due {

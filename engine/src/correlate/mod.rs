@@ -45,6 +45,12 @@ pub struct CorrelationConfig {
     pub speed_half_span: Duration,
     /// A history gap longer than this is a dropout, not motion.
     pub max_sample_gap: Duration,
+    /// A step between consecutive samples faster than this (rad/s, m/s) is a discontinuity (a
+    /// recentred space, a looped clip), not motion: well above what a hand or head does (a fast
+    /// wrist flick reaches ~20 rad/s, a punch ~10 m/s) and far above any sensor's noise per
+    /// sample interval.
+    pub max_jump_omega: f64,
+    pub max_jump_speed: f64,
     /// Latencies searched: `[-max_latency, +max_latency]`.
     pub max_latency: Duration,
     /// Cross-correlation window length.
@@ -109,6 +115,11 @@ pub struct CorrelationConfig {
     pub base_move_window: Duration,
     /// Positive evidence of a pair counts once it has scored this many samples.
     pub min_scored: u32,
+    /// ... spread over at least this much time: one fast swing yields many informative samples
+    /// in a few frames, but they all see one relative pose of the body, so a neighbour that
+    /// follows the device through that swing (an upper arm beside the hand) looks rigid on
+    /// them. The joint angles that tell it apart change over a movement's duration, not a frame.
+    pub min_scored_span: Duration,
     /// Identification waits until the system's latency is known at least this well.
     pub max_latency_sigma: Duration,
     /// Stage A: a pair whose `‖ω‖` correlation at the system's latency is below this times the
@@ -128,6 +139,8 @@ impl Default for CorrelationConfig {
         CorrelationConfig {
             speed_half_span: Duration::from_millis(50),
             max_sample_gap: Duration::from_millis(120),
+            max_jump_omega: 40.0,
+            max_jump_speed: 20.0,
             max_latency: Duration::from_millis(300),
             latency_window: Duration::from_millis(4000),
             latency_period: Duration::from_millis(500),
@@ -158,6 +171,7 @@ impl Default for CorrelationConfig {
             base_move_links: 2,
             base_move_window: Duration::from_millis(500),
             min_scored: 8,
+            min_scored_span: Duration::from_millis(250),
             max_latency_sigma: Duration::from_millis(15),
             gate_min_correlation: 0.2,
             decision_period: Duration::from_millis(100),
