@@ -14,6 +14,14 @@
 //!   γ per sample) gives `vec(R_Y) ∝ K vec(R_X)`; the top singular pair of K, reshaped and
 //!   projected onto SO(3), then one alternating Procrustes step, is the fit. The fit is trusted
 //!   only when the relative gap `1 − σ₂/σ₁` shows rotation about several axes.
+//! - **Known base**: once a committed link of a system with positions (a fixed base; an
+//!   orientation-only system's drifts in yaw) has a trusted fit (not stale, not held through a
+//!   base move), its Y is the system's base. A pair of another stream of the system
+//!   (even one whose device turned about one axis only) is scored against
+//!   `R_X = proj(Kᵀ vec(R_Y))`, which every sample determines alone, with the base's error added
+//!   to the noise: after the first link, later ones are a test of a constant X, not a fresh
+//!   AX = YB problem. A neighbour (the neck under the head) keeps no constant X once the body
+//!   moves at all, and the margins below still compare it with the rigid stream on equal data.
 //! - **Evidence**: each new sample's *predictive* residual `r = Log((R_A R_X)ᵀ R_Y R_B)` against
 //!   the fit of the previous samples, so a fit cannot explain away the sample it is tested on.
 //!   Linked: `r ~ N(0, s²/3·I)`, `s² = σ_A² + σ_B² + ‖ω_A‖²(σ_τ² + σ_jitter²) + floor²`
@@ -48,10 +56,10 @@
 //! however many samples it yields), have residuals consistent with its noise model per
 //! invariant (3σ of the mean χ²), and, for a pose stream, its rotation must have been tested
 //! (position alone does not tell co-moving body points apart). A committed link stays while the
-//! assignment still gives it and its evidence stays above `keep_llr`. When `base_move_links` committed links of one system go stale
-//! together (short-memory χ̄ above `stale_chi`, onsets within `base_move_window`), the base moved: every
-//! pair of the system restarts and the links are held until fresh evidence decides. The
-//! reported score is the margin.
+//! assignment still gives it and its evidence stays above `keep_llr`. When `base_move_links` committed links of
+//! one system go stale together (short-memory χ̄ above `stale_chi`, onsets within
+//! `base_move_window`), the base moved: every pair of the system restarts and the links are
+//! held until fresh evidence decides. The reported score is the margin.
 //!
 //! Time base: every comparison is on the runtime's host clock (external samples at
 //! `arrival − latency`); units rad, m, s; evidence in nats.
@@ -259,6 +267,20 @@ impl RotationFit {
         self.y = quat(&ry);
     }
 
+    /// The best `device_from_sensor` rotation given a known `stage_from_ext` rotation `y`: the
+    /// Procrustes solution `proj(Kᵀ vec(R_Y))`. Each sample determines X on its own once Y is
+    /// known, so this needs no spread of the device's rotations.
+    pub fn x_given_y(&self, y: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+        let ry = y.to_rotation_matrix().into_inner();
+        let vx = self.k.transpose() * SVector::<f64, 9>::from_column_slice(ry.as_slice());
+        quat(&Matrix3::from_column_slice(vx.as_slice()))
+    }
+
+    /// Forgotten number of samples behind the fit.
+    pub fn weight(&self) -> f64 {
+        self.w
+    }
+
     /// Squared angle (rad²) of `(R_A R_X)ᵀ R_Y R_B` for a new pair under the current fit.
     pub fn residual_sq(&self, a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
         let e = (a * self.x).inverse() * (self.y * b);
@@ -438,6 +460,26 @@ struct ExtStream {
     held: bool,
 }
 
+/// A system's `stage_from_ext` rotation as a committed link's trusted fit gives it: the other
+/// streams of the system are then tested for a constant `device_from_sensor` alone.
+#[derive(Clone, Copy, Debug)]
+struct KnownBase {
+    system: SystemId,
+    /// The stream whose link gave it (its own pairs keep their own fits).
+    source: StreamId,
+    y: UnitQuaternion<f64>,
+    /// Mean squared angle of its error (rad²): the fit's RMS residual over its weight.
+    var: f64,
+}
+
+/// What one external sample is scored against besides the devices: the system's latency sigma,
+/// its known base (if any) and the stage-A gates.
+struct SystemView<'a> {
+    sigma_tau_s: f64,
+    base: Option<KnownBase>,
+    gates: &'a [Gate],
+}
+
 /// The identification stage.
 #[derive(Debug)]
 pub struct Identifier {
@@ -446,6 +488,7 @@ pub struct Identifier {
     ext: Vec<ExtStream>,
     devices: Vec<(StreamId, StreamKind)>,
     next_decision: Option<Timestamp>,
+    bases: Vec<KnownBase>,
 }
 
 pub(super) fn variances(m: &Measurement) -> (f64, f64) {
@@ -465,7 +508,14 @@ fn device_variances(streams: &Streams, id: StreamId) -> (f64, f64) {
 
 impl Identifier {
     pub fn new(cfg: CorrelationConfig, shared: SharedLinks) -> Self {
-        Identifier { cfg, shared, ext: Vec::new(), devices: Vec::new(), next_decision: None }
+        Identifier {
+            cfg,
+            shared,
+            ext: Vec::new(),
+            devices: Vec::new(),
+            next_decision: None,
+            bases: Vec::new(),
+        }
     }
 
     fn sync_registry(&mut self, streams: &Streams) {
@@ -512,9 +562,10 @@ impl Identifier {
         e: &mut ExtStream,
         p: &Pending,
         t_dev: Timestamp,
-        sigma_tau_s: f64,
-        gates: &[Gate],
+        view: &SystemView<'_>,
     ) {
+        let (sigma_tau_s, gates) = (view.sigma_tau_s, view.gates);
+        let base = view.base.filter(|b| b.source != e.id);
         let jitter_var = (e.interval_var / 2.0).max(0.0);
         // The noise variance of this stream's and the devices' speed series (the symmetric
         // difference over ±h of two independent noisy samples, per axis).
@@ -572,17 +623,34 @@ impl Identifier {
                     pair.last_b.map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
                 let device_triggered = da >= step_a;
                 if device_triggered || db >= step_b {
-                    let trusted = pair.rot.count() >= cfg.min_fit_samples
+                    let young = pair.rot.count() < cfg.min_fit_samples;
+                    // A pair of a system whose base is known is tested for a constant X alone,
+                    // which one axis of motion already shows; its own AX = YB fit, which needs
+                    // rotation about two axes and is then still less certain, is not used.
+                    let known = base.filter(|_| !young);
+                    let own = !young
+                        && known.is_none()
                         && pair.rot.spread()
                             >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
-                    if trusted {
+                    if own || known.is_some() {
                         let s2 = var_a_rot
                             + p.var_rot
                             + omega * omega * timing
                             + cfg.model_floor_rot * cfg.model_floor_rot;
-                        // The fit's own error adds to the prediction's (regression leverage).
-                        let s2 = s2 * (1.0 + pair.rot.leverage(&a.rotation).min(4.0));
-                        let r2 = pair.rot.residual_sq(&a.rotation, &p.pose.rotation);
+                        // The fit's own error adds to the prediction's (regression leverage;
+                        // with Y known every sample tells X alike, so it is 1/W), and so does
+                        // the known base's.
+                        let (s2, r2) = match known {
+                            None => (
+                                s2 * (1.0 + pair.rot.leverage(&a.rotation).min(4.0)),
+                                pair.rot.residual_sq(&a.rotation, &p.pose.rotation),
+                            ),
+                            Some(b) => {
+                                let x = pair.rot.x_given_y(&b.y);
+                                let r = (a.rotation * x).angle_to(&(b.y * p.pose.rotation));
+                                ((s2 + b.var) * (1.0 + 1.0 / pair.rot.weight()), r * r)
+                            }
+                        };
                         let null2 = (cfg.null_scale * cfg.null_scale * s2)
                             .max(cfg.null_floor_rot * cfg.null_floor_rot);
                         let mut l = sample_llr(r2, s2, null2).max(cfg.min_sample_llr);
@@ -707,6 +775,37 @@ impl Identifier {
         }
     }
 
+    /// Each system's base from its best committed link: one whose own rotation fit is trusted
+    /// and still explains its samples (not held through a base move, not stale), the one with
+    /// the least uncertain Y. Only for systems with positions (a camera, lighthouses): an
+    /// orientation-only system's base drifts in yaw, so one link's Y does not hold for another
+    /// stream's samples, and with a drifting base an upper arm beside a hand looked rigid.
+    fn update_bases(&mut self) {
+        let cfg = &self.cfg;
+        self.bases.clear();
+        for e in self.ext.iter().filter(|e| e.kind.has_position()) {
+            let Some(p) = e.linked.filter(|_| !e.held && e.stale_at.is_none()).and_then(|d| {
+                e.pairs.iter().find(|p| {
+                    p.device == d
+                        && p.rot.count() >= cfg.min_fit_samples
+                        && p.rot.spread() >= cfg.min_fit_spread
+                })
+            }) else {
+                continue;
+            };
+            // Its error: the fit's leverage a radian from the mean rotation, `(1 + 1/spread²)/W`,
+            // times its mean squared residual (a base fitted on little spread is less certain).
+            let spread = p.rot.spread();
+            let var = p.rot.rms().powi(2) * (1.0 + 1.0 / (spread * spread)) / p.rot.weight();
+            let b = KnownBase { system: e.system, source: e.id, y: p.rot.y, var };
+            match self.bases.iter_mut().find(|k| k.system == e.system) {
+                Some(k) if k.var > var => *k = b,
+                Some(_) => {}
+                None => self.bases.push(b),
+            }
+        }
+    }
+
     fn decide(&mut self) {
         self.detect_base_move();
         let cfg = &self.cfg;
@@ -787,6 +886,7 @@ impl Identifier {
                 };
             }
         }
+        self.update_bases();
     }
 
     /// The margin of each assigned pair `(s, d)` as a likelihood ratio against streams tested on
@@ -973,7 +1073,12 @@ impl IdentificationStage for Identifier {
                     break;
                 }
                 e.pending.pop_front();
-                Self::process(cfg, ctx.streams, e, &p, t_dev, lat.sigma.as_secs_f64(), &gates);
+                let view = SystemView {
+                    sigma_tau_s: lat.sigma.as_secs_f64(),
+                    base: self.bases.iter().find(|b| b.system == e.system).copied(),
+                    gates: &gates,
+                };
+                Self::process(cfg, ctx.streams, e, &p, t_dev, &view);
             }
         }
         if self.next_decision.is_none_or(|t| ctx.now >= t) {

@@ -567,3 +567,20 @@ offset = { random_deg = 20.0 }
         assert!(err <= 1.5, "seed {}: latency error {err} ms", r.seed);
     }
 }
+
+/// Once a hand tracker is linked, its fit gives the system's base, and a head tracker of the
+/// same system (on a head that turns mostly about one axis) is tested for a constant offset
+/// alone: at 60 Hz on the hop clip it links within 3.5 s of the first motion (its own AX = YB
+/// fit, which waits for 5° of rotation about a second axis, took 4 s or more), while a decoy on
+/// a second person's head and a tracker on the hips, beside it, are never linked.
+#[test]
+fn a_known_base_links_a_head_tracker_that_turns_about_one_axis() {
+    let text = include_str!("../../tests/data/scenarios/hop-head-tracker.toml");
+    for r in &run_text(text, &[1, 2, 3]) {
+        let id = &r.identification;
+        let wrong = (id.wrong_links, id.decoys_linked);
+        assert_eq!(wrong, (Some(0), Some(0)), "seed {}: {id:?}", r.seed);
+        let fc = first_correct(r, "head");
+        assert!(fc.is_some_and(|t| t <= 3.5), "seed {} head: {fc:?}", r.seed);
+    }
+}
