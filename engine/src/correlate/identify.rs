@@ -22,6 +22,9 @@
 //!   to the noise: after the first link, later ones are a test of a constant X, not a fresh
 //!   AX = YB problem. A neighbour (the neck under the head) keeps no constant X once the body
 //!   moves at all, and the margins below still compare it with the rigid stream on equal data.
+//!   The rotation samples a pair took before the base was known (at most `MAX_UNSCORED`, since
+//!   its last reset) are scored against it, in order, as soon as it is: the base is a constant
+//!   of the system, so the motion before the first link is evidence too.
 //! - **Evidence**: each new sample's *predictive* residual `r = Log((R_A R_X)ᵀ R_Y R_B)` against
 //!   the fit of the previous samples, so a fit cannot explain away the sample it is tested on.
 //!   Linked: `r ~ N(0, s²/3·I)`, `s² = σ_A² + σ_B² + ‖ω_A‖²(σ_τ² + σ_jitter²) + floor²`
@@ -399,6 +402,8 @@ struct Pair {
     /// kept across resets: a pair reset for failing was tested. What it lacks against another
     /// stream's pair on the same device is data it was never tested on.
     tested: f64,
+    /// Rotation samples not yet scored, waiting for the system's base.
+    unscored: VecDeque<Unscored>,
 }
 
 impl Pair {
@@ -423,6 +428,7 @@ impl Pair {
             w: 0.0,
             tested: 0.0,
             vetoed: false,
+            unscored: VecDeque::new(),
         }
     }
     fn reset(&mut self) {
@@ -430,6 +436,73 @@ impl Pair {
         *self = Pair::new(self.device);
         self.tested = tested;
     }
+
+    /// Adds one sample's evidence `l` (nats, the sum over the invariants it tested), taken at
+    /// device time `t`.
+    fn record(&mut self, l: f64, t: Timestamp, gamma: f64) {
+        self.llr = self.llr * gamma + l;
+        self.w = self.w * gamma + 1.0;
+        self.tested = self.tested * gamma + 1.0;
+        self.scored += 1;
+        let first = self.scored_span.map_or(t, |s| s.0);
+        self.scored_span = Some((first, t));
+    }
+
+    /// The evidence of one rotation residual `r2` (rad²) against its predicted variance `s2`,
+    /// kept in the rotation residual means. A stream-triggered sample only counts against.
+    fn score_rotation(
+        &mut self,
+        cfg: &CorrelationConfig,
+        r2: f64,
+        s2: f64,
+        device_triggered: bool,
+    ) -> f64 {
+        let null2 =
+            (cfg.null_scale * cfg.null_scale * s2).max(cfg.null_floor_rot * cfg.null_floor_rot);
+        let mut l = sample_llr(r2, s2, null2).max(cfg.min_sample_llr);
+        if !device_triggered {
+            l = l.min(0.0);
+        }
+        self.chi = self.chi * cfg.forgetting + r2 / s2;
+        self.chi_w = self.chi_w * cfg.forgetting + 1.0;
+        self.recent_rot = (1.0 - RECENT) * self.recent_rot + RECENT * r2 / s2;
+        l
+    }
+
+    /// Scores, in order, the rotation samples the pair took before its system's base was known,
+    /// as they would have been scored had it been known then: each against the X of the samples
+    /// before it. The base is a constant of the system (a moved base restarts every pair), so
+    /// it holds for them too, and the motion before the first link is evidence like the motion
+    /// after it.
+    fn replay_unscored(&mut self, cfg: &CorrelationConfig, base: &KnownBase) {
+        let mut fit = RotationFit::default();
+        for u in std::mem::take(&mut self.unscored) {
+            if fit.count() > 0 {
+                let x = fit.x_given_y(&base.y);
+                let r = (u.a * x).angle_to(&(base.y * u.b));
+                let s2 = (u.s2 + base.var) * (1.0 + 1.0 / fit.weight());
+                let l = self.score_rotation(cfg, r * r, s2, u.device_triggered);
+                self.record(l, u.time, cfg.forgetting);
+            }
+            fit.add(&u.a, &u.b, cfg.forgetting);
+        }
+    }
+}
+
+/// The most unscored samples a pair keeps for its base: with forgetting 0.97 a sample older
+/// than ~1/(1 − γ) ≈ 33 samples weighs little.
+const MAX_UNSCORED: usize = 32;
+
+/// A rotation sample a pair added to its fit before it could score it (no trusted fit of its
+/// own and no known base): device and stream rotations, the base-less predicted variance
+/// (rad²), whether the device triggered it, and its device time.
+#[derive(Clone, Copy, Debug)]
+struct Unscored {
+    a: UnitQuaternion<f64>,
+    b: UnitQuaternion<f64>,
+    s2: f64,
+    device_triggered: bool,
+    time: Timestamp,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -625,42 +698,52 @@ impl Identifier {
                 if device_triggered || db >= step_b {
                     let young = pair.rot.count() < cfg.min_fit_samples;
                     // A pair of a system whose base is known is tested for a constant X alone,
-                    // which one axis of motion already shows; its own AX = YB fit, which needs
-                    // rotation about two axes and is then still less certain, is not used.
-                    let known = base.filter(|_| !young);
+                    // which one axis of motion already shows and one earlier sample already
+                    // fits; its own AX = YB fit, which needs rotation about two axes and is then
+                    // still less certain, is not used.
+                    let known = base.filter(|_| pair.rot.count() > 0);
                     let own = !young
                         && known.is_none()
                         && pair.rot.spread()
                             >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
-                    if own || known.is_some() {
-                        let s2 = var_a_rot
-                            + p.var_rot
-                            + omega * omega * timing
-                            + cfg.model_floor_rot * cfg.model_floor_rot;
-                        // The fit's own error adds to the prediction's (regression leverage;
-                        // with Y known every sample tells X alike, so it is 1/W), and so does
-                        // the known base's.
-                        let (s2, r2) = match known {
-                            None => (
+                    let s2 = var_a_rot
+                        + p.var_rot
+                        + omega * omega * timing
+                        + cfg.model_floor_rot * cfg.model_floor_rot;
+                    // The fit's own error adds to the prediction's (regression leverage; with Y
+                    // known every sample tells X alike, so it is 1/W), and so does the known
+                    // base's.
+                    let scored = match known {
+                        Some(b) => {
+                            pair.replay_unscored(cfg, &b);
+                            let x = pair.rot.x_given_y(&b.y);
+                            let r = (a.rotation * x).angle_to(&(b.y * p.pose.rotation));
+                            Some(((s2 + b.var) * (1.0 + 1.0 / pair.rot.weight()), r * r))
+                        }
+                        None if own => {
+                            pair.unscored.clear();
+                            Some((
                                 s2 * (1.0 + pair.rot.leverage(&a.rotation).min(4.0)),
                                 pair.rot.residual_sq(&a.rotation, &p.pose.rotation),
-                            ),
-                            Some(b) => {
-                                let x = pair.rot.x_given_y(&b.y);
-                                let r = (a.rotation * x).angle_to(&(b.y * p.pose.rotation));
-                                ((s2 + b.var) * (1.0 + 1.0 / pair.rot.weight()), r * r)
-                            }
-                        };
-                        let null2 = (cfg.null_scale * cfg.null_scale * s2)
-                            .max(cfg.null_floor_rot * cfg.null_floor_rot);
-                        let mut l = sample_llr(r2, s2, null2).max(cfg.min_sample_llr);
-                        if !device_triggered {
-                            l = l.min(0.0);
+                            ))
                         }
-                        *l_sum.get_or_insert(0.0) += l;
-                        pair.chi = pair.chi * cfg.forgetting + r2 / s2;
-                        pair.chi_w = pair.chi_w * cfg.forgetting + 1.0;
-                        pair.recent_rot = (1.0 - RECENT) * pair.recent_rot + RECENT * r2 / s2;
+                        None => {
+                            if pair.unscored.len() == MAX_UNSCORED {
+                                pair.unscored.pop_front();
+                            }
+                            pair.unscored.push_back(Unscored {
+                                a: a.rotation,
+                                b: p.pose.rotation,
+                                s2,
+                                device_triggered,
+                                time: t_dev,
+                            });
+                            None
+                        }
+                    };
+                    if let Some((s2, r2)) = scored {
+                        *l_sum.get_or_insert(0.0) +=
+                            pair.score_rotation(cfg, r2, s2, device_triggered);
                     }
                     pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
                     pair.last_a = Some(a);
@@ -718,12 +801,7 @@ impl Identifier {
                 }
             }
             if let Some(l) = l_sum {
-                pair.llr = pair.llr * cfg.forgetting + l;
-                pair.w = pair.w * cfg.forgetting + 1.0;
-                pair.tested = pair.tested * cfg.forgetting + 1.0;
-                pair.scored += 1;
-                let first = pair.scored_span.map_or(t_dev, |s| s.0);
-                pair.scored_span = Some((first, t_dev));
+                pair.record(l, t_dev, cfg.forgetting);
             }
             if e.linked == Some(pair.device) {
                 // The onset of staleness: when the fit stopped explaining the samples.
@@ -802,6 +880,18 @@ impl Identifier {
                 Some(k) if k.var > var => *k = b,
                 Some(_) => {}
                 None => self.bases.push(b),
+            }
+        }
+        // The samples taken before a base was known are scored as soon as it is, not at each
+        // pair's next sample: a head that stops turning when the hand's link comes still has
+        // its earlier turns.
+        for e in &mut self.ext {
+            let Some(b) = self.bases.iter().find(|b| b.system == e.system && b.source != e.id)
+            else {
+                continue;
+            };
+            for p in &mut e.pairs {
+                p.replay_unscored(cfg, b);
             }
         }
     }
@@ -1123,6 +1213,48 @@ mod tests {
             single.add(&a, &(y.inverse() * a * x), 1.0);
         }
         assert!(single.gap < 0.05 && single.spread() < 1e-6, "{} {}", single.gap, single.spread());
+    }
+
+    /// Samples a pair took before its system's base was known are scored once it is, each
+    /// against the X of the samples before it: a rigid stream gains evidence from a rotation
+    /// about one axis, a neighbour whose offset changes (a joint that bends) loses it.
+    #[test]
+    fn samples_before_the_base_are_scored_against_it() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let cfg = CorrelationConfig::default();
+        let x = random_rotation_up_to(&mut rng, 3.0);
+        let y = random_rotation_up_to(&mut rng, 3.0);
+        let noise = 0.1f64.to_radians();
+        let base = KnownBase { system: SystemId(0), source: StreamId(9), y, var: noise * noise };
+        let replayed = |bend_per_sample: f64, rng: &mut rand_chacha::ChaCha8Rng| {
+            let mut pair = Pair::new(StreamId(0));
+            for i in 0..12 {
+                let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.09 * i as f64);
+                let bend =
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), bend_per_sample * i as f64);
+                let b = y.inverse() * a * x * bend * random_rotation_up_to(rng, noise);
+                pair.unscored.push_back(Unscored {
+                    a,
+                    b,
+                    s2: 2.0 * noise * noise,
+                    device_triggered: true,
+                    time: Timestamp::from_secs_f64(0.1 * i as f64),
+                });
+            }
+            pair.replay_unscored(&cfg, &base);
+            pair
+        };
+        let rigid = replayed(0.0, &mut rng);
+        assert!(rigid.unscored.is_empty());
+        assert_eq!(rigid.scored, 11, "the first sample only gives X");
+        assert_eq!(
+            rigid.scored_span,
+            Some((Timestamp::from_secs_f64(0.1), Timestamp::from_secs_f64(1.1)))
+        );
+        assert!(rigid.llr > cfg.commit_margin, "rigid: {}", rigid.llr);
+        assert!(rigid.chi / rigid.chi_w < 3.0, "rigid: {}", rigid.chi / rigid.chi_w);
+        let bent = replayed(2f64.to_radians(), &mut rng);
+        assert!(bent.llr < 0.0, "bending neighbour: {}", bent.llr);
     }
 
     #[test]
