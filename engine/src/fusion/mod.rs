@@ -29,6 +29,9 @@
 //!   segment is learned from the data before it is fused. The runtime devices' offsets on head
 //!   and hands are learned from named skeleton joints when there are any, else taken from the
 //!   body template (the head joint below and behind the eyes, hands at the controllers).
+//! - A tracker with neither a name nor a link is placed by its movement ([`assign`]): the
+//!   segment it is worn on, or none (a decoy). Assigned torso trackers (hips, chest) are fused
+//!   as positions of their segment's joint; limb assignments are found but not fused yet.
 //! - Bone lengths come from the headset height (template scale) and are then learned from
 //!   skeleton streams that see both ends of a bone.
 //! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
@@ -38,6 +41,7 @@
 //!   runtime's own hand tracking is a finger source ([`fingers`]): then they are its joints,
 //!   blended in and out without jumps.
 
+pub mod assign;
 pub mod filter;
 pub mod fingers;
 pub mod one_euro;
@@ -69,6 +73,11 @@ use filter::{Body, Bone, UpdateOutcome};
 /// precise, but the model (bone lengths, device offsets) is not; tighter values make each
 /// correction kick the whole chain (measured: 5 mm gave 2x the error of 30 mm on kinect-skeleton).
 const ANCHOR_FILTER_SIGMA_M: f64 = 0.03;
+
+/// Assigned segments whose tracker is fused. A lone limb tracker is not (yet): with no sensor
+/// between it and the torso, its position update swings the whole leg chain (measured: the
+/// feet of `headset-and-lighthouse-trackers` seed 2 went from 0.3 to 0.7 m error).
+const FUSED_ASSIGNMENTS: [Segment; 2] = [Segment::Hips, Segment::Chest];
 
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
@@ -134,6 +143,9 @@ enum Semantics {
     NamedPoint,
     /// A tracker linked to a runtime device: its offset on the segment is learned first.
     LinkedTracker,
+    /// A tracker with no name and no link: its segment is found from the movement
+    /// ([`assign`]) and it is fused as a position of that segment's nominal point.
+    AssignedTracker,
 }
 
 /// A running mean of poses (translation mean, rotation mean by tangent increments).
@@ -167,6 +179,8 @@ struct Source {
     device: Option<StreamId>,
     /// Learned `segment_from_sensor` (linked trackers).
     offset: MeanPose,
+    /// The segment assignment (assigned trackers).
+    assigner: Option<Box<assign::Assigner>>,
     gated_in_a_row: u32,
     rejected: u64,
 }
@@ -228,6 +242,9 @@ pub struct SkeletonFusion {
     faulted: Vec<SystemId>,
     /// Per side: the blend between the native hand tracking and the relaxed model.
     fingers: [fingers::FingerBlend; 2],
+    /// Running mean of the sign of the headset's X axis along the user's left (negative: X is
+    /// the user's right, as OpenXR defines it).
+    head_x_left: f64,
 }
 
 fn segment_of_role(role: DeviceRole) -> Option<Segment> {
@@ -313,6 +330,7 @@ impl SkeletonFusion {
             blend: smooth::OutputBlend::new(config.blend),
             faulted: Vec::new(),
             fingers: Default::default(),
+            head_x_left: 0.0,
             config,
         }
     }
@@ -333,8 +351,12 @@ impl SkeletonFusion {
         links: &[Link],
         stream: StreamId,
     ) -> Option<Source> {
-        if let Some(s) = self.sources.get(&stream) {
-            return s.clone();
+        let linked = links.iter().any(|l| l.stream == stream && l.linked_device().is_some());
+        match self.sources.get(&stream) {
+            // A link formed since: the device says where the tracker is.
+            Some(Some(s)) if s.semantics == Semantics::AssignedTracker && linked => {}
+            Some(s) => return s.clone(),
+            None => {}
         }
         let st = ctx.streams.get(stream)?;
         let StreamOrigin::External { system } = st.info.origin else { return None };
@@ -353,6 +375,7 @@ impl SkeletonFusion {
                 },
                 device: None,
                 offset: MeanPose::new(),
+                assigner: None,
                 gated_in_a_row: 0,
                 rejected: 0,
             })
@@ -370,11 +393,24 @@ impl SkeletonFusion {
                 semantics: Semantics::LinkedTracker,
                 device: Some(dev),
                 offset: MeanPose::new(),
+                assigner: None,
+                gated_in_a_row: 0,
+                rejected: 0,
+            })
+        } else if kind.has_position() {
+            // Unnamed and (not yet) linked: placed by its movement until a link may exist.
+            Some(Source {
+                system,
+                segment: Segment::Hips,
+                kind,
+                semantics: Semantics::AssignedTracker,
+                device: None,
+                offset: MeanPose::new(),
+                assigner: Some(Box::default()),
                 gated_in_a_row: 0,
                 rejected: 0,
             })
         } else {
-            // Unnamed and (not yet) linked: decide again later, when a link may exist.
             return None;
         };
         self.sources.insert(stream, src.clone());
@@ -455,7 +491,7 @@ impl SkeletonFusion {
             ctx.streams.all().filter(|(_, s)| !s.info.is_runtime()).map(|(i, _)| i).collect();
         for id in ids {
             let Some(src) = self.source_for(ctx, links, id) else { continue };
-            if src.semantics == Semantics::LinkedTracker {
+            if matches!(src.semantics, Semantics::LinkedTracker | Semantics::AssignedTracker) {
                 continue;
             }
             let Some(cal) = cals
@@ -632,7 +668,14 @@ impl SkeletonFusion {
 
     fn fuse_pending(&mut self, ctx: &StepContext<'_>, m: &Pending, late_s: f64) {
         let cfg = self.config.clone();
-        let Some(Some(src)) = self.sources.get(&m.stream).cloned() else { return };
+        let Some(Some(mut src)) = self.sources.get(&m.stream).cloned() else { return };
+        if src.semantics == Semantics::AssignedTracker {
+            let Some(seg) = self.assign_segment(ctx, m) else { return };
+            if !FUSED_ASSIGNMENTS.contains(&seg) {
+                return;
+            }
+            src.segment = seg;
+        }
         let k = src.segment.index();
         if self.body.is_none() {
             return;
@@ -661,6 +704,12 @@ impl SkeletonFusion {
                     return;
                 }
                 sensor_on_segment = off.pose;
+            }
+            Semantics::AssignedTracker => {
+                // The nominal point: the joint, or the middle of the bone for a limb.
+                if let (Some(c), Some(body)) = (assign::child_of(src.segment), self.body.as_ref()) {
+                    sensor_on_segment.translation.vector = 0.5 * body.bones[c.index()].offset;
+                }
             }
             Semantics::NamedJoint => {
                 // Learn the device offset of the runtime device on the same segment.
@@ -702,9 +751,9 @@ impl SkeletonFusion {
         let gate = cfg.gate;
         let mut gated = false;
         let mut worst = 0.0f64;
+        let depth = cfg.external_depth;
         if src.kind.has_position() {
             let s = sensor_on_segment.translation.vector;
-            let depth = cfg.external_depth;
             let out = body.update_point(
                 k,
                 &s,
@@ -719,7 +768,9 @@ impl SkeletonFusion {
                 worst = worst.max(mahalanobis2);
             }
         }
-        if src.kind.has_rotation() {
+        // An assigned tracker's rotation on its segment is unknown: its position only.
+        let use_rotation = src.kind.has_rotation() && src.semantics != Semantics::AssignedTracker;
+        if use_rotation {
             let mr = sensor_on_segment.rotation;
             let mut yaw = (src.kind == StreamKind::Orientation)
                 .then(|| *self.yaw.entry(src.system).or_insert((0.0, 2f64.to_radians().powi(2))));
@@ -751,12 +802,12 @@ impl SkeletonFusion {
                         &sensor_on_segment.translation.vector,
                         &m.pose.translation.vector,
                         &(pos_cov * inflate),
-                        cfg.external_depth,
+                        depth,
                         f64::INFINITY,
                         cfg.max_step_m,
                     );
                 }
-                if src.kind.has_rotation() {
+                if use_rotation {
                     body.update_rotation(
                         k,
                         &sensor_on_segment.rotation,
@@ -776,6 +827,32 @@ impl SkeletonFusion {
                 self.apply_learned_bone(k);
             }
         }
+    }
+
+    /// Feeds an unnamed, unlinked tracker's sample to its segment assignment (in the frame of
+    /// the headset at the sample's time and the fused body's heading); its segment, if any.
+    fn assign_segment(&mut self, ctx: &StepContext<'_>, m: &Pending) -> Option<Segment> {
+        let scale = self.template.as_ref()?.scale;
+        let head = self.anchors.iter().find(|a| a.segment == Segment::Head)?;
+        let hmd = Self::device_pose(ctx, head.stream, m.t)?;
+        let eyes = hmd.translation.vector;
+        let hand = |seg: Segment| {
+            let a = self.anchors.iter().find(|a| a.segment == seg)?;
+            Some(Self::device_pose(ctx, a.stream, m.t)?.translation.vector)
+        };
+        let hands = [hand(Segment::LeftHand), hand(Segment::RightHand)];
+        // Which way the headset's X axis points on the user (OpenXR: right) is learned from
+        // the controllers (left minus right), so a device frame convention cannot flip sides.
+        let x = hmd.rotation * Vector3::x();
+        let x = Vector3::new(x.x, 0.0, x.z).try_normalize(1e-3)?;
+        if let [Some(l), Some(r)] = hands {
+            self.head_x_left += 0.01 * (x.dot(&(l - r)).signum() - self.head_x_left);
+        }
+        let left = if self.head_x_left > 0.0 { x } else { -x };
+        let Some(Some(src)) = self.sources.get_mut(&m.stream) else { return None };
+        let a = src.assigner.as_mut()?;
+        let t_s = m.t.as_secs_f64();
+        a.add(t_s, &m.pose.translation.vector, &eyes, &left, hands, scale)
     }
 
     /// Advances the filter to `t` (never backwards).

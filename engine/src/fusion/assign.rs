@@ -1,0 +1,313 @@
+//! Segment assignment of body trackers that carry no name and no runtime-device link: from the
+//! user's ordinary movement, which body segment a calibrated external tracker sits on, or none.
+//!
+//! # Contract
+//! Each sample is described in the user's body-heading frame at the headset: lateral (+ left)
+//! and forward offsets from the eyes (metres divided by the user's template scale), its height
+//! above the floor (stage `y = 0`) as a share of the current eye height (times the template's),
+//! and its distance to each controller. The heading is the headset's (a headset is worn facing
+//! forward; the fused body's own heading is what the trackers are needed for). Every
+//! candidate segment has a nominal point
+//! in the same terms from the [`BodyTemplate`]: where such a tracker is worn (the belt, the
+//! sternum, the knee, the top of the foot, the middle of the other limbs' bones). The features are averaged
+//! (exponentially, over the last [`EVIDENCE_TAU_S`]), because a limb's swing and the heading's
+//! wobble make single samples ambiguous while their mean is not; the height is a low quantile
+//! ([`HEIGHT_QUANTILE`]) instead, because a foot in a stride is lifted but regularly lands,
+//! which a shin never does. Arm candidates also need the tracker to stay at their nominal
+//! distance from the same side's controller (the forearm moves with the hand). A candidate's cost is the
+//! squared normalised distance of the mean to its point, plus the spread of the tracker's
+//! horizontal offset from the headset (the same for every candidate: a worn tracker stays near
+//! the user, a decoy on a table or on another person drifts against them). The best
+//! candidate is committed when it beats [`NOT_ON_BODY_COST`] (a tracker that is not near the
+//! body point it would need, e.g. a decoy on a table or on another person, stays unassigned)
+//! and the runner-up by [`COMMIT_MARGIN`]. The cost keeps being followed, so a tracker moved to
+//! another body part is reassigned, and one taken off the body is dropped.
+
+use nalgebra::Vector3;
+
+use crate::motion::Segment;
+use crate::skeleton::{BodyTemplate, TEMPLATE_EYE_HEIGHT_M};
+
+/// Segments a tracker may be assigned to (the head and hands are the runtime's).
+pub const CANDIDATES: [Segment; 12] = [
+    Segment::Hips,
+    Segment::Chest,
+    Segment::LeftUpperLeg,
+    Segment::RightUpperLeg,
+    Segment::LeftLowerLeg,
+    Segment::RightLowerLeg,
+    Segment::LeftFoot,
+    Segment::RightFoot,
+    Segment::LeftUpperArm,
+    Segment::RightUpperArm,
+    Segment::LeftLowerArm,
+    Segment::RightLowerArm,
+];
+
+/// Spread of a worn tracker's mean position around its nominal point (lateral, height,
+/// forward; template m): strap offsets, body shape, the torso's lean.
+const SIGMA: Vector3<f64> = Vector3::new(0.06, 0.08, 0.15);
+/// Expected spread (m) of a worn tracker's horizontal offset from the headset (a foot in a
+/// stride).
+const SWING_SIGMA_M: f64 = 0.25;
+/// How far above their joint trackers are worn (template m): the belt above the hip joint, the
+/// strap on top of the foot above the ankle.
+const WORN_ABOVE_JOINT_M: f64 = 0.05;
+/// The quantile of the height that is compared with the nominal height.
+pub const HEIGHT_QUANTILE: f64 = 0.2;
+/// Rate (template m/s) at which the height quantile follows.
+const QUANTILE_RATE: f64 = 2.0;
+/// Spread of an arm tracker's distance to its controller (template m): the device's and the
+/// strap's offsets, and the elbow's flexion for the upper arm.
+const HAND_DISTANCE_SIGMA: f64 = 0.08;
+/// Time constant of the evidence (s): long enough to average a gait cycle, short enough that a
+/// moved tracker is reassigned within a few seconds.
+pub const EVIDENCE_TAU_S: f64 = 3.0;
+/// Evidence (s of samples) needed before anything is committed.
+const MIN_EVIDENCE_S: f64 = 2.0;
+/// Cost of "not on the body": a tracker whose best mean squared normalised distance (three
+/// dimensions) is above this is on none of the candidates.
+pub const NOT_ON_BODY_COST: f64 = 16.0;
+/// How much lower the committed candidate's cost must be than the runner-up's.
+pub const COMMIT_MARGIN: f64 = 3.0;
+
+/// The candidate's nominal point in the body frame, relative to the eyes (template metres,
+/// height above the floor for `y`).
+/// Each candidate's nominal point ([`nominal_points`]) and, for arm candidates, its side's
+/// index (0 left) and its nominal distance to that hand's joint (template m).
+type Nominal = (Vector3<f64>, Option<(usize, f64)>);
+
+fn nominal_points() -> [Nominal; CANDIDATES.len()] {
+    let t = BodyTemplate::scaled(TEMPLATE_EYE_HEIGHT_M);
+    // Rest joints: the hips' bone is its height above the floor.
+    let mut joint = [Vector3::zeros(); crate::motion::SEGMENT_COUNT];
+    for s in Segment::ALL {
+        joint[s.index()] =
+            s.parent().map_or(Vector3::zeros(), |p| joint[p.index()]) + t.bones[s.index()];
+    }
+    let eyes = joint[Segment::Head.index()] - t.head_from_eyes();
+    CANDIDATES.map(|s| {
+        let p = match (s, child_of(s)) {
+            (_, Some(c)) => 0.5 * (joint[s.index()] + joint[c.index()]),
+            // The sternum, not the chest segment's joint at the bottom of the ribs.
+            (Segment::Chest, None) => joint[Segment::UpperChest.index()],
+            _ => joint[s.index()] + Vector3::y() * WORN_ABOVE_JOINT_M,
+        };
+        let hand = match s {
+            Segment::LeftUpperArm | Segment::LeftLowerArm => Some((0, Segment::LeftHand)),
+            Segment::RightUpperArm | Segment::RightLowerArm => Some((1, Segment::RightHand)),
+            _ => None,
+        };
+        let hand = hand.map(|(i, h)| (i, (joint[h.index()] - p).norm()));
+        (Vector3::new(p.x - eyes.x, p.y, p.z - eyes.z), hand)
+    })
+}
+
+/// The child whose joint ends the bone a limb tracker sits in the middle of (none: the tracker
+/// sits at the segment's own joint; a lower leg's tracker is a knee tracker).
+pub fn child_of(s: Segment) -> Option<Segment> {
+    use Segment::*;
+    Some(match s {
+        LeftUpperLeg => LeftLowerLeg,
+        RightUpperLeg => RightLowerLeg,
+        LeftUpperArm => LeftLowerArm,
+        RightUpperArm => RightLowerArm,
+        LeftLowerArm => LeftHand,
+        RightLowerArm => RightHand,
+        _ => return None,
+    })
+}
+
+/// The evidence of one tracker and its current assignment.
+#[derive(Clone, Debug)]
+pub struct Assigner {
+    points: [Nominal; CANDIDATES.len()],
+    /// Weighted means of the features and of their squares (the height: its quantile).
+    mean: Vector3<f64>,
+    mean_sq: Vector3<f64>,
+    /// Per controller (left, right): weighted mean distance and mean square, if ever seen.
+    hand: [Option<(f64, f64)>; 2],
+    /// Seconds of evidence, saturating at the time constant.
+    evidence_s: f64,
+    last_t: Option<f64>,
+    assigned: Option<Segment>,
+}
+
+impl Default for Assigner {
+    fn default() -> Self {
+        Assigner {
+            points: nominal_points(),
+            mean: Vector3::zeros(),
+            mean_sq: Vector3::zeros(),
+            hand: [None; 2],
+            evidence_s: 0.0,
+            last_t: None,
+            assigned: None,
+        }
+    }
+}
+
+impl Assigner {
+    /// The committed segment, if any.
+    pub fn assigned(&self) -> Option<Segment> {
+        self.assigned
+    }
+
+    /// Adds one sample at time `t_s` (s, any monotonic base): `tracker` and `eyes` in stage
+    /// space (m, floor at `y = 0`), `left` the body's horizontal left axis (unit), `hands` the
+    /// controllers' positions (left, right) at the same time, `scale` the user's template
+    /// scale. Samples out of time order or with a degenerate geometry are ignored. Returns the
+    /// assignment after the sample.
+    pub fn add(
+        &mut self,
+        t_s: f64,
+        tracker: &Vector3<f64>,
+        eyes: &Vector3<f64>,
+        left: &Vector3<f64>,
+        hands: [Option<Vector3<f64>>; 2],
+        scale: f64,
+    ) -> Option<Segment> {
+        let dt = match self.last_t {
+            Some(l) if t_s > l => (t_s - l).min(0.1),
+            Some(_) => return self.assigned,
+            None => 0.0,
+        };
+        if !(scale > 0.0 && eyes.y > 0.2 && tracker.iter().all(|v| v.is_finite())) {
+            return self.assigned;
+        }
+        self.last_t = Some(t_s);
+        let fwd = left.cross(&Vector3::y());
+        let d = tracker - eyes;
+        // The height as a share of the current eye height, so a crouch does not lower the
+        // hips onto the thighs.
+        let h = tracker.y / eyes.y * TEMPLATE_EYE_HEIGHT_M;
+        let f = Vector3::new(left.dot(&d) / scale, h, fwd.dot(&d) / scale);
+        let first = self.evidence_s == 0.0;
+        let w = if first { 1.0 } else { (dt / EVIDENCE_TAU_S).min(1.0) };
+        let height = if first {
+            f.y
+        } else {
+            let below = if f.y < self.mean.y { 1.0 } else { 0.0 };
+            self.mean.y + QUANTILE_RATE * dt * (HEIGHT_QUANTILE - below)
+        };
+        self.mean += w * (f - self.mean);
+        self.mean_sq += w * (f.component_mul(&f) - self.mean_sq);
+        self.mean.y = height;
+        for (acc, h) in self.hand.iter_mut().zip(hands) {
+            let Some(h) = h.filter(|h| h.iter().all(|v| v.is_finite())) else { continue };
+            let dist = (tracker - h).norm() / scale;
+            let (m, m2) = acc.get_or_insert((dist, dist * dist));
+            *m += w * (dist - *m);
+            *m2 += w * (dist * dist - *m2);
+        }
+        self.evidence_s = (self.evidence_s + dt).min(EVIDENCE_TAU_S);
+        if self.evidence_s < MIN_EVIDENCE_S.min(EVIDENCE_TAU_S) {
+            return self.assigned;
+        }
+        let cost = self.costs();
+        let mut order: Vec<usize> = (0..CANDIDATES.len()).collect();
+        order.sort_by(|a, b| cost[*a].total_cmp(&cost[*b]));
+        let (best, second) = (order[0], order[1]);
+        let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
+        if current.is_some_and(|c| cost[c] > NOT_ON_BODY_COST) {
+            self.assigned = None;
+        }
+        let clear = cost[best] < NOT_ON_BODY_COST && cost[second] - cost[best] >= COMMIT_MARGIN;
+        if clear && current != Some(best) {
+            self.assigned = Some(CANDIDATES[best]);
+        }
+        self.assigned
+    }
+
+    /// Each candidate's cost (see the module docs).
+    pub fn costs(&self) -> [f64; CANDIDATES.len()] {
+        let var = self.mean_sq - self.mean.component_mul(&self.mean);
+        let spread = (var.x.max(0.0) + var.z.max(0.0)) / (SWING_SIGMA_M * SWING_SIGMA_M);
+        self.points.map(|(p, hand)| {
+            let mut c = (self.mean - p).component_div(&SIGMA).norm_squared();
+            if let Some((side, nominal)) = hand {
+                c += match self.hand[side] {
+                    Some((m, m2)) => {
+                        ((m - nominal).powi(2) + (m2 - m * m).max(0.0))
+                            / (HAND_DISTANCE_SIGMA * HAND_DISTANCE_SIGMA)
+                    }
+                    None => f64::INFINITY,
+                };
+            }
+            c + spread
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A user walking forward in a straight line at 1 m/s (stage +Z, their left stage +X), eye
+    /// height 1.63 m, stepping with alternating feet; `at(t)` gives the worn trackers.
+    struct Walk;
+
+    impl Walk {
+        fn eyes(t: f64) -> Vector3<f64> {
+            Vector3::new(0.0, 1.63, t)
+        }
+        fn hands(t: f64) -> [Option<Vector3<f64>>; 2] {
+            let swing = 0.2 * (std::f64::consts::TAU * t).sin();
+            [
+                Some(Vector3::new(0.2, 0.85, t - 0.05 + swing)),
+                Some(Vector3::new(-0.2, 0.85, t - 0.05 - swing)),
+            ]
+        }
+        /// Hips (belt), left foot, right foot.
+        fn trackers(t: f64) -> [Vector3<f64>; 3] {
+            let phase = std::f64::consts::TAU * t;
+            let foot = |side: f64, ph: f64| {
+                let lift = 0.12 * ph.sin().max(0.0);
+                Vector3::new(side * 0.1, 0.09 + lift, t - 0.1 + 0.3 * ph.cos())
+            };
+            [
+                Vector3::new(0.03, 1.0, t - 0.15),
+                foot(1.0, phase),
+                foot(-1.0, phase + std::f64::consts::PI),
+            ]
+        }
+    }
+
+    fn run(a: &mut [Assigner], from: f64, to: f64, tracker: impl Fn(f64) -> Vec<Vector3<f64>>) {
+        let mut t = from;
+        while t < to {
+            let left = Vector3::x();
+            for (a, p) in a.iter_mut().zip(tracker(t)) {
+                a.add(t, &p, &Walk::eyes(t), &left, Walk::hands(t), 1.0);
+            }
+            t += 1.0 / 90.0;
+        }
+    }
+
+    #[test]
+    fn a_walk_places_hips_and_feet_and_never_a_static_decoy() {
+        let mut a: Vec<Assigner> = (0..4).map(|_| Assigner::default()).collect();
+        // The decoy lies on a table at the start of the walk.
+        let decoy = Vector3::new(0.3, 0.8, 0.0);
+        run(&mut a, 0.0, 10.0, |t| {
+            let [h, l, r] = Walk::trackers(t);
+            vec![h, l, r, decoy]
+        });
+        assert_eq!(a[0].assigned(), Some(Segment::Hips));
+        assert_eq!(a[1].assigned(), Some(Segment::LeftFoot));
+        assert_eq!(a[2].assigned(), Some(Segment::RightFoot));
+        assert_eq!(a[3].assigned(), None);
+    }
+
+    #[test]
+    fn too_little_evidence_commits_nothing_and_a_moved_tracker_is_reassigned() {
+        let mut a = vec![Assigner::default()];
+        run(&mut a, 0.0, 1.0, |t| vec![Walk::trackers(t)[1]]);
+        assert_eq!(a[0].assigned(), None);
+        run(&mut a, 1.0, 10.0, |t| vec![Walk::trackers(t)[1]]);
+        assert_eq!(a[0].assigned(), Some(Segment::LeftFoot));
+        // Moved from the left foot to the belt.
+        run(&mut a, 10.0, 25.0, |t| vec![Walk::trackers(t)[0]]);
+        assert_eq!(a[0].assigned(), Some(Segment::Hips));
+    }
+}
