@@ -2,7 +2,7 @@
 //! whole pipeline (real correlation and calibration in front):
 //!
 //! ```sh
-//! cargo run --release -p xrfusion-engine --example fusion_jitter_lag [-- FIRST_SEED LAST_SEED]
+//! cargo run --release -p xrfusion-engine --example fusion_jitter_lag [-- FIRST_SEED LAST_SEED [joints]]
 //! ```
 //!
 //! - The baseline is a One Euro filter (`min_cutoff` 1 Hz, `beta` 0.5 s/m, `d_cutoff` 1 Hz,
@@ -19,6 +19,7 @@
 //!   (`one_euro::lag_s`), on kinect-skeleton itself (a walking clip), over the frames after 10 s,
 //!   per stretch of continuous motion (the clip's loop, a teleport, splits them), weighted by
 //!   length.
+//! - `joints` also prints each joint's jitter at rest, fused / One Euro (mm).
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -148,6 +149,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() {
     let args: Vec<u64> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
     let (first, last) = (args.first().copied().unwrap_or(1), args.get(1).copied().unwrap_or(6));
+    let per_joint = std::env::args().any(|a| a == "joints");
     let path = shared().join("kinect-skeleton.toml");
     let walking_text = std::fs::read_to_string(&path).expect("kinect-skeleton.toml");
     let walking = Scenario::parse(&walking_text, &path).expect("scenario");
@@ -172,6 +174,10 @@ fn main() {
             if r.fused.len() > 200 {
                 jf.push(high_pass_rms(&r.fused, 90.0));
                 je.push(high_pass_rms(&r.euro, 90.0));
+                if per_joint {
+                    let (f, e) = (jf[jf.len() - 1], je[je.len() - 1]);
+                    println!("  {s:?}: {:.2} / {:.2}", f * 1e3, e * 1e3);
+                }
             }
             let m = &moving[s.index()];
             if m.fused.len() > 200 {

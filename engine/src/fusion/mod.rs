@@ -820,10 +820,10 @@ impl SkeletonFusion {
         }
         // Anchors on the copy only: the filter itself keeps its own time. The copy is not held
         // to the joint limits: a limit projects a bone pushed past π from its rest onto the
-        // opposite side, and the copy's pull onto the anchors passes through the blend unsmoothed
-        // (it is the present, not a correction), so a shoulder at its limit would swing the elbow
-        // by 100-170 mm in one frame (measured on kinect-bumped and kinect-skeleton). The filter
-        // keeps its limits; what they change there reaches the output through the blend.
+        // opposite side, and a shoulder at its limit would swing the elbow by 100-170 mm in one
+        // frame (measured on kinect-bumped and kinect-skeleton), more than the blend's
+        // acceleration bound on the copy's motion should have to absorb. The filter keeps its
+        // limits; what they change there reaches the output through the blend.
         body.limits = false;
         apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
         Some(body)

@@ -11,19 +11,22 @@
 //! # Model
 //! The output is the filter's pose plus an offset, `y = o ⊕ x`, per body joint. Each step, the
 //! caller gives the filter's output pose both *before* this step's new information (the old
-//! state predicted to the output time) and after it; the difference is the step's correction.
-//! Up to `free_m` / `free_rad` of it passes through at once (ordinary filtering); the rest is
-//! absorbed into the offset, which then decays with time constant `τ / (1 + speed /
-//! speed_scale)` (the joint's speed low-passed at 1 Hz: One Euro's idea, applied to the
-//! corrections, which at rest are mostly noise and in motion mostly catching up), never faster
-//! than `max_speed` (m/s) or `max_rate` (rad/s), and with a velocity that changes by at most
-//! `max_accel` (m/s²) or `max_rate_accel` (rad/s²): a correction that reverses (the filter's
-//! estimate of a joint it barely sees swinging back and forth) turns the glide round gradually
-//! instead of reversing it in one frame, which alone changed a joint's step by twice
-//! `max_speed·dt`. The filter's predicted motion passes through without lag, only its
-//! corrections are spread over time, so a frame-to-frame step of the output differs from the
-//! filter's own predicted motion by at most `free + max_speed·dt`, and from the output's previous
-//! step (beyond the change of that predicted motion) by at most `max_accel·dt²`.
+//! state brought to the output time and pulled onto the anchors there) and after it. The motion
+//! from the previous call's filter output to that *before* pose (the anchors' pull on the chain
+//! as the head and hands move, the filter's own prediction) passes through as a velocity that
+//! changes by at most `max_accel` (m/s²) or `max_rate_accel` (rad/s²); whatever
+//! it does beyond that (near a stretched arm the pull onto a moving hand swings the elbow by
+//! 26-44 mm in one frame), and the step's correction (after against before), are absorbed into
+//! the offset. Up to `free_m` / `free_rad` of it passes through at once; the rest of the offset
+//! then decays with time constant `τ / (1 + speed / speed_scale)` (the joint's speed low-passed
+//! at 1 Hz: One Euro's idea, applied to the corrections, which at rest are mostly noise and in
+//! motion mostly catching up), never faster than `max_speed` (m/s) or `max_rate` (rad/s), and
+//! with a velocity that changes by at most `max_accel` or `max_rate_accel`: a correction that
+//! reverses (the filter's estimate of a joint it barely sees swinging back and forth) turns the
+//! glide round gradually instead of reversing it in one frame. So a frame-to-frame step of the
+//! output is the passed motion plus the glide: it differs from the output's previous step by at
+//! most `free + 2·max_accel·dt²` (15 mm per 90 Hz frame), whatever the filter or the anchors do,
+//! as long as the offset stays under `max_offset_m`.
 //! Joints copied from the runtime (head, controllers) pass through untouched: they are the
 //! anchors the user sees.
 
@@ -93,6 +96,11 @@ struct JointBlend {
     v_r: Vector3<f64>,
     /// The joint's speed, low-passed at 1 Hz (m/s).
     speed: f64,
+    /// The filter's output at the previous call (`None`: nothing to compare with yet).
+    last_x: Option<Isometry3<f64>>,
+    /// The velocity of the motion that passed through at the previous call (m/s, rad/s;
+    /// `None`: no motion seen yet since a restart).
+    u: Option<(Vector3<f64>, Vector3<f64>)>,
 }
 
 /// The blending state of every body segment.
@@ -167,6 +175,11 @@ impl OutputBlend {
             before.filter(|_| dt.is_some_and(|d| (0.0..=self.config.restart_after_s).contains(&d)))
         else {
             self.reset();
+            for j in joints.iter() {
+                if let Some(seg) = j.body_segment().filter(|_| j.source != JointSource::Runtime) {
+                    self.joints[seg.index()].last_x = Some(j.stage_from_joint);
+                }
+            }
             self.last = Some(t);
             return;
         };
@@ -181,9 +194,33 @@ impl OutputBlend {
             }
             let (Some(x0), x) = (before.get(i), j.stage_from_joint) else { continue };
             let prev = self.joints[i];
-            // The correction, less what passes through at once.
-            let e_p = x.translation.vector - x0.translation.vector;
-            let e_r = so3::log(&(x.rotation * x0.rotation.inverse()));
+            // The motion since the previous call (the filter before this step's information
+            // against its previous output: the pull of the moving anchors on the chain, the
+            // filter's prediction) passes through with a velocity that changes by at most
+            // `max_accel`; the rest of it is treated as a correction. Near a stretched arm the
+            // pull onto a moving hand swings the elbow by 26-44 mm in one frame.
+            let (u, passed) = match prev.last_x.filter(|_| dt > 0.0) {
+                Some(l) => {
+                    let m_p = (x0.translation.vector - l.translation.vector) / dt;
+                    let m_r = so3::log(&(x0.rotation * l.rotation.inverse())) / dt;
+                    // The first motion after a restart has nothing to be compared with.
+                    let (u_p, u_r) = prev.u.map_or((m_p, m_r), |(u_p, u_r)| {
+                        (
+                            u_p + limit(m_p - u_p, c.max_accel * dt),
+                            u_r + limit(m_r - u_r, c.max_rate_accel * dt),
+                        )
+                    });
+                    let passed = Isometry3::from_parts(
+                        Translation3::from(l.translation.vector + u_p * dt),
+                        so3::exp(&(u_r * dt)) * l.rotation,
+                    );
+                    (Some((u_p, u_r)), passed)
+                }
+                None => (prev.u, *x0),
+            };
+            // The correction (against the motion that passed), less what passes through at once.
+            let e_p = x.translation.vector - passed.translation.vector;
+            let e_r = so3::log(&(x.rotation * passed.rotation.inverse()));
             let e_p = e_p - limit(e_p, c.free_m);
             let e_r = e_r - limit(e_r, c.free_rad);
             let o_p = limit(prev.o_p - e_p, c.max_offset_m);
@@ -198,7 +235,7 @@ impl OutputBlend {
             let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
             let (o_p, v_p) = glide(o_p, prev.v_p, decay, c.max_speed, c.max_accel, dt);
             let (o_r, v_r) = glide(o_r, prev.v_r, decay, c.max_rate, c.max_rate_accel, dt);
-            let b = JointBlend { o_p, o_r, v_p, v_r, speed };
+            let b = JointBlend { o_p, o_r, v_p, v_r, speed, last_x: Some(x), u };
             j.stage_from_joint = Isometry3::from_parts(
                 Translation3::from(x.translation.vector + b.o_p),
                 so3::exp(&b.o_r) * x.rotation,
@@ -229,6 +266,22 @@ mod tests {
             source: JointSource::Fused,
             radius: 0.0,
         }
+    }
+
+    /// One 90 Hz frame `k` of a foot whose filter pose is `before` without this step's
+    /// information and `after` with it; returns the blended output position.
+    fn foot_frame(
+        b: &mut OutputBlend,
+        k: usize,
+        before: Vector3<f64>,
+        after: Vector3<f64>,
+    ) -> Vector3<f64> {
+        let mut bs = vec![Isometry3::identity(); SEGMENT_COUNT];
+        bs[Segment::LeftFoot.index()] =
+            Isometry3::from_parts(Translation3::from(before), Default::default());
+        let mut js = [joint(after, Vector3::zeros())];
+        b.apply(Timestamp::from_secs_f64(k as f64 / 90.0), &mut js, (k > 0).then_some(&bs[..]));
+        js[0].stage_from_joint.translation.vector
     }
 
     /// A joint moving at 1 m/s whose filter estimate steps by 0.4 m at once (a calibration
@@ -271,24 +324,12 @@ mod tests {
     #[test]
     fn a_swinging_estimate_turns_the_glide_round_gradually() {
         let mut b = OutputBlend::default();
-        let idx = Segment::LeftFoot.index();
         let at =
             |k: usize| Vector3::new(if (k / 3).is_multiple_of(2) { 0.15 } else { -0.15 }, 0.0, 0.0);
         let (mut prev, mut prev_step): (Option<Vector3<f64>>, Option<Vector3<f64>>) = (None, None);
         let (mut worst, mut moved): (f64, f64) = (0.0, 0.0);
         for k in 0..180usize {
-            let mut before = vec![Isometry3::identity(); SEGMENT_COUNT];
-            before[idx] = Isometry3::from_parts(
-                Translation3::from(at(k.saturating_sub(1))),
-                Default::default(),
-            );
-            let mut js = [joint(at(k), Vector3::zeros())];
-            b.apply(
-                Timestamp::from_secs_f64(k as f64 / 90.0),
-                &mut js,
-                (k > 0).then_some(&before[..]),
-            );
-            let y = js[0].stage_from_joint.translation.vector;
+            let y = foot_frame(&mut b, k, at(k.saturating_sub(1)), at(k));
             if let Some(p) = prev {
                 let step = y - p;
                 moved = moved.max(step.norm());
@@ -330,5 +371,39 @@ mod tests {
                     < 1e-15
             );
         }
+    }
+
+    /// A joint whose filter pose, before any correction, moves on in uneven bursts (the pull of
+    /// a moving hand on the elbow of a stretched arm: 0, 40, 0, 35 mm... per frame, as
+    /// `before`), with no correction of its own: the output's step changes by no more than the
+    /// two acceleration bounds allow, and it ends where the filter is.
+    #[test]
+    fn uneven_motion_before_the_correction_is_smoothed_too() {
+        let mut b = OutputBlend::default();
+        let burst = |k: usize| match k % 4 {
+            1 => 0.040,
+            3 => 0.035,
+            _ => 0.0,
+        };
+        let mut x = Vector3::zeros();
+        let (mut prev, mut prev_step): (Option<Vector3<f64>>, Option<Vector3<f64>>) = (None, None);
+        let mut worst: f64 = 0.0;
+        for k in 0..270usize {
+            if k < 180 {
+                x += Vector3::new(burst(k), 0.0, 0.0);
+            }
+            let y = foot_frame(&mut b, k, x, x);
+            if let Some(p) = prev {
+                if let Some(ps) = prev_step {
+                    worst = worst.max(((y - p) - ps).norm());
+                }
+                prev_step = Some(y - p);
+            }
+            prev = Some(y);
+        }
+        let bound = 2.0 * b.config.max_accel / (90.0 * 90.0);
+        assert!(worst <= bound + 1e-6, "{worst} > {bound}");
+        assert!(worst < 0.030, "the bursts were smoothed: {worst}");
+        assert!((prev.unwrap() - x).norm() < 1e-3, "{}", (prev.unwrap() - x).norm());
     }
 }
