@@ -18,15 +18,16 @@
 //! it does beyond that (near a stretched arm the pull onto a moving hand swings the elbow by
 //! 26-44 mm in one frame), and the step's correction (after against before), are absorbed into
 //! the offset. Up to `free_m` / `free_rad` of it passes through at once; the rest of the offset
-//! then decays with time constant `τ / (1 + speed / speed_scale)` (the joint's speed low-passed
-//! at 1 Hz: One Euro's idea, applied to the corrections, which at rest are mostly noise and in
-//! motion mostly catching up), never faster than `max_speed` (m/s) or `max_rate` (rad/s), and
-//! with a velocity that changes by at most `max_accel` or `max_rate_accel`: a correction that
-//! reverses (the filter's estimate of a joint it barely sees swinging back and forth) turns the
-//! glide round gradually instead of reversing it in one frame. So a frame-to-frame step of the
-//! output is the passed motion plus the glide: it differs from the output's previous step by at
-//! most `free + 2·max_accel·dt²` (15 mm per 90 Hz frame), whatever the filter or the anchors do,
-//! as long as the offset stays under `max_offset_m`.
+//! then decays with time constant `τ / (1 + speed / speed_scale)` (the speed: the magnitude of
+//! the joint's velocity, freed of its noise above 5 Hz, low-passed at 1 Hz: One Euro's idea,
+//! applied to the corrections, which at rest are mostly noise and in motion mostly catching
+//! up), never faster than `max_speed` (m/s) or `max_rate` (rad/s), and with a velocity that
+//! changes by at most `max_accel` or `max_rate_accel`: a correction that reverses (the filter's
+//! estimate of a joint it barely sees swinging back and forth) turns the glide round gradually
+//! instead of reversing it at once. So a frame-to-frame step of the output is the passed motion
+//! plus the glide: it differs from the output's previous step by at most
+//! `free + 2·max_accel·dt²` (15 mm per 90 Hz frame), whatever the filter or the anchors do, as
+//! long as the offset stays under `max_offset_m`.
 //! Joints copied from the runtime (head, controllers) pass through untouched: they are the
 //! anchors the user sees.
 
@@ -94,7 +95,8 @@ struct JointBlend {
     /// The velocity with which the offset currently decays (m/s, rad/s).
     v_p: Vector3<f64>,
     v_r: Vector3<f64>,
-    /// The joint's speed, low-passed at 1 Hz (m/s).
+    /// The joint's velocity low-passed at 5 Hz, and its magnitude low-passed at 1 Hz (m/s).
+    velocity: Vector3<f64>,
     speed: f64,
     /// The filter's output at the previous call (`None`: nothing to compare with yet).
     last_x: Option<Isometry3<f64>>,
@@ -228,14 +230,20 @@ impl OutputBlend {
             // Decay, faster the faster the joint moves (One Euro's idea applied to the
             // corrections: at rest they are mostly noise, in motion mostly catching up), at a
             // bounded rate.
-            // The joint's speed (the filter's), low-passed at 1 Hz like One Euro's derivative.
-            let a = 1.0 - (-dt * 2.0 * std::f64::consts::PI).exp();
-            let speed = prev.speed + a * (j.linear_velocity.norm() - prev.speed);
+            // The joint's speed: the magnitude of the filter's velocity with its noise above
+            // 5 Hz (the kicks of each 30 Hz update, what jitter is) removed first, low-passed at
+            // 1 Hz like One Euro's derivative. The magnitude of the raw velocity would count
+            // that noise as speed (a joint the filter barely sees is never still in it) and
+            // shorten the time constant at rest; low-passing the vector at 1 Hz would average
+            // out a limb's swing and lag it in motion.
+            let lp = |hz: f64| 1.0 - (-dt * 2.0 * std::f64::consts::PI * hz).exp();
+            let velocity = prev.velocity + lp(5.0) * (j.linear_velocity - prev.velocity);
+            let speed = prev.speed + lp(1.0) * (velocity.norm() - prev.speed);
             let tau = c.tau_s / (1.0 + speed / c.speed_scale);
             let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
             let (o_p, v_p) = glide(o_p, prev.v_p, decay, c.max_speed, c.max_accel, dt);
             let (o_r, v_r) = glide(o_r, prev.v_r, decay, c.max_rate, c.max_rate_accel, dt);
-            let b = JointBlend { o_p, o_r, v_p, v_r, speed, last_x: Some(x), u };
+            let b = JointBlend { o_p, o_r, v_p, v_r, velocity, speed, last_x: Some(x), u };
             j.stage_from_joint = Isometry3::from_parts(
                 Translation3::from(x.translation.vector + b.o_p),
                 so3::exp(&b.o_r) * x.rotation,
@@ -269,17 +277,18 @@ mod tests {
     }
 
     /// One 90 Hz frame `k` of a foot whose filter pose is `before` without this step's
-    /// information and `after` with it; returns the blended output position.
+    /// information and `after` with it, reported moving at `v`; returns the output position.
     fn foot_frame(
         b: &mut OutputBlend,
         k: usize,
         before: Vector3<f64>,
         after: Vector3<f64>,
+        v: Vector3<f64>,
     ) -> Vector3<f64> {
         let mut bs = vec![Isometry3::identity(); SEGMENT_COUNT];
         bs[Segment::LeftFoot.index()] =
             Isometry3::from_parts(Translation3::from(before), Default::default());
-        let mut js = [joint(after, Vector3::zeros())];
+        let mut js = [joint(after, v)];
         b.apply(Timestamp::from_secs_f64(k as f64 / 90.0), &mut js, (k > 0).then_some(&bs[..]));
         js[0].stage_from_joint.translation.vector
     }
@@ -329,7 +338,7 @@ mod tests {
         let (mut prev, mut prev_step): (Option<Vector3<f64>>, Option<Vector3<f64>>) = (None, None);
         let (mut worst, mut moved): (f64, f64) = (0.0, 0.0);
         for k in 0..180usize {
-            let y = foot_frame(&mut b, k, at(k.saturating_sub(1)), at(k));
+            let y = foot_frame(&mut b, k, at(k.saturating_sub(1)), at(k), Vector3::zeros());
             if let Some(p) = prev {
                 let step = y - p;
                 moved = moved.max(step.norm());
@@ -392,7 +401,7 @@ mod tests {
             if k < 180 {
                 x += Vector3::new(burst(k), 0.0, 0.0);
             }
-            let y = foot_frame(&mut b, k, x, x);
+            let y = foot_frame(&mut b, k, x, x, Vector3::zeros());
             if let Some(p) = prev {
                 if let Some(ps) = prev_step {
                     worst = worst.max(((y - p) - ps).norm());
@@ -405,5 +414,26 @@ mod tests {
         assert!(worst <= bound + 1e-6, "{worst} > {bound}");
         assert!(worst < 0.030, "the bursts were smoothed: {worst}");
         assert!((prev.unwrap() - x).norm() < 1e-3, "{}", (prev.unwrap() - x).norm());
+    }
+
+    /// A joint at rest whose reported velocity is noise (±0.5 m/s, reversing every frame) is
+    /// still at rest for the blend: a 10 mm correction decays with the rest time constant, not
+    /// with the shorter one of a joint moving at 0.5 m/s.
+    #[test]
+    fn velocity_noise_at_rest_keeps_the_rest_time_constant() {
+        let mut b = OutputBlend::default();
+        let step = Vector3::new(0.0, 0.0, 0.01);
+        let tau_frames = (b.config.tau_s * 90.0).round() as usize;
+        // A second at rest first, then the correction at frame 90.
+        let mut y = Vector3::zeros();
+        for k in 0..=90 + tau_frames {
+            let v = Vector3::new(if k % 2 == 0 { 0.5 } else { -0.5 }, 0.0, 0.0);
+            let before = if k <= 90 { Vector3::zeros() } else { step };
+            let after = if k < 90 { Vector3::zeros() } else { step };
+            y = foot_frame(&mut b, k, before, after, v);
+        }
+        // After one time constant about e⁻¹ of the correction is left (at 0.5 m/s, e⁻²·⁷).
+        let left = (step - y).norm() / step.norm();
+        assert!(left > 0.25 && left < 0.5, "{left}");
     }
 }
