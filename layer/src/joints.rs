@@ -244,25 +244,24 @@ const LEG_CHAINS: [[Segment; 3]; 2] = [
 /// height, so the skeleton an app reads does not shrink with them. `None` without a body.
 pub fn standing_eye_height(sk: Option<&Skeleton>) -> Option<f64> {
     let sk = sk?;
-    let length = |pos: &dyn Fn(Segment) -> Option<Vector3<f64>>| -> Option<f64> {
-        let bone = |s: Segment| Some((pos(s)? - pos(s.parent()?)?).norm());
-        let spine: f64 = HEIGHT_CHAIN.iter().map(|s| bone(*s)).sum::<Option<f64>>()?;
-        let legs: f64 = LEG_CHAINS
-            .iter()
-            .map(|leg| leg.iter().map(|s| bone(*s)).sum::<Option<f64>>())
-            .sum::<Option<f64>>()?;
-        Some(spine + legs / 2.0)
-    };
-    let fused = length(&|s| sk.body(s).map(|j| j.stage_from_joint.translation.vector))?;
+    let pos = |s: Segment| sk.body(s).map(|j| j.stage_from_joint.translation.vector);
+    let fused = chain_length(|s| Some((pos(s)? - pos(s.parent()?)?).norm()))?;
+    // The template's bone vectors run from each parent's joint to the segment's own.
     let t = BodyTemplate::scaled(TEMPLATE_EYE_HEIGHT_M);
-    let mut tpos = [Vector3::zeros(); SEGMENT_COUNT];
-    for seg in Segment::ALL {
-        tpos[seg.index()] =
-            seg.parent().map_or(Vector3::zeros(), |p| tpos[p.index()]) + t.bones[seg.index()];
-    }
-    let template = length(&|s| Some(tpos[s.index()]))?;
+    let template = chain_length(|s| Some(t.bones[s.index()].norm()))?;
     let h = fused / template * TEMPLATE_EYE_HEIGHT_M;
     h.is_finite().then_some(h)
+}
+
+/// The head-to-ankle length given each segment's bone length: the spine plus the mean of the
+/// two legs. `None` if a bone is missing.
+fn chain_length(bone: impl Fn(Segment) -> Option<f64>) -> Option<f64> {
+    let spine: f64 = HEIGHT_CHAIN.iter().map(|s| bone(*s)).sum::<Option<f64>>()?;
+    let legs: f64 = LEG_CHAINS
+        .iter()
+        .map(|leg| leg.iter().map(|s| bone(*s)).sum::<Option<f64>>())
+        .sum::<Option<f64>>()?;
+    Some(spine + legs / 2.0)
 }
 
 /// How much the estimated standing eye height must move before the skeleton an app reads is
@@ -387,7 +386,6 @@ pub fn fill_htc_skeleton(
     });
 }
 
-/// Which hand a `XrHandEXT` names.
 /// The runtime's own located joints (`located`, in the query's base space, as its
 /// `xrLocateHandJointsEXT` returned them) as the hub's native hand in stage space, true at
 /// `host_ns`. A joint without both VALID bits (or with an unusable pose) goes as invalid at the
@@ -459,6 +457,7 @@ pub fn has_native_hand(sk: &Skeleton, side: Side) -> bool {
     n == HAND_JOINT_COUNT
 }
 
+/// Which hand a `XrHandEXT` names.
 pub fn side_of(hand: sys::HandEXT) -> Option<Side> {
     match hand {
         sys::HandEXT::LEFT => Some(Side::Left),
