@@ -22,7 +22,7 @@ use xrfusion_engine::skeleton::joint_sets::{
 use xrfusion_engine::skeleton::{Side, HAND_JOINT_COUNT};
 
 use super::hooks::{locate, xr_to_host};
-use super::{entry, find_in, find_out};
+use super::{entry, find_in, find_out, hand_velocities};
 use crate::ext::Ext;
 use crate::joints;
 use crate::state::{self, InstanceState, SessionState, TrackerKind, TrackerState};
@@ -231,21 +231,8 @@ unsafe extern "system" fn locate_hand_joints(
             {
                 return VALIDATION;
             }
-            // SAFETY: the app's output chain.
-            let vel = unsafe { find_out(l.next, sys::StructureType::HAND_JOINT_VELOCITIES_EXT) }
-                .map(|p| p.cast::<sys::HandJointVelocitiesEXT>());
-            let mut vel_slice = None;
-            if let Some(v) = vel {
-                // SAFETY: the node's type says it is this struct.
-                let v = unsafe { &mut *v };
-                if v.joint_count as usize != HAND_JOINT_COUNT || v.joint_velocities.is_null() {
-                    return VALIDATION;
-                }
-                // SAFETY: the app's array of 26 velocities (count checked).
-                vel_slice = Some(unsafe {
-                    std::slice::from_raw_parts_mut(v.joint_velocities, HAND_JOINT_COUNT)
-                });
-            }
+            // SAFETY: the app's output chain for this call.
+            let Ok(vel_slice) = (unsafe { hand_velocities(l.next) }) else { return VALIDATION };
             let source_state = if inst.ext_enabled(Ext::HandTrackingDataSource) {
                 // SAFETY: the app's output chain.
                 unsafe { find_out(l.next, sys::StructureType::HAND_TRACKING_DATA_SOURCE_STATE_EXT) }

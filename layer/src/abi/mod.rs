@@ -38,6 +38,7 @@ use sys::loader::{
 use sys::pfn;
 #[allow(unused_imports)]
 use sys::Handle as _;
+use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
 
 use crate::ext::{self, Ext};
 use crate::hub::HubLink;
@@ -576,6 +577,29 @@ pub(crate) unsafe fn find_out(
         guard += 1;
     }
     None
+}
+
+/// The 26 joint velocities an `XrHandJointVelocitiesEXT` in the output chain `next` asks for:
+/// `Ok(None)` without one, `Err(())` when it is there with a wrong count or a NULL array (the
+/// spec's validation error).
+///
+/// # Safety
+/// `next` must be NULL or a valid chain of OpenXR output structs, whose velocity array (if any)
+/// is valid for this call.
+pub(crate) unsafe fn hand_velocities<'a>(
+    next: *mut std::ffi::c_void,
+) -> Result<Option<&'a mut [sys::HandJointVelocityEXT]>, ()> {
+    // SAFETY: the caller's chain.
+    let Some(p) = (unsafe { find_out(next, sys::StructureType::HAND_JOINT_VELOCITIES_EXT) }) else {
+        return Ok(None);
+    };
+    // SAFETY: the node's type says it is this struct.
+    let v = unsafe { &mut *p.cast::<sys::HandJointVelocitiesEXT>() };
+    if v.joint_count as usize != HAND_JOINT_COUNT || v.joint_velocities.is_null() {
+        return Err(());
+    }
+    // SAFETY: the app's array of 26 velocities (count checked).
+    Ok(Some(unsafe { std::slice::from_raw_parts_mut(v.joint_velocities, HAND_JOINT_COUNT) }))
 }
 
 /// Walks an input next chain and returns the first struct of type `ty`.

@@ -22,7 +22,7 @@ use sys::Handle as _;
 use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
 
 use super::hooks::{locate, xr_to_host};
-use super::{catch, entry, find_out};
+use super::{catch, entry, hand_velocities};
 use crate::joints;
 use crate::state::{self, InstanceState, NativeHandTracker};
 
@@ -137,14 +137,9 @@ unsafe fn feed_and_fuse(
     if !s.focused.load(Ordering::Relaxed) {
         return;
     }
-    // SAFETY: the app's output chain (valid: the runtime walked it).
-    let vel = unsafe { find_out(l.next, sys::StructureType::HAND_JOINT_VELOCITIES_EXT) }
-        .map(|p| p.cast::<sys::HandJointVelocitiesEXT>())
-        // SAFETY: the node's type says it is this struct.
-        .map(|p| unsafe { &mut *p })
-        .filter(|v| v.joint_count as usize == HAND_JOINT_COUNT && !v.joint_velocities.is_null())
-        // SAFETY: the app's array of 26 velocities (count checked).
-        .map(|v| unsafe { std::slice::from_raw_parts_mut(v.joint_velocities, HAND_JOINT_COUNT) });
+    // SAFETY: the app's output chain (valid: the runtime walked it); one the runtime accepted
+    // has no wrong count.
+    let vel = unsafe { hand_velocities(l.next) }.ok().flatten();
     let fused = inst.hub.with_skeleton_at(host, |sk| match sk {
         Some(sk) if joints::has_native_hand(sk, t.side) => {
             joints::fill_hand(Some(sk), t.side, Some(&base_from_stage), None, out, vel).active
