@@ -16,7 +16,7 @@
 //! hand segment stays on the controller (the arm chain is anchored there).
 //!
 //! # Continuity
-//! Each joint is `W · interp(model_local, native_local, α)`, where `W` is the relaxed model's
+//! Each joint is `W · slerp_pose(model_local, native_local, α)`, where `W` is the relaxed model's
 //! wrist (on the controller) and `native_local = W⁻¹ · native`. α moves to 1 while the native
 //! hand is fresh and to 0 once it is stale, at a rate bounded so that the blend alone moves no
 //! joint faster than [`FingerConfig::max_blend_speed_mps`] (and takes at least
@@ -29,7 +29,7 @@
 
 use nalgebra::{Isometry3, Vector3};
 
-use crate::math::so3;
+use crate::math::{slerp_pose, so3};
 use crate::pipeline::{FusedJoint, HandInput, JointId, JointSource};
 use crate::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
 use crate::stream::HandSample;
@@ -113,13 +113,6 @@ fn native_at(
     (poses, v, w)
 }
 
-fn interp(a: &Isometry3<f64>, b: &Isometry3<f64>, t: f64) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        a.translation.vector.lerp(&b.translation.vector, t).into(),
-        a.rotation.slerp(&b.rotation, t),
-    )
-}
-
 impl FingerBlend {
     /// Rewrites `side`'s hand joints in `joints` (the relaxed model at `t_out`) from the native
     /// hand, if there is one or was one recently. `now` is the engine step's time.
@@ -200,7 +193,7 @@ impl FingerBlend {
                     j.linear_velocity = v[k];
                     j.angular_velocity = w[k];
                 }
-                _ => j.stage_from_joint = wrist * interp(&model[k], &target[k], a),
+                _ => j.stage_from_joint = wrist * slerp_pose(&model[k], &target[k], a),
             }
             j.radius += (radii[k] - j.radius) * a;
             j.position_sigma += (NATIVE_POSITION_SIGMA_M - j.position_sigma) * a;
