@@ -3,7 +3,7 @@
 //! alignment used to calibrate one to the other.
 //!
 //! Frames: both streams must already be in one frame (calibrate the drifting stream into the
-//! precise one's frame with [`kabsch`] first). Units: whatever length unit the caller uses, as
+//! precise one's frame with [`crate::calibrate::solve::kabsch`] first). Units: whatever length unit the caller uses, as
 //! long as the noise parameters use it too; time in seconds.
 //!
 //! A complementary filter: the drifting stream's motion is trusted, its offset is not. The state
@@ -18,30 +18,7 @@
 //! the state too, a filter cannot tell the drifting stream's motion from its drift during a gap
 //! when the drift is as fast as the motion.
 
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
-
-/// The rigid transform `T` minimising Σ |T·a_i - b_i|² (Kabsch/Umeyama without scale, with the
-/// reflection case corrected). `None` with fewer than 3 pairs or a degenerate cloud.
-pub fn kabsch(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<Isometry3<f64>> {
-    let n = a.len().min(b.len());
-    if n < 3 {
-        return None;
-    }
-    let ca: Vector3<f64> = a[..n].iter().sum::<Vector3<f64>>() / n as f64;
-    let cb: Vector3<f64> = b[..n].iter().sum::<Vector3<f64>>() / n as f64;
-    let mut h = Matrix3::zeros();
-    for i in 0..n {
-        h += (a[i] - ca) * (b[i] - cb).transpose();
-    }
-    let svd = h.svd(true, true);
-    let (u, vt) = (svd.u?, svd.v_t?);
-    let v = vt.transpose();
-    let d = (v * u.transpose()).determinant().signum();
-    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * u.transpose();
-    let rot = UnitQuaternion::from_matrix(&r);
-    let t = cb - rot * ca;
-    Some(Isometry3::from_parts(Translation3::from(t), rot))
-}
+use nalgebra::Vector3;
 
 /// Noise parameters of [`PointFusion`] (in the caller's length unit).
 #[derive(Clone, Copy, Debug)]
@@ -183,21 +160,6 @@ pub fn optical_confidence(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn kabsch_recovers_a_rigid_transform() {
-        let t = Isometry3::from_parts(
-            Translation3::new(0.3, -1.0, 2.0),
-            UnitQuaternion::from_euler_angles(0.3, -0.2, 1.0),
-        );
-        let a: Vec<_> = (0..20)
-            .map(|i| Vector3::new((i as f64).sin(), (i as f64 * 0.7).cos(), i as f64 * 0.1))
-            .collect();
-        let b: Vec<_> = a.iter().map(|p| t.transform_point(&(*p).into()).coords).collect();
-        let e = kabsch(&a, &b).unwrap();
-        assert!((e.translation.vector - t.translation.vector).norm() < 1e-9);
-        assert!(e.rotation.angle_to(&t.rotation) < 1e-9);
-    }
 
     /// Metres: a 1 cm precise stream.
     fn config(drift_density: f64, drift_tau_s: f64) -> PointFusionConfig {

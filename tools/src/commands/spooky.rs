@@ -30,7 +30,8 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Matrix3, Vector3};
-use xrfusion_engine::fusion::points::{kabsch, optical_confidence, PointFusion, PointFusionConfig};
+use xrfusion_engine::calibrate::solve::kabsch;
+use xrfusion_engine::fusion::points::{optical_confidence, PointFusion, PointFusionConfig};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -210,7 +211,7 @@ fn aligned_errors(hands: &[Hand], out: &[Vec<Vector3<f64>>]) -> Vec<Vec<f64>> {
     let pairs: Vec<(Vector3<f64>, Vector3<f64>)> =
         hands.iter().zip(out).flat_map(|(h, o)| evaluated(h).map(|(i, r)| (o[i], r))).collect();
     let (a, b): (Vec<_>, Vec<_>) = pairs.into_iter().unzip();
-    let t = kabsch(&a, &b).unwrap_or_else(Isometry3::identity);
+    let t = kabsch(&b, &a).unwrap_or_else(Isometry3::identity);
     hands
         .iter()
         .zip(out)
@@ -253,13 +254,14 @@ fn robust_fit(a: &[Vector3<f64>], b: &[Vector3<f64>]) -> Option<(Isometry3<f64>,
         r.sort_by(f64::total_cmp);
         r[r.len() / 2]
     };
-    let mut t = kabsch(a, b)?;
+    // `kabsch(b, a)` maps `a` onto `b`.
+    let mut t = kabsch(b, a)?;
     for _ in 0..3 {
         let r = residuals(&t);
         let cut = 3.0 * median(&r);
         let (ka, kb): (Vec<_>, Vec<_>) =
             a.iter().zip(b).zip(&r).filter(|(_, e)| **e <= cut).map(|((p, q), _)| (*p, *q)).unzip();
-        t = kabsch(&ka, &kb)?;
+        t = kabsch(&kb, &ka)?;
     }
     Some((t, median(&residuals(&t))))
 }
