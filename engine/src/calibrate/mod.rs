@@ -790,6 +790,15 @@ fn apply_solution(
         // Keep serving what we had; the new solve is not informative enough.
         return;
     }
+    // A calibrated answer whose fresh pairs still pass the fault test is not replaced by a solve
+    // that is merely less certain while its residuals fit: that solve lost data, not accuracy.
+    // It happens when the identification drops links for a while (re-deciding them after a
+    // base move): the remaining pools, e.g. a head joint alone, no longer pin Y down and their
+    // answer wanders by centimetres, while the data the current answer came from were not
+    // wrong. Whether an answer stopped fitting is the fault test's to say, not a lack of data.
+    if s.state == CalibrationState::Calibrated && s.fault.is_none() && fits && !keep_cal {
+        return;
+    }
     s.state = new_state;
     if new_state == CalibrationState::Uncalibrated {
         return;

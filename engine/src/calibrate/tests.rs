@@ -393,6 +393,61 @@ fn kinect_bump_is_detected_resolved_in_the_shadow_and_blended_in() {
     }
 }
 
+/// Oracle identification that, between `from_s` and `to_s`, reports every link but `keep`'s
+/// as a mere candidate: what the identification does while it re-decides links after a base
+/// move.
+struct DroppingIdentification {
+    sim: Arc<Simulation>,
+    inner: Box<dyn crate::pipeline::IdentificationStage>,
+    keep: &'static str,
+    from_s: f64,
+    to_s: f64,
+}
+
+impl crate::pipeline::IdentificationStage for DroppingIdentification {
+    fn step(
+        &mut self,
+        ctx: &crate::pipeline::StepContext<'_>,
+        lat: &[crate::pipeline::LatencyEstimate],
+    ) -> Vec<Link> {
+        let mut links = self.inner.step(ctx, lat);
+        let t = ctx.now.as_secs_f64();
+        if (self.from_s..self.to_s).contains(&t) {
+            let kept = self.sim.systems[0].sensors.iter().find(|s| s.name == self.keep);
+            for l in &mut links {
+                if kept.is_none_or(|s| s.stream != l.stream) {
+                    l.state = crate::pipeline::LinkState::Candidate;
+                }
+            }
+        }
+        links
+    }
+}
+
+#[test]
+fn links_dropped_for_a_while_after_a_bump_do_not_undo_the_recovery() {
+    // After the shadow answer took over, the hands' links are dropped for 10 s and only the
+    // Head joint is left: its post-fault pool alone does not pin Y down, and the answer it gives
+    // is centimetres off. The calibrated answer keeps serving: the error stays within bounds.
+    for seed in [1, 2] {
+        let sim = load("kinect-bumped.toml", seed);
+        let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+        st.identification = Box::new(DroppingIdentification {
+            sim: sim.clone(),
+            inner: st.identification,
+            keep: "Head",
+            from_s: 35.0,
+            to_s: 45.0,
+        });
+        st.calibration = Box::new(Calibrator::default());
+        st.fusion = Box::new(NullStage);
+        let r = sim.run(st, &mut NoHooks);
+        let f = &r.faults[0];
+        assert!(f.recovered_s.is_some_and(|t| t - f.at_s <= 5.0), "seed {seed}: {f:?}");
+        assert_eq!(cal(&r).state.as_deref(), Some("calibrated"), "seed {seed}");
+    }
+}
+
 /// Degenerate (single-axis) motion, shared with the calibration_sweep example.
 const SINGLE_AXIS: &str = include_str!("../../tests/data/scenarios/single-axis-trackers.toml");
 
