@@ -315,12 +315,18 @@ pub fn refine(
     let mut y = *y0;
     let mut x: Vec<Isometry3<f64>> = x0.to_vec();
     let mut lambda = 1e-6;
-    let mut last = None;
+    // The normal equations at the current (y, x), once built: an accepted step's trial system
+    // is the next iteration's, so each iteration builds once, not twice (the build over every
+    // pair is the solve's cost).
+    let mut last: Option<Normal> = None;
     let mut iterations = 0;
     // Each iteration: IRLS weights at the current point, normal equations, an LM step.
     for it in 0..opts.max_iterations.max(1) {
         iterations = it + 1;
-        let sys = build(kinds, pairs, &y, &x, priors, &offs, n, rotation_only, opts);
+        let sys = match last.take() {
+            Some(s) => s,
+            None => build(kinds, pairs, &y, &x, priors, &offs, n, rotation_only, opts),
+        };
         let cost = sys.cost;
         let mut step_ok = false;
         for _ in 0..6 {
