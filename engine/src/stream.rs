@@ -252,3 +252,37 @@ impl HandSample {
         })
     }
 }
+
+/// One joint of a [`BodySample`]: the pose of a body segment's frame (the
+/// [`crate::skeleton`] segment convention, not the extension's joint frame).
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct BodyJointSample {
+    pub stage_from_segment: Isometry3<f64>,
+    /// The runtime gave both TRACKED bits: the joint was really observed, not inferred.
+    pub tracked: bool,
+}
+
+/// The runtime's own body tracking (XR_FB_body_tracking and its kin) at one time: per segment
+/// (indexed by [`crate::motion::Segment::index`]) the pose its joint set reports for that
+/// segment, where the runtime said it was valid (`None` elsewhere). Stage space; `time` when the
+/// joints were true (host clock, from the query's XrTime), `arrival` when they reached the host.
+/// Like a runtime device pose it needs no calibration.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct BodySample {
+    pub time: Timestamp,
+    pub arrival: Timestamp,
+    pub joints: [Option<BodyJointSample>; crate::motion::SEGMENT_COUNT],
+}
+
+impl BodySample {
+    /// Whether every present joint is finite with a unit rotation (the tolerance of
+    /// [`Measurement::is_valid`]).
+    pub fn is_valid(&self) -> bool {
+        self.joints.iter().flatten().all(|j| {
+            let n = j.stage_from_segment.rotation.as_ref().coords.norm();
+            j.stage_from_segment.translation.vector.iter().all(|v| v.is_finite())
+                && n.is_finite()
+                && (n - 1.0).abs() < 1e-6
+        })
+    }
+}

@@ -40,6 +40,14 @@
 //! - The hands are the relaxed hand model on the hand segment (the controller), unless the
 //!   runtime's own hand tracking is a finger source ([`fingers`]): then they are its joints,
 //!   blended in and out without jumps.
+//! - The runtime's own body tracking ([`crate::stream::BodySample`], one pose per segment) is
+//!   one more measurement source, like a named skeleton system that needs no calibration and no
+//!   latency: each joint the runtime marked tracked is fused as the pose of its segment at the
+//!   sample's own time, gated like any stream, with the noise of [`NativeBodyConfig`]; joints it
+//!   only inferred are not fused. Its bone vectors are learned from the joints of one sample.
+//!   Segments anchored on a runtime device (head, hands) are not fused from it (the runtime
+//!   derives those joints from the same devices, less precisely than their poses): there it
+//!   teaches where the device sits on the segment, as a named skeleton joint does.
 
 pub mod assign;
 pub mod filter;
@@ -110,6 +118,25 @@ pub struct FusionConfig {
     pub blend: smooth::BlendConfig,
     /// The runtime's hand tracking as a finger source.
     pub fingers: fingers::FingerConfig,
+    /// The runtime's body tracking as a measurement source.
+    pub native_body: NativeBodyConfig,
+}
+
+/// The noise model of the runtime's own body tracking.
+#[derive(Clone, Copy, Debug)]
+pub struct NativeBodyConfig {
+    /// 1σ per axis of a tracked joint's position (m).
+    pub position_sigma_m: f64,
+    /// 1σ per axis of a tracked joint's rotation (rad).
+    pub rotation_sigma_rad: f64,
+}
+
+impl Default for NativeBodyConfig {
+    fn default() -> Self {
+        // Inside-out body estimators (a headset's cameras seeing arms and torso, legs inferred)
+        // are 2-5 cm off per joint; their joint frames are a model's, so rotations are looser.
+        NativeBodyConfig { position_sigma_m: 0.035, rotation_sigma_rad: 10f64.to_radians() }
+    }
 }
 
 impl Default for FusionConfig {
@@ -128,6 +155,7 @@ impl Default for FusionConfig {
             extrapolate_output: false,
             blend: smooth::BlendConfig::default(),
             fingers: fingers::FingerConfig::default(),
+            native_body: NativeBodyConfig::default(),
         }
     }
 }
@@ -146,7 +174,20 @@ enum Semantics {
     /// A tracker with no name and no link: its segment is found from the movement
     /// ([`assign`]) and it is fused as a position of that segment's nominal point.
     AssignedTracker,
+    /// A joint of the runtime's own body tracking: the pose of its segment, in stage space.
+    NativeJoint,
 }
+
+/// Where a pending measurement comes from.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Origin {
+    Stream(StreamId),
+    /// The runtime's own body tracking, for this segment.
+    NativeBody(Segment),
+}
+
+/// The system of [`Semantics::NativeJoint`] sources: never registered, never calibrated.
+const NATIVE_BODY_SYSTEM: SystemId = SystemId(u32::MAX);
 
 /// A running mean of poses (translation mean, rotation mean by tangent increments).
 #[derive(Clone, Copy, Debug)]
@@ -198,7 +239,7 @@ struct Anchor {
 #[derive(Clone, Copy, Debug)]
 struct Pending {
     t: Timestamp,
-    stream: StreamId,
+    from: Origin,
     /// `stage_from_sensor` (rotation meaningful for pose/orientation kinds).
     pose: Isometry3<f64>,
     pos_cov: Matrix3<f64>,
@@ -242,6 +283,10 @@ pub struct SkeletonFusion {
     faulted: Vec<SystemId>,
     /// Per side: the blend between the native hand tracking and the relaxed model.
     fingers: [fingers::FingerBlend; 2],
+    /// Per segment: the runtime's body tracking as a source (gating state).
+    native_sources: [Source; SEGMENT_COUNT],
+    /// The time of the newest native body sample taken into `pending`.
+    native_body_t: Option<Timestamp>,
     /// Running mean of the sign of the headset's X axis along the user's left (negative: X is
     /// the user's right, as OpenXR defines it).
     head_x_left: f64,
@@ -330,6 +375,18 @@ impl SkeletonFusion {
             blend: smooth::OutputBlend::new(config.blend),
             faulted: Vec::new(),
             fingers: Default::default(),
+            native_sources: std::array::from_fn(|i| Source {
+                system: NATIVE_BODY_SYSTEM,
+                segment: Segment::ALL[i],
+                kind: StreamKind::Pose,
+                semantics: Semantics::NativeJoint,
+                device: None,
+                offset: MeanPose::new(),
+                assigner: None,
+                gated_in_a_row: 0,
+                rejected: 0,
+            }),
+            native_body_t: None,
             head_x_left: 0.0,
             config,
         }
@@ -338,6 +395,58 @@ impl SkeletonFusion {
     /// Samples refused by the gate so far, over all streams.
     pub fn rejected(&self) -> u64 {
         self.sources.values().flatten().map(|s| s.rejected).sum()
+    }
+
+    /// Native body joints refused by the gate so far.
+    pub fn native_body_rejected(&self) -> u64 {
+        self.native_sources.iter().map(|s| s.rejected).sum()
+    }
+
+    fn source_of(&self, from: Origin) -> Option<&Source> {
+        match from {
+            Origin::Stream(id) => self.sources.get(&id)?.as_ref(),
+            Origin::NativeBody(seg) => Some(&self.native_sources[seg.index()]),
+        }
+    }
+
+    fn source_of_mut(&mut self, from: Origin) -> Option<&mut Source> {
+        source_in(&mut self.sources, &mut self.native_sources, from)
+    }
+
+    /// The runtime's body samples newer than the last one taken, as pending measurements of
+    /// their tracked, unanchored segments (see the module documentation).
+    fn take_native_bodies(&mut self, ctx: &StepContext<'_>) {
+        let cfg = self.config.native_body;
+        let pos_cov = Matrix3::identity() * cfg.position_sigma_m.powi(2);
+        let rot_cov = Matrix3::identity() * cfg.rotation_sigma_rad.powi(2);
+        let since = self.native_body_t;
+        let fresh = ctx.streams.bodies().filter(|b| since.is_none_or(|t| b.time > t));
+        let mut bones = Vec::new();
+        for b in fresh {
+            self.native_body_t = Some(b.time);
+            let tracked = |s: Segment| b.joints[s.index()].filter(|j| j.tracked);
+            for s in Segment::ALL {
+                let Some(j) = tracked(s) else { continue };
+                // The bone vector from the nearest tracked ancestor in the same sample: both ends
+                // seen at one time, as a named skeleton's joints are.
+                if let Some(a) = bone_reference(s, |a| tracked(a).is_some()) {
+                    let pa = tracked(a).map(|j| j.stage_from_segment).unwrap_or_default();
+                    let v = pa.rotation.inverse()
+                        * (j.stage_from_segment.translation.vector - pa.translation.vector);
+                    bones.push((s.index(), a, v));
+                }
+                self.pending.push(Pending {
+                    t: b.time,
+                    from: Origin::NativeBody(s),
+                    pose: j.stage_from_segment,
+                    pos_cov,
+                    rot_cov,
+                });
+            }
+        }
+        for (k, a, v) in bones {
+            self.learn_bone(k, a, v);
+        }
     }
 
     /// The learned `segment_from_device` of the runtime device on `segment`.
@@ -466,7 +575,7 @@ impl SkeletonFusion {
         let rf = cfg.rotation_floor_rad * cfg.rotation_floor_rad + cal_r;
         Pending {
             t: sample.time() - latency,
-            stream: sample.stream,
+            from: Origin::Stream(sample.stream),
             pose,
             pos_cov: r * pc * r.transpose() + Matrix3::identity() * pf,
             rot_cov: rc + Matrix3::identity() * rf,
@@ -637,6 +746,27 @@ impl SkeletonFusion {
         true
     }
 
+    /// Learns `segment_from_device` of anchor `ai` from a measurement of its segment's joint.
+    fn learn_anchor_offset(&mut self, ctx: &StepContext<'_>, ai: usize, m: &Pending) {
+        if let Some(dpose) = Self::device_pose(ctx, self.anchors[ai].stream, m.t) {
+            let a = &mut self.anchors[ai];
+            a.learned.add(&(dpose.inverse() * m.pose), 2000.0);
+            if a.learned.n >= 10.0 {
+                a.segment_from_device = a.learned.pose.inverse();
+            }
+        }
+    }
+
+    /// Adds one measurement `v` of segment `k`'s joint in the frame of its measured ancestor `a`
+    /// to the learned bone vector (a running mean, kept while the ancestor stays the same).
+    fn learn_bone(&mut self, k: usize, a: Segment, v: Vector3<f64>) {
+        let e = self.bone_learn[k].get_or_insert((a.index(), v, 0.0));
+        if e.0 == a.index() {
+            e.2 = (e.2 + 1.0).min(600.0);
+            e.1 += (v - e.1) / e.2;
+        }
+    }
+
     /// Sets bone `j`'s vector so that its joint sits where the learned vector (in its measured
     /// ancestor's frame) says, the intermediate unmeasured bones keeping their own vectors.
     fn apply_learned_bone(&mut self, j: usize) {
@@ -668,7 +798,7 @@ impl SkeletonFusion {
 
     fn fuse_pending(&mut self, ctx: &StepContext<'_>, m: &Pending, late_s: f64) {
         let cfg = self.config.clone();
-        let Some(Some(mut src)) = self.sources.get(&m.stream).cloned() else { return };
+        let Some(mut src) = self.source_of(m.from).cloned() else { return };
         if src.semantics == Semantics::AssignedTracker {
             let Some(seg) = self.assign_segment(ctx, m) else { return };
             if !FUSED_ASSIGNMENTS.contains(&seg) {
@@ -697,7 +827,7 @@ impl SkeletonFusion {
                 let seg_pose = dpose * self.anchors[ai].segment_from_device.inverse();
                 let mut off = src.offset;
                 off.add(&(seg_pose.inverse() * m.pose), 500.0);
-                if let Some(Some(s)) = self.sources.get_mut(&m.stream) {
+                if let Some(s) = self.source_of_mut(m.from) {
                     s.offset = off;
                 }
                 if off.n < 30.0 {
@@ -711,16 +841,19 @@ impl SkeletonFusion {
                     sensor_on_segment.translation.vector = 0.5 * body.bones[c.index()].offset;
                 }
             }
+            Semantics::NativeJoint => {
+                // An anchored segment: its device measures it better; the runtime's joint only
+                // says where the device sits on the segment.
+                if let Some(ai) = anchor_dev {
+                    self.learn_anchor_offset(ctx, ai, m);
+                    self.apply_learned_bone(k);
+                    return;
+                }
+            }
             Semantics::NamedJoint => {
                 // Learn the device offset of the runtime device on the same segment.
                 if let Some(ai) = anchor_dev {
-                    if let Some(dpose) = Self::device_pose(ctx, self.anchors[ai].stream, m.t) {
-                        let a = &mut self.anchors[ai];
-                        a.learned.add(&(dpose.inverse() * m.pose), 2000.0);
-                        if a.learned.n >= 10.0 {
-                            a.segment_from_device = a.learned.pose.inverse();
-                        }
-                    }
+                    self.learn_anchor_offset(ctx, ai, m);
                 }
                 // Learn the bone vector from the nearest named ancestor's own measurement at
                 // the same time (interpolated in its history), never from the fused pose, which
@@ -737,11 +870,7 @@ impl SkeletonFusion {
                         let ga = cal * ext;
                         let v = ga.rotation.inverse()
                             * (m.pose.translation.vector - ga.translation.vector);
-                        let e = self.bone_learn[k].get_or_insert((a.index(), v, 0.0));
-                        if e.0 == a.index() {
-                            e.2 = (e.2 + 1.0).min(600.0);
-                            e.1 += (v - e.1) / e.2;
-                        }
+                        self.learn_bone(k, a, v);
                     }
                 }
             }
@@ -785,7 +914,7 @@ impl SkeletonFusion {
             }
         }
         let regate = cfg.regate_after;
-        if let Some(Some(s)) = self.sources.get_mut(&m.stream) {
+        if let Some(s) = source_in(&mut self.sources, &mut self.native_sources, m.from) {
             if gated {
                 s.gated_in_a_row += 1;
                 s.rejected += 1;
@@ -823,7 +952,7 @@ impl SkeletonFusion {
         }
         if !gated {
             self.last_obs[k] = Some(m.t.max(self.last_obs[k].unwrap_or(m.t)));
-            if src.semantics == Semantics::NamedJoint {
+            if matches!(src.semantics, Semantics::NamedJoint | Semantics::NativeJoint) {
                 self.apply_learned_bone(k);
             }
         }
@@ -849,7 +978,7 @@ impl SkeletonFusion {
             self.head_x_left += 0.01 * (x.dot(&(l - r)).signum() - self.head_x_left);
         }
         let left = if self.head_x_left > 0.0 { x } else { -x };
-        let Some(Some(src)) = self.sources.get_mut(&m.stream) else { return None };
+        let src = self.source_of_mut(m.from)?;
         let a = src.assigner.as_mut()?;
         let t_s = m.t.as_secs_f64();
         a.add(t_s, &m.pose.translation.vector, &eyes, &left, hands, scale)
@@ -1023,11 +1152,12 @@ impl SkeletonFusion {
             if c.fault && !was {
                 self.faulted.push(c.system);
                 let sources = &self.sources;
-                self.pending.retain(|p| {
-                    sources
-                        .get(&p.stream)
+                self.pending.retain(|p| match p.from {
+                    Origin::Stream(id) => sources
+                        .get(&id)
                         .and_then(|s| s.as_ref())
-                        .is_none_or(|s| s.system != c.system)
+                        .is_none_or(|s| s.system != c.system),
+                    Origin::NativeBody(_) => true,
                 });
             } else if !c.fault && was {
                 self.faulted.retain(|s| *s != c.system);
@@ -1053,6 +1183,7 @@ impl SkeletonFusion {
                 latency.iter().find(|l| l.system == system).map_or(Duration::ZERO, |l| l.latency);
             self.pending.push(Self::to_stage(s, cal, lat, &self.config));
         }
+        self.take_native_bodies(ctx);
         self.system_view.clear();
         for c in cals.iter().filter(|c| c.state != CalibrationState::Uncalibrated) {
             let lat =
@@ -1168,6 +1299,19 @@ impl SkeletonFusion {
             f.apply(&self.config.fingers, input, ctx.now, t_out, side, &mut sk.joints);
         }
         Some(sk)
+    }
+}
+
+/// The source a pending measurement comes from (a free function, so the filter may stay
+/// borrowed meanwhile).
+fn source_in<'a>(
+    sources: &'a mut HashMap<StreamId, Option<Source>>,
+    native: &'a mut [Source; SEGMENT_COUNT],
+    from: Origin,
+) -> Option<&'a mut Source> {
+    match from {
+        Origin::Stream(id) => sources.get_mut(&id)?.as_mut(),
+        Origin::NativeBody(seg) => Some(&mut native[seg.index()]),
     }
 }
 

@@ -550,3 +550,102 @@ fn an_arm_seen_at_both_ends_fuses_near_the_truth() {
     // present); the bug gave 110-145 mm.
     assert!(mean.iter().all(|&e| e < 0.07), "{mean:?}");
 }
+
+/// The runtime's own body tracking as a measurement source: on the demo scenario with its
+/// external system stopped from the start (a headset and two controllers only, so without it
+/// legs and torso are the template's guess), a simulated inside-out estimator (about 3 cm off, joints inferred
+/// now and then) brings the fused body joints that no device anchors near the truth, far closer
+/// than without it and within twice the estimator's own error; a gross outlier injected every
+/// second (the hips 0.8 m off) is gated, and a segment the runtime never tracks stays untracked.
+#[test]
+fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
+    use crate::sim::native_body::{NativeBodyNoise, NativeBodySim};
+    use crate::stream::{BodyJointSample, BodySample};
+    use crate::time::Timestamp;
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tools/scenarios/demo.toml");
+    let text =
+        std::fs::read_to_string(&path).unwrap() + "\n[[systems.events]]\nat_s = 0.0\nstop = true\n";
+    let sc = Scenario::parse(&text, &path).unwrap();
+    let anchored = [Segment::Head, Segment::LeftHand, Segment::RightHand];
+    let scored: Vec<Segment> = Segment::ALL
+        .into_iter()
+        .filter(|s| !anchored.contains(s) && *s != Segment::LeftToes)
+        .collect();
+    let mut result = Vec::new();
+    for seed in [1, 2] {
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        for with_native in [false, true] {
+            let (mut engine, samples) = oracle_engine(&sim);
+            let mut est = NativeBodySim::new(NativeBodyNoise::default(), seed);
+            let mut poses = crate::motion::SegmentPoses::new();
+            let (mut fused_err, mut native_err, mut n, mut worst_hips) = (0.0, 0.0, 0.0, 0.0f64);
+            let mut toes_tracked = false;
+            let mut next = 0;
+            for k in 0..(20 * 90) {
+                let now = Timestamp::from_secs_f64(k as f64 / 90.0);
+                while next < samples.len() && samples[next].sample.arrival <= now {
+                    let _ = engine.push(samples[next].sample);
+                    next += 1;
+                }
+                let t = now.as_secs_f64();
+                sim.motion.all_segment_poses(t, &mut poses);
+                let e = est.estimate(poses.as_array(), t);
+                if with_native {
+                    let mut joints = std::array::from_fn(|i| {
+                        Some(BodyJointSample {
+                            stage_from_segment: e[i].stage_from_segment,
+                            // The runtime never sees the left toes.
+                            tracked: e[i].tracked && i != Segment::LeftToes.index(),
+                        })
+                    });
+                    if k % 90 == 45 {
+                        let hips = joints[Segment::Hips.index()].as_mut().unwrap();
+                        hips.stage_from_segment.translation.vector.x += 0.8;
+                        hips.tracked = true;
+                    }
+                    let b = BodySample { time: now, arrival: now, joints };
+                    engine.push_body(&b).unwrap();
+                }
+                let Some(sk) = engine.step(now).skeleton.clone() else { continue };
+                if t < 4.0 {
+                    continue;
+                }
+                for s in &scored {
+                    let truth = poses[*s].translation.vector;
+                    fused_err +=
+                        (sk.body(*s).unwrap().stage_from_joint.translation.vector - truth).norm();
+                    native_err +=
+                        (e[s.index()].stage_from_segment.translation.vector - truth).norm();
+                    n += 1.0;
+                }
+                let hips = sk.body(Segment::Hips).unwrap().stage_from_joint.translation.vector;
+                worst_hips =
+                    worst_hips.max((hips - poses[Segment::Hips].translation.vector).norm());
+                toes_tracked |= sk.body(Segment::LeftToes).unwrap().tracked;
+                if with_native && t > 5.0 {
+                    assert!(sk.body(Segment::Hips).unwrap().tracked, "{t}");
+                }
+            }
+            assert!(n > 1000.0);
+            result.push((seed, with_native, fused_err / n, native_err / n, worst_hips));
+            assert!(!toes_tracked, "a joint the runtime never tracked is never tracked");
+        }
+    }
+    for (seed, with, fused, native, hips) in &result {
+        println!(
+            "seed {seed}, native body {with}: fused body joints {:.1} mm (the estimator alone \
+             {:.1} mm), worst hips {:.1} mm",
+            fused * 1e3,
+            native * 1e3,
+            hips * 1e3
+        );
+    }
+    for pair in result.chunks(2) {
+        let ((_, _, without, _, _), (_, _, with, native, hips)) = (pair[0], pair[1]);
+        assert!(with < 0.4 * without, "{with} vs {without}");
+        // Measured 32 and 41 mm against the estimator's 26: the filter's template-shaped body,
+        // its bounded-rate output blend and the anchors' pull cost some of its precision.
+        assert!(with < 2.0 * native, "{with} vs the estimator's {native}");
+        assert!(hips < 0.15, "the 0.8 m outliers were gated: worst hips {hips}");
+    }
+}

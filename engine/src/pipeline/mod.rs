@@ -20,7 +20,9 @@ mod streams;
 pub use snapshot::*;
 pub use streams::*;
 
-use crate::stream::{HandSample, Rejection, Sample, StreamId, StreamInfo, SystemId, SystemInfo};
+use crate::stream::{
+    BodySample, HandSample, Rejection, Sample, StreamId, StreamInfo, SystemId, SystemInfo,
+};
 use crate::time::Timestamp;
 
 /// What every stage sees in a step.
@@ -230,6 +232,11 @@ impl Engine {
     /// Feeds one hand of the runtime's own hand tracking (see [`Streams::push_hand`]).
     pub fn push_hand(&mut self, sample: &HandSample) -> Result<(), Rejection> {
         self.streams.push_hand(sample)
+    }
+
+    /// Feeds the runtime's own body tracking at one time (see [`Streams::push_body`]).
+    pub fn push_body(&mut self, sample: &BodySample) -> Result<(), Rejection> {
+        self.streams.push_body(sample)
     }
 
     /// Runs every stage at `now` (host clock) and returns the new snapshot.

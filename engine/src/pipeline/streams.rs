@@ -7,6 +7,9 @@
 //!
 //! The runtime's own hand tracking ([`HandSample`], 26 joints at once) is not a stream: its
 //! newest two samples per side are kept ([`Streams::hand`]) for the fusion stage's finger path.
+//! Its body tracking ([`BodySample`], one pose per segment at once) is not a stream either: the
+//! newest [`BODY_SAMPLES_KEPT`] samples are kept in time order ([`Streams::bodies`]), and the
+//! fusion stage takes those newer than the last one it fused.
 
 use nalgebra::Isometry3;
 
@@ -14,8 +17,8 @@ use super::EngineStats;
 use crate::history::{HistoryError, Lookup, PoseHistory};
 use crate::skeleton::Side;
 use crate::stream::{
-    HandSample, Measurement, Rejection, Sample, StreamId, StreamInfo, StreamKind, SystemId,
-    SystemInfo,
+    BodySample, HandSample, Measurement, Rejection, Sample, StreamId, StreamInfo, StreamKind,
+    SystemId, SystemInfo,
 };
 use crate::time::{Duration, Timestamp};
 
@@ -38,8 +41,13 @@ pub struct Streams {
     streams: Vec<StreamState>,
     /// Per side (left, right): the newest native hand sample and the one before it.
     hands: [HandInput; 2],
+    /// The newest native body samples, oldest first.
+    bodies: std::collections::VecDeque<BodySample>,
     stats: EngineStats,
 }
+
+/// Native body samples kept: more than a 90 Hz runtime delivers between two engine steps.
+pub const BODY_SAMPLES_KEPT: usize = 16;
 
 /// The newest native hand samples of one side.
 #[derive(Clone, Copy, Debug, Default)]
@@ -56,6 +64,7 @@ impl Streams {
             systems: Vec::new(),
             streams: Vec::new(),
             hands: [HandInput::default(); 2],
+            bodies: std::collections::VecDeque::with_capacity(BODY_SAMPLES_KEPT),
             stats: EngineStats::default(),
         }
     }
@@ -141,6 +150,35 @@ impl Streams {
                 j.stage_from_joint.rotation = nalgebra::UnitQuaternion::new_normalize(q);
             }
             h.previous = h.latest.replace(s);
+            Ok(())
+        };
+        self.count(r);
+        r
+    }
+
+    /// The newest native body samples, oldest first.
+    pub fn bodies(&self) -> impl DoubleEndedIterator<Item = &BodySample> {
+        self.bodies.iter()
+    }
+
+    /// Validates and keeps one native body sample, like [`Streams::push_hand`]: non-finite
+    /// values or non-unit rotations are [`Rejection::NonFinite`], a sample older than the newest
+    /// [`Rejection::TooOld`].
+    pub fn push_body(&mut self, sample: &BodySample) -> Result<(), Rejection> {
+        let r = if !sample.is_valid() {
+            Err(Rejection::NonFinite)
+        } else if self.bodies.back().is_some_and(|l| sample.time < l.time) {
+            Err(Rejection::TooOld)
+        } else {
+            let mut s = *sample;
+            for j in s.joints.iter_mut().flatten() {
+                let q = j.stage_from_segment.rotation.into_inner();
+                j.stage_from_segment.rotation = nalgebra::UnitQuaternion::new_normalize(q);
+            }
+            if self.bodies.len() == BODY_SAMPLES_KEPT {
+                self.bodies.pop_front();
+            }
+            self.bodies.push_back(s);
             Ok(())
         };
         self.count(r);

@@ -29,6 +29,7 @@
 //! Determinism: every random draw comes from ChaCha8 streams derived from the seed, one per
 //! purpose (set-up, each runtime device, each external sensor), so a run is the same for a seed.
 
+pub mod native_body;
 mod oracle;
 mod run;
 mod truth;
