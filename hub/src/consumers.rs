@@ -1,5 +1,5 @@
 //! The control thread: accepts consumers, one thread each (handshake, native poses and hands
-//! in, status out). A native hand that does not validate (wrong joint count, NaN, a zero
+//! in, status out). A native hand or body that does not validate (wrong joint count, NaN, a zero
 //! quaternion) is dropped and counted here, before it reaches the engine. A consumer that hangs only parks its own thread; one that crashes is an EOF; one that
 //! stops reading hits the write timeout and is disconnected.
 
@@ -29,6 +29,9 @@ pub(crate) struct ConsumerInfo {
     /// Native hands accepted / refused by validation.
     pub hands: u64,
     pub hands_rejected: u64,
+    /// Native bodies accepted / refused by validation.
+    pub bodies: u64,
+    pub bodies_rejected: u64,
     pub dropped_queue_full: u64,
     /// Undecodable control messages (skipped).
     pub malformed: u64,
@@ -132,6 +135,8 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                 poses: 0,
                 hands: 0,
                 hands_rejected: 0,
+                bodies: 0,
+                bodies_rejected: 0,
                 dropped_queue_full: 0,
                 malformed: 0,
             });
@@ -178,6 +183,24 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                         c.last_seen_ns = now;
                         c.hands += ok as u64;
                         c.hands_rejected += !ok as u64;
+                        c.dropped_queue_full += full as u64;
+                    });
+                }
+                Ok(Some(Message::BodyJoints { body })) => {
+                    let now = xrfusion_ipc::host_now_ns();
+                    let (ok, full) = match xrfusion_ipc::skeleton::native_body_sample(&body, now) {
+                        Ok(s) => {
+                            let r = tx.try_send(Input::Body(Box::new(s)));
+                            (true, matches!(r, Err(TrySendError::Full(_))))
+                        }
+                        Err(_) => (false, false),
+                    };
+                    let malformed = conn.malformed;
+                    update(sh, id, |c| {
+                        c.malformed = malformed;
+                        c.last_seen_ns = now;
+                        c.bodies += ok as u64;
+                        c.bodies_rejected += !ok as u64;
                         c.dropped_queue_full += full as u64;
                     });
                 }

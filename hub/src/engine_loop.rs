@@ -44,6 +44,9 @@ struct Loop {
     /// Native hands fed to the engine / refused by it (older than the side's newest).
     native_hands: u64,
     native_hands_backwards: u64,
+    /// Native bodies fed to the engine / refused by it (older than the newest).
+    native_bodies: u64,
+    native_bodies_backwards: u64,
     engine_panics: u64,
     steps: u64,
 }
@@ -76,6 +79,8 @@ impl Loop {
             native_backwards: 0,
             native_hands: 0,
             native_hands_backwards: 0,
+            native_bodies: 0,
+            native_bodies_backwards: 0,
             engine_panics: 0,
             steps: 0,
             sh,
@@ -306,6 +311,12 @@ impl Loop {
                 Ok(()) => self.native_hands += 1,
                 Err(_) => self.native_hands_backwards += 1,
             },
+            // The same for the runtime's body tracking: a measurement source of the fusion
+            // stage in the runtime's own space.
+            Input::Body(b) => match self.engine.push_body(&b) {
+                Ok(()) => self.native_bodies += 1,
+                Err(_) => self.native_bodies_backwards += 1,
+            },
         }
     }
 
@@ -464,6 +475,8 @@ pub(crate) fn run(
                     st.native_backwards = l.native_backwards;
                     st.native_hands = l.native_hands;
                     st.native_hands_backwards = l.native_hands_backwards;
+                    st.native_bodies = l.native_bodies;
+                    st.native_bodies_backwards = l.native_bodies_backwards;
                     st.engine_panics = l.engine_panics;
                     st.steps = l.steps;
                     st.step_us_mean = step_ns_sum / (l.steps.max(1) as f64) / 1e3;

@@ -53,6 +53,8 @@ pub(crate) enum Input {
     },
     /// A consumer's native hand, validated (see [`xrfusion_ipc::skeleton::native_hand_sample`]).
     Hand(Box<xrfusion_engine::stream::HandSample>),
+    /// A consumer's native body, validated (see [`xrfusion_ipc::skeleton::native_body_sample`]).
+    Body(Box<xrfusion_engine::stream::BodySample>),
 }
 
 /// State shared by the hub's threads.

@@ -52,6 +52,8 @@ pub struct StatusCore {
     pub native_backwards: u64,
     pub native_hands: u64,
     pub native_hands_backwards: u64,
+    pub native_bodies: u64,
+    pub native_bodies_backwards: u64,
     pub engine_panics: u64,
     pub steps: u64,
     /// Engine step cost: running mean and the slowest so far (µs).
@@ -72,6 +74,8 @@ impl Default for StatusCore {
             native_backwards: 0,
             native_hands: 0,
             native_hands_backwards: 0,
+            native_bodies: 0,
+            native_bodies_backwards: 0,
             engine_panics: 0,
             steps: 0,
             step_us_mean: 0.0,
@@ -230,6 +234,7 @@ pub(crate) fn build(sh: &Shared) -> Value {
                                  "last_seen_s_ago": ago(now, c.last_seen_ns),
                                  "pose_batches": c.pose_batches, "poses": c.poses, "dropped": c.dropped_queue_full,
                                  "hands": c.hands, "hands_rejected": c.hands_rejected,
+                                 "bodies": c.bodies, "bodies_rejected": c.bodies_rejected,
                                  "malformed_messages": c.malformed }))
                 .collect()
         })
@@ -267,7 +272,8 @@ pub(crate) fn build(sh: &Shared) -> Value {
         "sources": sources,
         "systems": systems,
         "native": { "streams": native, "rejected": core.native_rejected, "out_of_order": core.native_backwards,
-                    "hands": { "accepted": core.native_hands, "out_of_order": core.native_hands_backwards } },
+                    "hands": { "accepted": core.native_hands, "out_of_order": core.native_hands_backwards },
+                    "bodies": { "accepted": core.native_bodies, "out_of_order": core.native_bodies_backwards } },
         "consumers": consumers,
         "skeleton": skeleton,
     })

@@ -1,7 +1,7 @@
 //! The consumer side, for the layer, the driver and tools: [`Consumer`] connects in the
 //! background, registers, pushes native poses without ever blocking the caller, reconnects to a
 //! restarted hub on its own, and reads the newest snapshot lock-free. Native hands
-//! ([`Consumer::push_hand`]) share the pose queue.
+//! ([`Consumer::push_hand`]) and bodies ([`Consumer::push_body`]) share the pose queue.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use crate::control::{ConsumerKind, DevicePose, Message, NativeHand};
+use crate::control::{ConsumerKind, DevicePose, Message, NativeBody, NativeHand};
 use crate::layout::SnapshotData;
 use crate::shm::{ReadStatus, SnapshotReader};
 use crate::transport::{self, Conn};
@@ -69,6 +69,8 @@ pub struct ConsumerStats {
     pub dropped_non_finite: u64,
     /// Native hands refused before sending ([`crate::skeleton::validate_native_hand`]).
     pub dropped_invalid_hands: u64,
+    /// Native bodies refused before sending ([`crate::skeleton::validate_native_body`]).
+    pub dropped_invalid_bodies: u64,
     pub connects: u64,
 }
 
@@ -83,6 +85,7 @@ struct Shared {
     disconnected: AtomicU64,
     non_finite: AtomicU64,
     invalid_hands: AtomicU64,
+    invalid_bodies: AtomicU64,
     connects: AtomicU64,
 }
 
@@ -157,6 +160,16 @@ impl Consumer {
         self.send(Message::HandJoints { hand })
     }
 
+    /// Queues one native body for the hub, like [`Consumer::push_hand`]; a malformed body
+    /// (wrong joint count for its set, NaN, a bad quaternion) is dropped and counted instead.
+    pub fn push_body(&self, body: NativeBody) -> bool {
+        if crate::skeleton::validate_native_body(&body).is_err() {
+            self.shared.invalid_bodies.fetch_add(1, Ordering::Relaxed);
+            return false;
+        }
+        self.send(Message::BodyJoints { body })
+    }
+
     fn send(&self, m: Message) -> bool {
         if self.shared.state.load(Ordering::Acquire) != 1 {
             self.shared.disconnected.fetch_add(1, Ordering::Relaxed);
@@ -196,6 +209,7 @@ impl Consumer {
             dropped_disconnected: s.disconnected.load(Ordering::Relaxed),
             dropped_non_finite: s.non_finite.load(Ordering::Relaxed),
             dropped_invalid_hands: s.invalid_hands.load(Ordering::Relaxed),
+            dropped_invalid_bodies: s.invalid_bodies.load(Ordering::Relaxed),
             connects: s.connects.load(Ordering::Relaxed),
         }
     }

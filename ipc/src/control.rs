@@ -7,7 +7,7 @@
 //! additions do not need a version bump; anything incompatible bumps
 //! [`crate::PROTOCOL_VERSION`]. A message type the peer does not know is skipped and counted as
 //! malformed ([`crate::transport::Conn::malformed`]), so a new consumer message such as
-//! [`Message::HandJoints`] needs no bump either: an older hub ignores it and the consumer keeps
+//! [`Message::HandJoints`] or [`Message::BodyJoints`] needs no bump either: an older hub ignores it and the consumer keeps
 //! its native data.
 
 use serde::{Deserialize, Serialize};
@@ -92,6 +92,42 @@ pub struct NativeHand {
 /// Joints of a [`NativeHand`].
 pub const NATIVE_HAND_JOINTS: usize = 26;
 
+/// The body tracking extension a [`NativeBody`] comes from (its joint set and order).
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BodyJointSet {
+    /// XR_FB_body_tracking, `XR_BODY_JOINT_SET_DEFAULT_FB` (70 joints).
+    FbBody,
+    /// XR_META_body_tracking_full_body, `XR_BODY_JOINT_SET_FULL_BODY_META` (84).
+    MetaFullBody,
+    /// XR_HTC_body_tracking, `XR_BODY_JOINT_SET_FULL_HTC` (26).
+    HtcBody,
+    /// XR_BD_body_tracking, `XR_BODY_JOINT_SET_FULL_BODY_JOINTS_BD` (24).
+    BdBody,
+}
+
+/// One joint of a [`NativeBody`], in the runtime's stage space, in the extension's joint frame.
+#[derive(Clone, Copy, PartialEq, Debug, Serialize, Deserialize)]
+pub struct NativeBodyJoint {
+    pub position: [f64; 3],
+    /// `(x, y, z, w)`.
+    pub orientation: [f64; 4],
+    /// [`crate::layout::JOINT_VALID`] | [`crate::layout::JOINT_TRACKED`] as the runtime reported
+    /// the joint; a joint without VALID carries the identity pose and is ignored.
+    pub flags: u32,
+}
+
+/// One located body of the runtime's own body tracking, as a consumer located it: every joint
+/// of `set`, in its order. Validated by [`crate::skeleton::native_body_sample`] (on both sides
+/// of the socket).
+#[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
+pub struct NativeBody {
+    pub set: BodyJointSet,
+    /// When the joints were true, on the host clock (`CLOCK_MONOTONIC` ns): the query's XrTime.
+    pub time_ns: i64,
+    pub joints: Vec<NativeBodyJoint>,
+}
+
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Message {
@@ -122,6 +158,10 @@ pub enum Message {
     /// One native hand (a consumer whose runtime has its own hand tracking).
     HandJoints {
         hand: NativeHand,
+    },
+    /// One native body (a consumer whose runtime has its own body tracking).
+    BodyJoints {
+        body: NativeBody,
     },
     StatusRequest,
     Status {

@@ -11,7 +11,7 @@
 //! - **The control channel** ([`control`] messages over [`transport`]): a consumer registers
 //!   (kind, runtime, protocol version; a mismatch is refused with the reason and the consumer
 //!   stays pass-through), then pushes its native device poses with their host times (and, where
-//!   the runtime has its own hand tracking, its native hand joints); tools ask for the hub's
+//!   the runtime has its own hand or body tracking, its native hand or body joints); tools ask for the hub's
 //!   status.
 //!
 //! [`skeleton`] converts the engine's fused skeleton to and from the layout and predicts it to
@@ -37,7 +37,10 @@ pub mod transport;
 
 pub use abi::host_now_ns;
 pub use client::{query_status, Consumer, ConsumerConfig, ConsumerState, ConsumerStats};
-pub use control::{ConsumerKind, DevicePose, HandSide, Message, NativeHand, NativeHandJoint, Role};
+pub use control::{
+    BodyJointSet, ConsumerKind, DevicePose, HandSide, Message, NativeBody, NativeBodyJoint,
+    NativeHand, NativeHandJoint, Role,
+};
 pub use layout::SnapshotData;
 pub use shm::{ReadStatus, SnapshotReader, SnapshotWriter};
 

@@ -7,7 +7,9 @@
 //! Frames and units are the layout's (stage space, metres, host-clock nanoseconds).
 //!
 //! [`native_hand_sample`] validates a consumer's [`NativeHand`] and turns it into the engine's
-//! [`HandSample`].
+//! [`HandSample`]; [`native_body_sample`] does the same for a [`NativeBody`], keeping the joints
+//! that its set maps one to one onto a body segment (`skeleton::joint_sets`, the mapping the
+//! fused skeleton is reported through, read backwards) as the engine's [`BodySample`].
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use xrfusion_engine::motion::{Segment, SEGMENT_COUNT};
@@ -15,9 +17,11 @@ use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
 use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
 use xrfusion_engine::time::Timestamp;
 
-use xrfusion_engine::stream::{HandJointSample, HandSample};
+use xrfusion_engine::skeleton::joint_sets::{JointSet, JointSourceRef};
+use xrfusion_engine::skeleton::{hand_segment_from_xr_wrist, segment_from_xr_body_joint};
+use xrfusion_engine::stream::{BodyJointSample, BodySample, HandJointSample, HandSample};
 
-use crate::control::{HandSide, NativeHand, NATIVE_HAND_JOINTS};
+use crate::control::{BodyJointSet, HandSide, NativeBody, NativeHand, NATIVE_HAND_JOINTS};
 use crate::layout::{self, Joint, SnapshotData};
 
 /// Why a [`NativeHand`] was refused.
@@ -49,6 +53,72 @@ pub fn validate_native_hand(h: &NativeHand) -> Result<(), HandRejection> {
         }
     }
     Ok(())
+}
+
+/// Checks a consumer's native body without converting it (what a consumer runs before
+/// sending): `Ok` exactly when [`native_body_sample`] would accept it. The same rules as a hand:
+/// the set's joint count, finite values, unit quaternions (invalid joints included: they carry
+/// the identity).
+pub fn validate_native_body(b: &NativeBody) -> Result<(), HandRejection> {
+    if b.joints.len() != engine_set(b.set).count() {
+        return Err(HandRejection::JointCount);
+    }
+    for j in &b.joints {
+        if !j.position.iter().chain(&j.orientation).all(|v| v.is_finite()) {
+            return Err(HandRejection::NonFinite);
+        }
+        let [x, y, z, w] = j.orientation;
+        if (Quaternion::new(w, x, y, z).norm() - 1.0).abs() > 0.01 {
+            return Err(HandRejection::BadRotation);
+        }
+    }
+    Ok(())
+}
+
+/// The engine's joint set of an IPC [`BodyJointSet`].
+pub fn engine_set(set: BodyJointSet) -> JointSet {
+    match set {
+        BodyJointSet::FbBody => JointSet::FbBody,
+        BodyJointSet::MetaFullBody => JointSet::MetaFullBody,
+        BodyJointSet::HtcBody => JointSet::HtcBody,
+        BodyJointSet::BdBody => JointSet::BdBody,
+    }
+}
+
+/// A consumer's native body as the engine's sample, arrived at `arrival_ns`: each valid joint
+/// that stands for a whole segment, turned from the extension's joint frame into the segment's
+/// (the inverse of `joint_sets::locate_joint`; a hand's wrist joint stands for the hand
+/// segment); interpolated joints (twist, scapula, extra spine), the root and the other hand
+/// joints are left out. A malformed body
+/// ([`validate_native_body`]) is refused whole.
+pub fn native_body_sample(b: &NativeBody, arrival_ns: i64) -> Result<BodySample, HandRejection> {
+    validate_native_body(b)?;
+    let xr_from_segment = segment_from_xr_body_joint().inverse();
+    let mut joints = [None; SEGMENT_COUNT];
+    for (def, j) in engine_set(b.set).joints().iter().zip(&b.joints) {
+        let (seg, joint_from_segment) = match def.source {
+            JointSourceRef::Segment(seg) => (seg, xr_from_segment),
+            // The FB/META sets' hands: the wrist joint is the hand segment's, in the
+            // XR_EXT_hand_tracking frame.
+            JointSourceRef::Hand(side, HandJoint::Wrist) => {
+                (side.hand_segment(), hand_segment_from_xr_wrist(side).inverse())
+            }
+            _ => continue,
+        };
+        if j.flags & layout::JOINT_VALID == 0 {
+            continue;
+        }
+        let [x, y, z, w] = j.orientation;
+        let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+        joints[seg.index()] = Some(BodyJointSample {
+            stage_from_segment: Isometry3::from_parts(
+                Translation3::from(Vector3::from(j.position)),
+                q * joint_from_segment,
+            ),
+            tracked: j.flags & layout::JOINT_TRACKED != 0,
+        });
+    }
+    Ok(BodySample { time: Timestamp(b.time_ns), arrival: Timestamp(arrival_ns), joints })
 }
 
 /// A consumer's native hand as the engine's sample (rotations normalised), arrived at
@@ -317,6 +387,116 @@ mod tests {
                     flags: if i == 5 { layout::JOINT_VALID } else { 3 },
                 })
                 .collect(),
+        }
+    }
+
+    /// A body as a consumer would push it: `sk` located through `set`'s joints, the left
+    /// elbow's joint invalid (identity pose, no flags).
+    fn native_body(sk: &Skeleton, set: crate::BodyJointSet) -> NativeBody {
+        use xrfusion_engine::skeleton::joint_sets::locate_body;
+        let mut locs = Vec::new();
+        assert!(locate_body(Some(sk), engine_set(set), &mut locs));
+        let elbow = engine_set(set)
+            .joints()
+            .iter()
+            .position(|d| d.source == JointSourceRef::Segment(Segment::LeftLowerArm))
+            .unwrap();
+        let joints = locs
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let q = l.pose.rotation.coords;
+                let valid = i != elbow;
+                crate::NativeBodyJoint {
+                    position: if valid { l.pose.translation.vector.into() } else { [0.0; 3] },
+                    orientation: if valid { [q.x, q.y, q.z, q.w] } else { [0.0, 0.0, 0.0, 1.0] },
+                    flags: match (valid, l.position_tracked) {
+                        (false, _) => 0,
+                        (true, false) => layout::JOINT_VALID,
+                        (true, true) => layout::JOINT_VALID | layout::JOINT_TRACKED,
+                    },
+                }
+            })
+            .collect();
+        NativeBody { set, time_ns: 11, joints }
+    }
+
+    /// Every body set's joints go back to the segments they were located from (frames
+    /// included), with the runtime's tracked flags; the invalid elbow is left out, and bodies
+    /// with a wrong joint count, a NaN or a bad quaternion are refused whole.
+    #[test]
+    fn a_native_body_becomes_segment_poses_and_bad_ones_are_refused() {
+        use crate::BodyJointSet as B;
+        let sk = full();
+        for set in [B::FbBody, B::MetaFullBody, B::HtcBody, B::BdBody] {
+            let s = native_body_sample(&native_body(&sk, set), 13).unwrap();
+            assert_eq!((s.time, s.arrival), (Timestamp(11), Timestamp(13)));
+            let mapped = |seg: Segment| {
+                engine_set(set).joints().iter().any(|d| match d.source {
+                    JointSourceRef::Segment(s) => s == seg,
+                    JointSourceRef::Hand(side, HandJoint::Wrist) => side.hand_segment() == seg,
+                    _ => false,
+                })
+            };
+            for seg in Segment::ALL {
+                let got = s.joints[seg.index()];
+                if !mapped(seg) {
+                    // The FB set has no legs.
+                    assert!(got.is_none() && set == B::FbBody, "{set:?} {seg:?}");
+                    continue;
+                }
+                if seg == Segment::LeftLowerArm {
+                    assert!(got.is_none(), "{set:?}: the invalid elbow");
+                    continue;
+                }
+                let j = got.unwrap_or_else(|| panic!("{set:?}: {seg:?} missing"));
+                let want = match sk.body(seg) {
+                    // The FB/META hands come from the wrist joint, the hand joints' flags.
+                    Some(w)
+                        if matches!(set, B::FbBody | B::MetaFullBody)
+                            && matches!(seg, Segment::LeftHand | Segment::RightHand) =>
+                    {
+                        let side = if seg == Segment::LeftHand { Side::Left } else { Side::Right };
+                        let wrist = sk.hand(side, HandJoint::Wrist).unwrap();
+                        let mut w = *w;
+                        w.tracked = wrist.tracked;
+                        w.stage_from_joint = wrist.stage_from_joint
+                            * Isometry3::from_parts(
+                                Translation3::identity(),
+                                hand_segment_from_xr_wrist(side).inverse(),
+                            );
+                        w
+                    }
+                    w => *w.unwrap(),
+                };
+                let d = j.stage_from_segment.inverse() * want.stage_from_joint;
+                assert!(
+                    d.translation.vector.norm() < 1e-12 && d.rotation.angle() < 1e-9,
+                    "{seg:?}"
+                );
+                assert_eq!(j.tracked, want.tracked, "{set:?} {seg:?}");
+            }
+            let m = crate::Message::BodyJoints { body: native_body(&sk, set) };
+            let back: crate::Message =
+                serde_json::from_slice(&serde_json::to_vec(&m).unwrap()).unwrap();
+            let crate::Message::BodyJoints { body } = back else { panic!("{back:?}") };
+            assert_eq!((body.set, body.joints.len()), (set, engine_set(set).count()));
+            assert!(native_body_sample(&body, 0).is_ok());
+        }
+        type Corrupt = fn(&mut NativeBody);
+        let cases: [(Corrupt, HandRejection); 6] = [
+            (|b| b.joints.truncate(69), HandRejection::JointCount),
+            (|b| b.set = B::HtcBody, HandRejection::JointCount),
+            (|b| b.joints[4].position[1] = f64::INFINITY, HandRejection::NonFinite),
+            (|b| b.joints[8].orientation[3] = f64::NAN, HandRejection::NonFinite),
+            (|b| b.joints[0].orientation = [0.0; 4], HandRejection::BadRotation),
+            (|b| b.joints[9].orientation = [0.0, 0.0, 0.5, 0.5], HandRejection::BadRotation),
+        ];
+        for (corrupt, why) in cases {
+            let mut b = native_body(&sk, B::FbBody);
+            corrupt(&mut b);
+            assert_eq!(validate_native_body(&b), Err(why));
+            assert_eq!(native_body_sample(&b, 0).map(|_| ()), Err(why));
         }
     }
 
