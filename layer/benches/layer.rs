@@ -277,7 +277,8 @@ fn bench(c: &mut Criterion) {
     nli.base_space = native_stage;
     let start = std::time::Instant::now();
     // SAFETY: valid pointers.
-    while hands.try_recv().is_err() && unsafe { layered(nh, &nli, &mut hl) } == sys::Result::SUCCESS
+    while !matches!(hands.try_recv(), Ok(xrfusion_ipc::Message::HandJoints { .. }))
+        && unsafe { layered(nh, &nli, &mut hl) } == sys::Result::SUCCESS
     {
         assert!(start.elapsed().as_secs() < 5, "the layer never reached the stand-in hub");
         std::thread::sleep(std::time::Duration::from_millis(5));
@@ -294,6 +295,35 @@ fn bench(c: &mut Criterion) {
                 lt.time = sys::Time::from_nanos(lt.time.as_nanos() + 1);
                 // SAFETY: valid pointers.
                 unsafe { f(nh, &lt, black_box(&mut hl)) }
+            })
+        });
+    }
+
+    // The runtime's own body tracking (XR_FB_body_tracking, 70 joints): forwarded, pushed, fused.
+    fake::set_runtime_extensions(&["XR_FB_body_tracking", "XR_KHR_convert_timespec_time"]);
+    let nb_app = App::new(&["XR_FB_body_tracking"]);
+    let nb_stage = nb_app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let ncfb: pfn::CreateBodyTrackerFB = nb_app.f("xrCreateBodyTrackerFB");
+    let mut nbt = sys::BodyTrackerFB::NULL;
+    // SAFETY: valid pointers.
+    unsafe { ncfb(nb_app.session, &ci, &mut nbt) };
+    let direct: pfn::LocateBodyJointsFB = fake_fn(nb_app.instance, "xrLocateBodyJointsFB");
+    let layered: pfn::LocateBodyJointsFB = nb_app.f("xrLocateBodyJointsFB");
+    let mut nbli = bli;
+    nbli.base_space = nb_stage;
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { layered(nbt, &nbli, &mut bl) }, sys::Result::SUCCESS);
+    // The fake runtime's first joint is at x = -0.2 m; the snapshot's body is elsewhere.
+    // SAFETY: the bench's own array of 70 joints.
+    let first_x = unsafe { (*bl.joint_locations).pose.position.x };
+    assert!((first_x + 0.2).abs() > 1e-3, "the bench must measure the fused answer");
+    for (name, f) in [("runtime", direct), ("through_layer (pushed, fused)", layered)] {
+        let mut lt = nbli;
+        c.bench_function(&format!("xrLocateBodyJointsFB (70) native/{name}"), |b| {
+            b.iter(|| {
+                lt.time = sys::Time::from_nanos(lt.time.as_nanos() + 1);
+                // SAFETY: valid pointers.
+                unsafe { f(nbt, &lt, black_box(&mut bl)) }
             })
         });
     }

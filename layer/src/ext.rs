@@ -87,6 +87,8 @@ pub struct ExtPlan {
     /// The runtime has XR_EXT_hand_tracking and the app enabled it: calls go down to it, and
     /// the layer feeds and answers from the hub on top (`abi::native`).
     pub native_hand_tracking: bool,
+    /// The same for XR_FB_body_tracking (its trackers of either FB joint set).
+    pub native_fb_body: bool,
     /// XR_KHR_convert_timespec_time is enabled on the runtime (by the app or added by us).
     pub timespec: bool,
     /// The extension names sent down, in order.
@@ -125,6 +127,8 @@ pub fn plan(requested: &[String], runtime: Option<&[String]>) -> ExtPlan {
     }
     p.native_hand_tracking = !p.emulated.contains(Ext::HandTracking)
         && requested.iter().any(|n| n == Ext::HandTracking.name());
+    p.native_fb_body =
+        !p.emulated.contains(Ext::FbBody) && requested.iter().any(|n| n == Ext::FbBody.name());
     let timespec = "XR_KHR_convert_timespec_time";
     if !p.down.iter().any(|n| n == timespec) && has(timespec) {
         p.down.push(timespec.into());
@@ -160,6 +164,16 @@ mod tests {
         assert!(p.enabled.contains(Ext::HandTracking) && p.enabled.contains(Ext::FbBody));
         assert!(!p.enabled.contains(Ext::HtcBody));
         assert!(p.timespec && !p.native_hand_tracking);
+    }
+
+    #[test]
+    fn native_fb_body_tracking_passes_through() {
+        let p = plan(&s(&["XR_FB_body_tracking"]), Some(&s(&["XR_FB_body_tracking"])));
+        assert!(p.native_fb_body && !p.emulated.contains(Ext::FbBody));
+        assert_eq!(p.down, s(&["XR_FB_body_tracking"]));
+        // Emulated when the runtime lacks it; not native when the app did not ask.
+        assert!(!plan(&s(&["XR_FB_body_tracking"]), Some(&[])).native_fb_body);
+        assert!(!plan(&[], Some(&s(&["XR_FB_body_tracking"]))).native_fb_body);
     }
 
     #[test]

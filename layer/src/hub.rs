@@ -43,6 +43,7 @@ pub struct HubLink {
     /// Native hand queries at the last answer: 0 none yet, 1 fused, 2 the runtime's own
     /// (one log line per change).
     native_answer: AtomicU8,
+    native_body_answer: AtomicU8,
 }
 
 impl HubLink {
@@ -65,6 +66,7 @@ impl HubLink {
             }),
             available: AtomicU8::new(0),
             native_answer: AtomicU8::new(0),
+            native_body_answer: AtomicU8::new(0),
         }
     }
 
@@ -120,6 +122,26 @@ impl HubLink {
         match self.cache.try_lock() {
             Ok(c) => c.consumer.push_hand(hand),
             Err(_) => false,
+        }
+    }
+
+    /// Queues one native body for the hub, like [`HubLink::push`].
+    pub fn push_body(&self, body: xrfusion_ipc::NativeBody) -> bool {
+        match self.cache.try_lock() {
+            Ok(c) => c.consumer.push_body(body),
+            Err(_) => false,
+        }
+    }
+
+    /// Notes how a native body query was answered: one stderr line whenever that changes.
+    pub fn note_native_body_answer(&self, fused: bool) {
+        let code = if fused { 1 } else { 2 };
+        if self.native_body_answer.swap(code, Ordering::Relaxed) != code {
+            crate::log(if fused {
+                "native body tracking: answering with the hub's fused body"
+            } else {
+                "native body tracking: answering with the runtime's own body"
+            });
         }
     }
 

@@ -169,6 +169,23 @@ pub fn fill_fb(
     .0
 }
 
+/// [`fill_fb`] for a runtime's own answer: `out` is written only when the fused body is
+/// active, so the runtime's joints stand otherwise.
+pub fn fill_fb_if_active(
+    sk: Option<&Skeleton>,
+    set: JointSet,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationFB],
+) -> bool {
+    // An active joint is always valid: only an inactive body puts empty flags.
+    body(sk, set, out.len(), base_from_stage, |i, f, p| {
+        if f != sys::SpaceLocationFlags::EMPTY {
+            out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
+        }
+    })
+    .0
+}
+
 /// XR_HTC_body_tracking: returns `(active, combined flags, confidence)`.
 pub fn fill_htc(
     sk: Option<&Skeleton>,
@@ -434,6 +451,52 @@ pub fn native_hand(
         Side::Right => xrfusion_ipc::HandSide::Right,
     };
     xrfusion_ipc::NativeHand { side, time_ns: host_ns, joints }
+}
+
+/// A located native body as the hub's [`xrfusion_ipc::NativeBody`]: every joint of `set` moved
+/// from the query's base space into the layer's STAGE (`base_from_stage`); a joint without both
+/// VALID bits (or with a non-finite pose) carries the identity and no flags, a joint with both
+/// TRACKED bits is marked tracked. `located` holds `(flags, pose)` in the set's order.
+pub fn native_body(
+    set: xrfusion_ipc::BodyJointSet,
+    host_ns: i64,
+    base_from_stage: &Isometry3<f64>,
+    located: impl Iterator<Item = (sys::SpaceLocationFlags, sys::Posef)>,
+) -> xrfusion_ipc::NativeBody {
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    let valid =
+        sys::SpaceLocationFlags::ORIENTATION_VALID | sys::SpaceLocationFlags::POSITION_VALID;
+    let tracked =
+        sys::SpaceLocationFlags::ORIENTATION_TRACKED | sys::SpaceLocationFlags::POSITION_TRACKED;
+    let stage_from_base = base_from_stage.inverse();
+    let joints = located
+        .map(|(f, pose)| {
+            let Some(p) = crate::convert::pose_from_xr(&pose).filter(|_| f.contains(valid)) else {
+                return xrfusion_ipc::NativeBodyJoint {
+                    position: [0.0; 3],
+                    orientation: [0.0, 0.0, 0.0, 1.0],
+                    flags: 0,
+                };
+            };
+            let p = stage_from_base * p;
+            let q = p.rotation.quaternion();
+            let flags = if f.contains(tracked) { JOINT_VALID | JOINT_TRACKED } else { JOINT_VALID };
+            xrfusion_ipc::NativeBodyJoint {
+                position: p.translation.vector.into(),
+                orientation: [q.i, q.j, q.k, q.w],
+                flags,
+            }
+        })
+        .collect();
+    xrfusion_ipc::NativeBody { set, time_ns: host_ns, joints }
+}
+
+/// Whether the hub's body is a measured one, worth answering a native body query with: its
+/// hips are valid and were observed recently (tracked) by some sensor, the runtime's own body
+/// included. A body of head and controllers only (the hips the template's guess) is not.
+pub fn has_measured_body(sk: &Skeleton) -> bool {
+    sk.body(xrfusion_engine::motion::Segment::Hips)
+        .is_some_and(|h| h.valid && h.tracked && h.source == JointSource::Fused)
 }
 
 /// Whether the skeleton's `side` hand comes from a fresh native hand (every joint present,

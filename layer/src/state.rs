@@ -184,12 +184,21 @@ pub struct NativeHandTracker {
     pub session: Arc<SessionState>,
 }
 
+/// One of the runtime's own body trackers (native XR_FB_body_tracking), keyed by its handle.
+#[derive(Debug)]
+pub struct NativeBodyTracker {
+    /// The joint set it was created with (FB's 70 or META's 84).
+    pub set: xrfusion_ipc::BodyJointSet,
+    pub session: Arc<SessionState>,
+}
+
 type Map<T> = LazyLock<RwLock<HashMap<u64, Arc<T>>>>;
 
 static INSTANCES: Map<InstanceState> = LazyLock::new(Default::default);
 static SESSIONS: Map<SessionState> = LazyLock::new(Default::default);
 static TRACKERS: Map<TrackerState> = LazyLock::new(Default::default);
 static NATIVE_HANDS: Map<NativeHandTracker> = LazyLock::new(Default::default);
+static NATIVE_BODIES: Map<NativeBodyTracker> = LazyLock::new(Default::default);
 static NEXT_HANDLE: AtomicU64 = AtomicU64::new(1);
 /// The next gipa of the newest instance: lets `xrEnumerateInstanceExtensionProperties` asked
 /// through us with a NULL instance call down.
@@ -265,6 +274,19 @@ pub fn remove_session(h: sys::Session) -> Option<Arc<SessionState>> {
 fn remove_trackers_of(h: sys::Session) {
     TRACKERS.write().unwrap_or_else(|e| e.into_inner()).retain(|_, t| t.session.handle != h);
     NATIVE_HANDS.write().unwrap_or_else(|e| e.into_inner()).retain(|_, t| t.session.handle != h);
+    NATIVE_BODIES.write().unwrap_or_else(|e| e.into_inner()).retain(|_, t| t.session.handle != h);
+}
+
+pub fn add_native_body(raw: u64, t: NativeBodyTracker) {
+    NATIVE_BODIES.write().unwrap_or_else(|e| e.into_inner()).insert(raw, Arc::new(t));
+}
+
+pub fn native_body(raw: u64) -> Option<Arc<NativeBodyTracker>> {
+    get(&NATIVE_BODIES, raw)
+}
+
+pub fn remove_native_body(raw: u64) {
+    NATIVE_BODIES.write().unwrap_or_else(|e| e.into_inner()).remove(&raw);
 }
 
 pub fn add_native_hand(raw: u64, t: NativeHandTracker) {

@@ -1466,8 +1466,10 @@ fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
     let (pushed, query_ns) = loop {
         let q = now();
         assert_eq!(locate_hand(&app, t, local, q, &mut joints, None).0, sys::Result::SUCCESS);
-        if let Ok(h) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
-            break (h, q.as_nanos());
+        if let Ok(xrfusion_ipc::Message::HandJoints { hand }) =
+            rx.recv_timeout(std::time::Duration::from_millis(10))
+        {
+            break (hand, q.as_nanos());
         }
         assert!(start.elapsed().as_secs() < 5, "no hand reached the hub");
     };
@@ -1543,11 +1545,151 @@ fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
     let start = std::time::Instant::now();
     while !locate_hand(&app, t, stage, now(), &mut joints, None).1 {
         assert!(start.elapsed().as_secs() < 3, "the hub's hand never answered");
+        // Alive as a hub is: a single publish goes stale after 500 ms, which a loaded machine
+        // can spend before the reader's next reopen.
+        hub.heartbeat();
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     fake::set_native_hand_active(true);
     // 4. A dead hub: the runtime's answer, untouched.
     drop(hub);
     assert!(untouched(&app, &mut joints));
+    app.destroy();
+}
+
+/// Locates the app's FB body `t` (70 joints) into `joints`: the result, `isActive` and the
+/// confidence.
+fn locate_fb(
+    app: &App,
+    t: sys::BodyTrackerFB,
+    base: sys::Space,
+    time: sys::Time,
+    joints: &mut [sys::BodyJointLocationFB],
+) -> (sys::Result, bool, f32) {
+    let f: pfn::LocateBodyJointsFB = app.f("xrLocateBodyJointsFB");
+    let info = sys::BodyJointsLocateInfoFB {
+        ty: sys::BodyJointsLocateInfoFB::TYPE,
+        next: std::ptr::null(),
+        base_space: base,
+        time,
+    };
+    let mut l = sys::BodyJointLocationsFB {
+        ty: sys::BodyJointLocationsFB::TYPE,
+        next: std::ptr::null_mut(),
+        is_active: sys::FALSE,
+        confidence: 0.0,
+        joint_count: joints.len() as u32,
+        joint_locations: joints.as_mut_ptr(),
+        skeleton_changed_count: 0,
+        time: sys::Time::from_nanos(0),
+    };
+    // SAFETY: valid pointers for this call.
+    let r = unsafe { f(t, &info, &mut l) };
+    (r, l.is_active == sys::TRUE, l.confidence)
+}
+
+/// A runtime with its own XR_FB_body_tracking: every located body is pushed to the hub in
+/// STAGE (from a LOCAL query here, so the layer's conversion shows), its invalid joint without
+/// flags and its inferred joint valid but not tracked; the app gets the hub's fused body
+/// (predicted to the query's time) while the hub's body is measured, the runtime's confidence
+/// kept; with a dead hub the runtime's answer is untouched.
+#[test]
+fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    let dir = private_dir();
+    let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
+    let t0 = xrfusion_ipc::host_now_ns();
+    let hub = publish(dir.path(), &skeleton(t0));
+    fake::set_runtime_extensions(&["XR_FB_body_tracking", "XR_KHR_convert_timespec_time"]);
+    let app = app_at(dir.path(), &["XR_FB_body_tracking"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let create: pfn::CreateBodyTrackerFB = app.f("xrCreateBodyTrackerFB");
+    let ci = sys::BodyTrackerCreateInfoFB {
+        ty: sys::BodyTrackerCreateInfoFB::TYPE,
+        next: std::ptr::null(),
+        body_joint_set: sys::BodyJointSetFB::DEFAULT,
+    };
+    let mut t = sys::BodyTrackerFB::NULL;
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { create(app.session, &ci, &mut t) }, sys::Result::SUCCESS);
+    assert_eq!(t.into_raw(), fake::NATIVE_BODY_TRACKER, "the runtime's own handle");
+    let empty = sys::BodyJointLocationFB {
+        location_flags: sys::SpaceLocationFlags::EMPTY,
+        pose: xrfusion_layer::convert::IDENTITY,
+    };
+    let mut joints = vec![empty; 70];
+
+    // 1. The pushed body: the runtime's joints in STAGE, at the query's host time.
+    let start = std::time::Instant::now();
+    let (pushed, query_ns) = loop {
+        let q = now();
+        assert_eq!(locate_fb(&app, t, local, q, &mut joints).0, sys::Result::SUCCESS);
+        if let Ok(xrfusion_ipc::Message::BodyJoints { body }) =
+            rx.recv_timeout(std::time::Duration::from_millis(10))
+        {
+            break (body, q.as_nanos());
+        }
+        assert!(start.elapsed().as_secs() < 5, "no body reached the hub");
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hub_thread.join().unwrap();
+    assert_eq!(pushed.set, xrfusion_ipc::BodyJointSet::FbBody);
+    assert!(pushed.time_ns <= query_ns && pushed.time_ns > t0, "the query's time");
+    assert_eq!(pushed.joints.len(), 70);
+    assert!(xrfusion_ipc::skeleton::validate_native_body(&pushed).is_ok());
+    for (k, j) in pushed.joints.iter().enumerate() {
+        match k {
+            fake::NATIVE_BODY_INVALID => {
+                assert_eq!((j.flags, j.orientation), (0, [0.0, 0.0, 0.0, 1.0]));
+                continue;
+            }
+            fake::NATIVE_BODY_INFERRED => assert_eq!(j.flags, JOINT_VALID),
+            _ => assert_eq!(j.flags, JOINT_VALID | JOINT_TRACKED),
+        }
+        let e = (Vector3::from(j.position) - fake::native_body_joint_in_world(k)).norm();
+        assert!(e < 1e-5, "joint {k} in stage: {e}");
+    }
+
+    // 2. The hub's body is measured (hips tracked): the app gets it, predicted (0.5 m/s along
+    // x), with the runtime's confidence.
+    let sk = skeleton(t0);
+    let q = now();
+    let (r, active, confidence) = locate_fb(&app, t, stage, q, &mut joints);
+    assert!(r == sys::Result::SUCCESS && active);
+    assert_eq!(confidence, 0.75);
+    let dt = (q.as_nanos() - t0) as f64 * 1e-9;
+    for (k, seg) in [(1, Segment::Hips), (7, Segment::Head), (11, Segment::LeftLowerArm)] {
+        let want = sk.body(seg).unwrap().stage_from_joint.translation.vector
+            + Vector3::new(0.5 * dt, 0.0, 0.0);
+        assert!((xyz(&joints[k].pose) - want).norm() < 1e-4, "fused joint {k}");
+    }
+
+    // 3. A dead hub: the runtime's answer, untouched.
+    let untouched = |app: &App, joints: &mut Vec<sys::BodyJointLocationFB>| {
+        let start = std::time::Instant::now();
+        loop {
+            let (r, active, _) = locate_fb(app, t, stage, now(), joints);
+            assert!(r == sys::Result::SUCCESS && active);
+            let native = joints.iter().enumerate().all(|(k, j)| {
+                k == fake::NATIVE_BODY_INVALID
+                    || (xyz(&j.pose) - fake::native_body_joint_in_world(k)).norm() < 1e-5
+            });
+            if native {
+                assert_eq!(joints[fake::NATIVE_BODY_INVALID].location_flags.into_raw(), 0);
+                return;
+            }
+            // The reader picks the new file up within its reopen period.
+            assert!(start.elapsed().as_secs() < 3, "still fused");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    // A dead hub: the runtime's answer.
+    drop(hub);
+    untouched(&app, &mut joints);
+    let destroy: pfn::DestroyBodyTrackerFB = app.f("xrDestroyBodyTrackerFB");
+    // SAFETY: the runtime's handle, destroyed once.
+    assert_eq!(unsafe { destroy(t) }, sys::Result::SUCCESS);
     app.destroy();
 }

@@ -399,6 +399,11 @@ pub unsafe extern "system" fn create_api_layer_instance(
                 "{runtime_name} lacks XR_KHR_convert_timespec_time: assuming its XrTime is CLOCK_MONOTONIC nanoseconds"
             ));
         }
+        if plan.native_fb_body {
+            crate::log(&format!(
+                "{runtime_name} has XR_FB_body_tracking: the app's body trackers are the runtime's; their joints feed the hub and the app gets the fused body while the hub has one"
+            ));
+        }
         if plan.native_hand_tracking {
             crate::log(&format!(
                 "{runtime_name} has XR_EXT_hand_tracking: the app's hand trackers are the runtime's; their joints feed the hub and the app gets the fused hands while the hub has them"
@@ -543,7 +548,10 @@ fn lookup(
             if let Some(f) = emulated::function(s) {
                 return (sys::Result::SUCCESS, Some(f));
             }
-        } else if e == Ext::HandTracking && inst.plan.native_hand_tracking {
+        } else if (e == Ext::HandTracking && inst.plan.native_hand_tracking)
+            || (e == Ext::FbBody && inst.plan.native_fb_body)
+        {
+            // xrGetBodySkeletonFB is not among them: the runtime's own, untouched.
             if let Some(f) = native::function(s) {
                 return (sys::Result::SUCCESS, Some(f));
             }

@@ -12,6 +12,13 @@
 //!
 //! No hub, a dead hub, a stale snapshot or a hand the hub does not drive from the native data:
 //! the runtime's answer is untouched. A runtime error is returned as it is, with nothing added.
+//!
+//! XR_FB_body_tracking (either FB joint set) the same way: each successful
+//! `xrLocateBodyJointsFB` pushes the located body (valid joints in STAGE at the query's time,
+//! tracked or not: [`crate::hub::HubLink::push_body`]), and while the hub's snapshot is fresh,
+//! its body measured ([`joints::has_measured_body`]) and the session FOCUSED, the joints are the
+//! fused ones, predicted to the query's time in its base space (the runtime's `confidence`,
+//! `skeletonChangedCount` and `time` stay, as `xrGetBodySkeletonFB` stays the runtime's).
 
 use std::sync::atomic::Ordering;
 
@@ -24,7 +31,7 @@ use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
 use super::hooks::{locate, xr_to_host};
 use super::{catch, entry, hand_velocities};
 use crate::joints;
-use crate::state::{self, InstanceState, NativeHandTracker};
+use crate::state::{self, InstanceState, NativeBodyTracker, NativeHandTracker};
 
 const MISSING: sys::Result = sys::Result::ERROR_FUNCTION_UNSUPPORTED;
 
@@ -34,6 +41,9 @@ pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
         "xrCreateHandTrackerEXT" => f!(create_hand_tracker, pfn::CreateHandTrackerEXT),
         "xrDestroyHandTrackerEXT" => f!(destroy_hand_tracker, pfn::DestroyHandTrackerEXT),
         "xrLocateHandJointsEXT" => f!(locate_hand_joints, pfn::LocateHandJointsEXT),
+        "xrCreateBodyTrackerFB" => f!(create_body_tracker_fb, pfn::CreateBodyTrackerFB),
+        "xrDestroyBodyTrackerFB" => f!(destroy_body_tracker_fb, pfn::DestroyBodyTrackerFB),
+        "xrLocateBodyJointsFB" => f!(locate_body_joints_fb, pfn::LocateBodyJointsFB),
         _ => None,
     }
 }
@@ -150,4 +160,127 @@ unsafe fn feed_and_fuse(
         l.is_active = sys::TRUE;
     }
     inst.hub.note_native_answer(fused);
+}
+
+/// `XR_BODY_JOINT_SET_FULL_BODY_META` (see `emulated::FULL_BODY_META`).
+const FULL_BODY_META: i32 = 1_000_274_000;
+
+unsafe extern "system" fn create_body_tracker_fb(
+    session: sys::Session,
+    info: *const sys::BodyTrackerCreateInfoFB,
+    out: *mut sys::BodyTrackerFB,
+) -> sys::Result {
+    entry("xrCreateBodyTrackerFB", || {
+        let s = state::session(session);
+        let Some(inst) = s.as_ref().map(|s| s.instance.clone()).or_else(state::any_instance) else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.create_body_tracker_fb else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        let r = unsafe { f(session, info, out) };
+        if let (sys::Result::SUCCESS, Some(s), false) = (r, s, info.is_null() || out.is_null()) {
+            catch(&inst, "xrCreateBodyTrackerFB", || {
+                // SAFETY: non-null; the runtime accepted the struct and wrote the handle.
+                let (set, raw) = unsafe { ((*info).body_joint_set, (*out).into_raw()) };
+                let set = match set {
+                    sys::BodyJointSetFB::DEFAULT => Some(xrfusion_ipc::BodyJointSet::FbBody),
+                    s if s.into_raw() == FULL_BODY_META => {
+                        Some(xrfusion_ipc::BodyJointSet::MetaFullBody)
+                    }
+                    _ => None,
+                };
+                if let Some(set) = set {
+                    state::add_native_body(raw, NativeBodyTracker { set, session: s });
+                }
+            });
+        }
+        r
+    })
+}
+
+unsafe extern "system" fn destroy_body_tracker_fb(t: sys::BodyTrackerFB) -> sys::Result {
+    entry("xrDestroyBodyTrackerFB", || {
+        let ours = state::native_body(t.into_raw());
+        let inst = ours.as_ref().map(|o| o.session.instance.clone()).or_else(state::any_instance);
+        let Some(f) = inst.and_then(|i| i.next.destroy_body_tracker_fb) else { return MISSING };
+        // SAFETY: the app's handle, forwarded unchanged.
+        let r = unsafe { f(t) };
+        if r == sys::Result::SUCCESS {
+            state::remove_native_body(t.into_raw());
+        }
+        r
+    })
+}
+
+unsafe extern "system" fn locate_body_joints_fb(
+    tracker: sys::BodyTrackerFB,
+    info: *const sys::BodyJointsLocateInfoFB,
+    locations: *mut sys::BodyJointLocationsFB,
+) -> sys::Result {
+    entry("xrLocateBodyJointsFB", || {
+        let t = state::native_body(tracker.into_raw());
+        let Some(inst) =
+            t.as_ref().map(|t| t.session.instance.clone()).or_else(state::any_instance)
+        else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.locate_body_joints_fb else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        let r = unsafe { f(tracker, info, locations) };
+        if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
+            if !info.is_null() && !locations.is_null() && !inst.bypassed() {
+                catch(&inst, "xrLocateBodyJointsFB", || {
+                    inst.maybe_test_panic("xrLocateBodyJointsFB");
+                    // SAFETY: non-null, and valid: the runtime just answered the same call.
+                    unsafe { feed_and_fuse_body(&inst, &t, &*info, &mut *locations) }
+                });
+            }
+        }
+        r
+    })
+}
+
+/// Pushes the runtime's body to the hub and overwrites it with the fused body if the hub has a
+/// measured one.
+///
+/// # Safety
+/// `l` is the app's output struct the runtime just filled successfully (its array valid for
+/// `joint_count` joints).
+unsafe fn feed_and_fuse_body(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    i: &sys::BodyJointsLocateInfoFB,
+    l: &mut sys::BodyJointLocationsFB,
+) {
+    let s = &t.session;
+    let set = xrfusion_ipc::skeleton::engine_set(t.set);
+    if l.joint_count as usize != set.count()
+        || l.joint_locations.is_null()
+        || s.stage == sys::Space::NULL
+    {
+        return;
+    }
+    let Ok(Some((base_from_stage, _))) = locate(inst, s.stage, i.base_space, i.time) else {
+        return;
+    };
+    // SAFETY: the app's array of the set's joints (count checked), just written by the runtime.
+    let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, set.count()) };
+    let host = xr_to_host(inst, i.time);
+    if l.is_active == sys::TRUE {
+        let located = out.iter().map(|j| (j.location_flags, j.pose));
+        inst.hub.push_body(joints::native_body(t.set, host, &base_from_stage, located));
+    }
+    if !s.focused.load(Ordering::Relaxed) {
+        return;
+    }
+    let fused = inst.hub.with_skeleton_at(host, |sk| match sk {
+        Some(sk) if joints::has_measured_body(sk) => {
+            joints::fill_fb_if_active(Some(sk), set, Some(&base_from_stage), out)
+        }
+        _ => false,
+    });
+    if fused {
+        l.is_active = sys::TRUE;
+    }
+    inst.hub.note_native_body_answer(fused);
 }

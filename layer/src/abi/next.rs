@@ -34,6 +34,10 @@ pub struct Next {
     pub create_hand_tracker: Option<pfn::CreateHandTrackerEXT>,
     pub destroy_hand_tracker: Option<pfn::DestroyHandTrackerEXT>,
     pub locate_hand_joints: Option<pfn::LocateHandJointsEXT>,
+    /// The runtime's own XR_FB_body_tracking (resolved only when it was enabled).
+    pub create_body_tracker_fb: Option<pfn::CreateBodyTrackerFB>,
+    pub destroy_body_tracker_fb: Option<pfn::DestroyBodyTrackerFB>,
+    pub locate_body_joints_fb: Option<pfn::LocateBodyJointsFB>,
 }
 
 /// Resolves `name` (NUL-terminated) through `gipa` as the function type `T`.
@@ -99,6 +103,9 @@ impl Next {
             create_hand_tracker: get!("xrCreateHandTrackerEXT"),
             destroy_hand_tracker: get!("xrDestroyHandTrackerEXT"),
             locate_hand_joints: get!("xrLocateHandJointsEXT"),
+            create_body_tracker_fb: get!("xrCreateBodyTrackerFB"),
+            destroy_body_tracker_fb: get!("xrDestroyBodyTrackerFB"),
+            locate_body_joints_fb: get!("xrLocateBodyJointsFB"),
         }
     }
 }

@@ -290,12 +290,13 @@ pub fn empty_hand_joints() -> Vec<sys::HandJointLocationEXT> {
 }
 
 /// A stand-in hub's control side in `dir`: accepts consumers, welcomes them, and hands every
-/// native hand they push to the returned channel, until the stop flag is set.
+/// native hand and body they push to the returned channel (as their messages), until the stop
+/// flag is set.
 pub fn stand_in_hub(
     dir: &std::path::Path,
 ) -> (
     std::thread::JoinHandle<()>,
-    std::sync::mpsc::Receiver<xrfusion_ipc::NativeHand>,
+    std::sync::mpsc::Receiver<xrfusion_ipc::Message>,
     std::sync::Arc<std::sync::atomic::AtomicBool>,
 ) {
     use std::sync::atomic::Ordering;
@@ -325,9 +326,9 @@ pub fn stand_in_hub(
                             return false;
                         }
                     }
-                    Ok(Some(Message::HandJoints { hand })) => {
+                    Ok(Some(m @ (Message::HandJoints { .. } | Message::BodyJoints { .. }))) => {
                         idle = false;
-                        let _ = tx.send(hand);
+                        let _ = tx.send(m);
                     }
                     Ok(Some(_)) => idle = false,
                     Ok(None) => return true,

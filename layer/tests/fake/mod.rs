@@ -216,6 +216,10 @@ pub unsafe extern "system" fn gipa(
         .instances
         .get(&instance.into_raw())
         .is_some_and(|i| i.extensions.iter().any(|e| e == "XR_EXT_hand_tracking"));
+    let native_body = world()
+        .instances
+        .get(&instance.into_raw())
+        .is_some_and(|i| i.extensions.iter().any(|e| e == "XR_FB_body_tracking"));
     let f = match name {
         "xrEnumerateInstanceExtensionProperties" => {
             f!(enumerate_extensions, pfn::EnumerateInstanceExtensionProperties)
@@ -249,6 +253,15 @@ pub unsafe extern "system" fn gipa(
         }
         "xrLocateHandJointsEXT" if native_hands => {
             f!(native_locate_hand_joints, pfn::LocateHandJointsEXT)
+        }
+        "xrCreateBodyTrackerFB" if native_body => {
+            f!(native_create_body_tracker, pfn::CreateBodyTrackerFB)
+        }
+        "xrDestroyBodyTrackerFB" if native_body => {
+            f!(native_destroy_body_tracker, pfn::DestroyBodyTrackerFB)
+        }
+        "xrLocateBodyJointsFB" if native_body => {
+            f!(native_locate_body_joints, pfn::LocateBodyJointsFB)
         }
         "xrConvertTimeToTimespecTimeKHR" if timespec => {
             f!(time_to_timespec, pfn::ConvertTimeToTimespecTimeKHR)
@@ -758,6 +771,79 @@ unsafe extern "system" fn native_locate_hand_joints(
             o.linear_velocity = sys::Vector3f { x: 0.0, y: 1.0, z: 0.0 };
             o.angular_velocity = sys::Vector3f::default();
         }
+    }
+    sys::Result::SUCCESS
+}
+
+/// The handle the fake's native body tracking hands out.
+pub const NATIVE_BODY_TRACKER: u64 = 0xBBBB;
+/// The fake's native body joint the runtime only infers (valid, not tracked).
+pub const NATIVE_BODY_INFERRED: usize = 5;
+/// The fake's native body joint the runtime does not locate at all (no flags).
+pub const NATIVE_BODY_INVALID: usize = 6;
+
+unsafe extern "system" fn native_create_body_tracker(
+    _session: sys::Session,
+    _info: *const sys::BodyTrackerCreateInfoFB,
+    out: *mut sys::BodyTrackerFB,
+) -> sys::Result {
+    // SAFETY: valid out pointer.
+    unsafe { *out = sys::BodyTrackerFB::from_raw(NATIVE_BODY_TRACKER) };
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn native_destroy_body_tracker(t: sys::BodyTrackerFB) -> sys::Result {
+    if t.into_raw() == NATIVE_BODY_TRACKER {
+        sys::Result::SUCCESS
+    } else {
+        sys::Result::ERROR_HANDLE_INVALID
+    }
+}
+
+/// Where the fake's native body joint `j` is, in the world (= STAGE) frame.
+pub fn native_body_joint_in_world(j: usize) -> Vector3<f64> {
+    Vector3::new(-0.2 + 0.005 * j as f64, 1.1, -0.3)
+}
+
+/// The fake's native body (any joint count): joints at [`native_body_joint_in_world`] with the
+/// identity rotation and all four flags, except [`NATIVE_BODY_INFERRED`] (valid only) and
+/// [`NATIVE_BODY_INVALID`] (no flags); always active.
+unsafe extern "system" fn native_locate_body_joints(
+    t: sys::BodyTrackerFB,
+    info: *const sys::BodyJointsLocateInfoFB,
+    locations: *mut sys::BodyJointLocationsFB,
+) -> sys::Result {
+    if t.into_raw() != NATIVE_BODY_TRACKER {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    }
+    // SAFETY: the app's valid structs.
+    let (i, l) = unsafe { (&*info, &mut *locations) };
+    let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    l.is_active = sys::TRUE;
+    l.confidence = 0.75;
+    l.time = i.time;
+    // SAFETY: the app's array of joint_count joints.
+    let joints =
+        unsafe { std::slice::from_raw_parts_mut(l.joint_locations, l.joint_count as usize) };
+    let valid =
+        sys::SpaceLocationFlags::ORIENTATION_VALID | sys::SpaceLocationFlags::POSITION_VALID;
+    for (j, o) in joints.iter_mut().enumerate() {
+        let world_from_joint = Isometry3::from_parts(
+            Translation3::from(native_body_joint_in_world(j)),
+            UnitQuaternion::identity(),
+        );
+        o.pose = posef(&(base.inverse() * world_from_joint));
+        o.location_flags = match j {
+            NATIVE_BODY_INVALID => sys::SpaceLocationFlags::EMPTY,
+            NATIVE_BODY_INFERRED => valid,
+            _ => {
+                valid
+                    | sys::SpaceLocationFlags::ORIENTATION_TRACKED
+                    | sys::SpaceLocationFlags::POSITION_TRACKED
+            }
+        };
     }
     sys::Result::SUCCESS
 }
