@@ -267,7 +267,7 @@ fn probe_with_hub(
     loader: &str,
     duration_s: f64,
     kill_at_s: Option<f64>,
-    native_hands: bool,
+    mock_env: &[(&str, &str)],
 ) -> HubRun {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
@@ -280,9 +280,8 @@ fn probe_with_hub(
     env.set("XRFUSION_MOCK_EPOCH_NS", epoch.to_string());
     env.set("XRFUSION_MOCK_SCENARIO", path.to_string_lossy());
     env.set("XRFUSION_MOCK_SEED", scenario.seed.to_string());
-    if native_hands {
-        env.set("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "1");
-        env.set("XRFUSION_MOCK_NATIVE_FINGER_CURL", "1");
+    for (k, v) in mock_env {
+        env.set(k, v);
     }
     let h = hub::start(&sim, &hub_dir);
     let addrs = Arc::new(Mutex::new(hub::addrs(&h)));
@@ -367,7 +366,7 @@ fn simulate_reference() -> (f64, f64) {
 fn the_probe_gets_active_fused_joints_from_a_hub_through_both_loaders() {
     let (sim_err_mm, cal_s) = simulate_reference();
     for loader in ["static", DEBIAN_LOADER] {
-        let HubRun { json: j, stderr, .. } = probe_with_hub(loader, 14.0, None, false);
+        let HubRun { json: j, stderr, .. } = probe_with_hub(loader, 14.0, None, &[]);
         let sets = &j["sets"];
         let names = ["hand_left", "hand_right", "fb_body", "meta_full_body", "htc_body", "bd_body"];
         for name in names {
@@ -398,7 +397,7 @@ fn the_probe_gets_active_fused_joints_from_a_hub_through_both_loaders() {
 
 #[test]
 fn killing_the_hub_mid_run_makes_joints_inactive_until_it_restarts() {
-    let HubRun { json: j, stderr, .. } = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), false);
+    let HubRun { json: j, stderr, .. } = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), &[]);
     // The app kept running to a clean exit (checked in probe_with_hub); the layer saw the hub
     // come, go and come back, one line each.
     let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
@@ -447,6 +446,53 @@ fn relaxed_model_error_mm(duration_s: f64) -> f64 {
     sum / n as f64 * 1e3
 }
 
+/// The mock runtime with its own hand tracking, fingers curling.
+const NATIVE_HANDS: &[(&str, &str)] =
+    &[("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "1"), ("XRFUSION_MOCK_NATIVE_FINGER_CURL", "1")];
+
+/// The mock runtime with its own XR_FB_body_tracking: the truth through its simulated
+/// inside-out estimator (about 28 mm RMS per joint, joints now and then only inferred).
+const NATIVE_BODY: &[(&str, &str)] = &[("XRFUSION_MOCK_NATIVE_BODY_TRACKING", "1")];
+
+/// A runtime with its own, imperfect, body tracking: through the layer with a hub the app's FB
+/// body joints are the hub's fused ones (the layer says so) with the runtime's body among the
+/// hub's sources (it counted the layer's bodies), active on every located frame, and within
+/// twice `simulate`'s error on the scenario. With the hub killed mid-run the app keeps an
+/// active body every frame: the runtime's own joints.
+#[test]
+fn a_native_body_tracker_is_fused_and_the_app_gets_the_fused_body() {
+    let (sim_err_mm, _) = simulate_reference();
+    for loader in ["static", DEBIAN_LOADER] {
+        let HubRun { json: j, stderr, status } = probe_with_hub(loader, 14.0, None, NATIVE_BODY);
+        assert!(
+            stderr.contains("answering with the hub's fused body"),
+            "{loader}: the fused answer was never used\n{stderr}"
+        );
+        assert!(status["native"]["bodies"]["accepted"].as_u64().unwrap() > 500, "{status}");
+        let s = &j["sets"]["fb_body"];
+        eprintln!(
+            "{loader}: fb_body with the native body fused: {s} (simulate {sim_err_mm:.1} mm)"
+        );
+        let located = s["frames_located"].as_u64().unwrap();
+        assert!(located > 500, "{loader}: {s}");
+        assert_eq!(s["frames_active"].as_u64().unwrap(), located, "{loader}: {s}");
+        let mean = s["mean_mm"].as_f64().unwrap();
+        assert!(mean <= 2.0 * sim_err_mm, "{loader}: FB body {mean:.1} mm vs {sim_err_mm:.1} mm");
+    }
+    let HubRun { json: j, stderr, .. } =
+        probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), NATIVE_BODY);
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
+    let fused = lines.iter().position(|l| l.contains("the hub's fused body"));
+    let own = lines.iter().rposition(|l| l.contains("the runtime's own body"));
+    assert!(
+        fused.zip(own).is_some_and(|(f, o)| o > f),
+        "fused, then the runtime's own once the hub died: {lines:#?}"
+    );
+    let s = &j["sets"]["fb_body"];
+    eprintln!("hub killed at 9 s: fb_body {s}");
+    assert_eq!(s["frames_active"], s["frames_located"], "never inactive: {s}");
+}
+
 /// A runtime with its own hand tracking whose fingers curl: through the layer with a hub the
 /// app gets the hub's fused hands (the layer says so), they follow the curled native fingers
 /// (error against the truth well below what the relaxed model would score), and the hub counted
@@ -456,7 +502,7 @@ fn relaxed_model_error_mm(duration_s: f64) -> f64 {
 fn a_native_hand_tracker_is_fused_and_the_app_gets_the_curled_fingers() {
     let relaxed_mm = relaxed_model_error_mm(14.0);
     for loader in ["static", DEBIAN_LOADER] {
-        let HubRun { json: j, stderr, status } = probe_with_hub(loader, 14.0, None, true);
+        let HubRun { json: j, stderr, status } = probe_with_hub(loader, 14.0, None, NATIVE_HANDS);
         assert!(
             stderr.contains("answering with the hub's fused hands"),
             "{loader}: the fused answer was never used\n{stderr}"
@@ -474,7 +520,8 @@ fn a_native_hand_tracker_is_fused_and_the_app_gets_the_curled_fingers() {
             );
         }
     }
-    let HubRun { json: j, stderr, .. } = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), true);
+    let HubRun { json: j, stderr, .. } =
+        probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), NATIVE_HANDS);
     let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
     let fused = lines.iter().position(|l| l.contains("the hub's fused hands"));
     let own = lines.iter().rposition(|l| l.contains("the runtime's own hands"));

@@ -3,6 +3,13 @@
 
 use std::path::PathBuf;
 
+use xrfusion_engine::sim::native_body::NativeBodyNoise;
+
+/// The RMS 3-D position error (m) of a tracked joint under `n`.
+pub fn native_body_rms_m(n: &NativeBodyNoise) -> f64 {
+    (3.0 * (n.bias_m.powi(2) + n.white_m.powi(2))).sqrt()
+}
+
 /// Default frame rate of `xrWaitFrame`.
 pub const DEFAULT_RATE_HZ: f64 = 90.0;
 
@@ -22,6 +29,13 @@ pub struct Config {
     /// `XRFUSION_MOCK_NATIVE_FINGER_CURL=1`: the truth's fingers (and so the native joints) curl
     /// over time (`Truth::with_finger_curl`).
     pub finger_curl: bool,
+    /// `XRFUSION_MOCK_NATIVE_BODY_TRACKING=1`: offer XR_FB_body_tracking.
+    pub native_body_tracking: bool,
+    /// The native body's error model: [`NativeBodyNoise::default`] (about 28 mm RMS per joint,
+    /// inferred joints a few times a minute) scaled to `XRFUSION_MOCK_NATIVE_BODY_ERROR_MM` (RMS
+    /// position error per joint; rotations scale alike; 0 = the truth), with
+    /// `XRFUSION_MOCK_NATIVE_BODY_UNTRACKED_PER_MIN` gaps per joint and minute.
+    pub native_body_noise: NativeBodyNoise,
     /// `XRFUSION_MOCK_REPORT`: where to write the JSON counters at `xrDestroyInstance`.
     pub report: Option<PathBuf>,
     /// `XRFUSION_MOCK_RATE_HZ` (default 90): display rate that `xrWaitFrame` paces to.
@@ -37,6 +51,8 @@ impl Default for Config {
             exit_after_frames: None,
             native_hand_tracking: false,
             finger_curl: false,
+            native_body_tracking: false,
+            native_body_noise: NativeBodyNoise::default(),
             report: None,
             rate_hz: DEFAULT_RATE_HZ,
         }
@@ -71,6 +87,24 @@ impl Config {
             |k: &str| matches!(get(k).as_deref().map(str::trim), Some("1" | "true" | "yes" | "on"));
         c.native_hand_tracking = on("XRFUSION_MOCK_NATIVE_HAND_TRACKING");
         c.finger_curl = on("XRFUSION_MOCK_NATIVE_FINGER_CURL");
+        c.native_body_tracking = on("XRFUSION_MOCK_NATIVE_BODY_TRACKING");
+        let e = "XRFUSION_MOCK_NATIVE_BODY_ERROR_MM";
+        if let Some(mm) = num::<f64>(e, get(e))? {
+            if !(mm.is_finite() && (0.0..=500.0).contains(&mm)) {
+                return Err(format!("{e}={mm} is outside 0..500"));
+            }
+            let n = &mut c.native_body_noise;
+            let k = mm * 1e-3 / native_body_rms_m(n);
+            (n.bias_m, n.white_m, n.rotation_rad) =
+                (n.bias_m * k, n.white_m * k, n.rotation_rad * k);
+        }
+        let u = "XRFUSION_MOCK_NATIVE_BODY_UNTRACKED_PER_MIN";
+        if let Some(r) = num::<f64>(u, get(u))? {
+            if !(r.is_finite() && (0.0..=600.0).contains(&r)) {
+                return Err(format!("{u}={r} is outside 0..600"));
+            }
+            c.native_body_noise.untracked_per_min = r;
+        }
         c.report = get("XRFUSION_MOCK_REPORT").filter(|s| !s.is_empty()).map(PathBuf::from);
         if let Some(r) = num::<f64>("XRFUSION_MOCK_RATE_HZ", get("XRFUSION_MOCK_RATE_HZ"))? {
             if !(r.is_finite() && (1.0..=1000.0).contains(&r)) {
@@ -110,6 +144,16 @@ mod tests {
         assert_eq!(c.scenario.as_deref(), Some(std::path::Path::new("/x/s.toml")));
         assert_eq!((c.seed, c.epoch_ns, c.exit_after_frames), (7, Some(123), Some(300)));
         assert!(c.native_hand_tracking && c.finger_curl);
+        let b = cfg(&[
+            ("XRFUSION_MOCK_NATIVE_BODY_TRACKING", "1"),
+            ("XRFUSION_MOCK_NATIVE_BODY_ERROR_MM", "50"),
+            ("XRFUSION_MOCK_NATIVE_BODY_UNTRACKED_PER_MIN", "0"),
+        ])
+        .unwrap();
+        assert!(b.native_body_tracking);
+        assert!((native_body_rms_m(&b.native_body_noise) - 0.05).abs() < 1e-12);
+        assert_eq!(b.native_body_noise.untracked_per_min, 0.0);
+        assert!(cfg(&[("XRFUSION_MOCK_NATIVE_BODY_ERROR_MM", "-1")]).is_err());
         assert_eq!(c.rate_hz, 120.0);
         assert!(!cfg(&[("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "0")]).unwrap().native_hand_tracking);
     }

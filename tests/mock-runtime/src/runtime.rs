@@ -13,7 +13,12 @@ use std::sync::{Arc, LazyLock, Mutex};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use openxr_sys as xr;
-use xrfusion_engine::skeleton::{Side, HAND_JOINT_COUNT};
+use xrfusion_engine::motion::SEGMENT_COUNT;
+use xrfusion_engine::sim::native_body::NativeBodySim;
+use xrfusion_engine::skeleton::joint_sets::{
+    locate_body, JointSet, JointSourceRef, FB_BODY_JOINT_COUNT,
+};
+use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
 use xrfusion_engine::stream::DeviceRole;
 
 use crate::config::Config;
@@ -59,6 +64,7 @@ pub const EXT_VULKAN2: &str = "XR_KHR_vulkan_enable2";
 pub const EXT_HEADLESS: &str = "XR_MND_headless";
 pub const EXT_TIMESPEC: &str = "XR_KHR_convert_timespec_time";
 pub const EXT_HAND: &str = "XR_EXT_hand_tracking";
+pub const EXT_FB_BODY: &str = "XR_FB_body_tracking";
 
 /// The instance extensions offered under `config` (hand tracking only when asked for).
 pub fn offered_extensions(config: &Config) -> Vec<Extension> {
@@ -71,6 +77,9 @@ pub fn offered_extensions(config: &Config) -> Vec<Extension> {
     if config.native_hand_tracking {
         v.push(Extension { name: EXT_HAND, version: 4 });
     }
+    if config.native_body_tracking {
+        v.push(Extension { name: EXT_FB_BODY, version: 1 });
+    }
     v
 }
 
@@ -82,6 +91,7 @@ pub struct Enabled {
     pub headless: bool,
     pub timespec: bool,
     pub hand_tracking: bool,
+    pub fb_body: bool,
 }
 
 /// The decoded `XrInstanceCreateInfo`.
@@ -287,6 +297,20 @@ struct HandTracker {
     side: Side,
 }
 
+/// A native XR_FB_body_tracking tracker: the simulated estimator's state.
+#[derive(Debug)]
+struct BodyTracker {
+    session: u64,
+    estimator: NativeBodySim,
+}
+
+/// One joint of `xrLocateBodyJointsFB` (`pose` in the query's base space).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BodyJointOut {
+    pub flags: u64,
+    pub pose: Isometry3<f64>,
+}
+
 /// All runtime state.
 #[derive(Debug, Default)]
 pub struct Runtime {
@@ -298,6 +322,7 @@ pub struct Runtime {
     actions: HashMap<u64, Action>,
     swapchains: HashMap<u64, Swapchain>,
     hand_trackers: HashMap<u64, HandTracker>,
+    body_trackers: HashMap<u64, BodyTracker>,
     /// Counters since the library was loaded.
     pub report: Report,
 }
@@ -421,6 +446,7 @@ impl Runtime {
                 EXT_HEADLESS => enabled.headless = true,
                 EXT_TIMESPEC => enabled.timespec = true,
                 EXT_HAND => enabled.hand_tracking = true,
+                EXT_FB_BODY => enabled.fb_body = true,
                 _ => {}
             }
         }
@@ -562,6 +588,11 @@ impl Runtime {
     ) -> XrResult<Vec<xr::EnvironmentBlendMode>> {
         self.check_view_configuration(instance, system, ty)?;
         Ok(vec![xr::EnvironmentBlendMode::OPAQUE])
+    }
+
+    /// Whether the system supports body tracking (XrSystemBodyTrackingPropertiesFB).
+    pub fn supports_body_tracking(&self, instance: u64) -> XrResult<bool> {
+        Ok(self.inst(instance)?.enabled.fb_body)
     }
 
     /// Whether the system supports hand tracking (XrSystemHandTrackingPropertiesEXT).
@@ -721,6 +752,7 @@ impl Runtime {
         }
         self.spaces.retain(|_, sp| sp.session != session);
         self.hand_trackers.retain(|_, t| t.session != session);
+        self.body_trackers.retain(|_, t| t.session != session);
     }
 
     /// `xrDestroySession`.
@@ -1709,6 +1741,118 @@ impl Runtime {
             });
         }
         Ok(Some(out))
+    }
+
+    // ---- XR_FB_body_tracking --------------------------------------------------------------
+
+    /// `xrCreateBodyTrackerFB` (`XR_BODY_JOINT_SET_DEFAULT_FB` only). Each tracker runs its own
+    /// simulated estimator, seeded by the instance's seed.
+    pub fn create_body_tracker_fb(
+        &mut self,
+        session: u64,
+        joint_set: xr::BodyJointSetFB,
+    ) -> XrResult<u64> {
+        let s = self.sess(session)?;
+        let inst = self.inst(s.instance)?;
+        if !inst.enabled.fb_body {
+            return Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED);
+        }
+        if joint_set != xr::BodyJointSetFB::DEFAULT {
+            return Err(xr::Result::ERROR_VALIDATION_FAILURE);
+        }
+        let estimator = NativeBodySim::new(inst.config.native_body_noise, inst.config.seed);
+        let h = self.handle();
+        self.body_trackers.insert(h, BodyTracker { session, estimator });
+        Ok(h)
+    }
+
+    /// `xrDestroyBodyTrackerFB`.
+    pub fn destroy_body_tracker_fb(&mut self, tracker: u64) -> XrResult<()> {
+        self.body_trackers.remove(&tracker).map(|_| ()).ok_or(xr::Result::ERROR_HANDLE_INVALID)
+    }
+
+    /// `xrLocateBodyJointsFB`: `None` when inactive (the session is not focused). The truth's
+    /// body through the simulated estimator ([`NativeBodySim`]: a few cm off, joints now and
+    /// then only inferred), mapped to the FB joints as the engine maps its fused skeleton
+    /// (`skeleton::joint_sets`); the hand joints are the truth's.
+    pub fn locate_body_joints_fb(
+        &mut self,
+        tracker: u64,
+        base: u64,
+        time: i64,
+        joint_count: u32,
+    ) -> XrResult<Option<Vec<BodyJointOut>>> {
+        let bt = self.body_trackers.get(&tracker).ok_or(xr::Result::ERROR_HANDLE_INVALID)?;
+        let session = bt.session;
+        self.check_space_of(session, base)?;
+        if joint_count as usize != FB_BODY_JOINT_COUNT {
+            return Err(xr::Result::ERROR_VALIDATION_FAILURE);
+        }
+        if time <= 0 {
+            return Err(xr::Result::ERROR_TIME_INVALID);
+        }
+        let s = self.sess(session)?;
+        if s.state != xr::SessionState::FOCUSED {
+            return Ok(None);
+        }
+        let truth = self.inst(s.instance)?.truth.clone();
+        let Some(b) = self.stage_from_space(base, time)? else { return Ok(None) };
+        let mut sk = truth.skeleton(time);
+        let segments: [Isometry3<f64>; SEGMENT_COUNT] =
+            std::array::from_fn(|i| sk.joints[i].stage_from_joint);
+        let bt = self.body_trackers.get_mut(&tracker).ok_or(xr::Result::ERROR_HANDLE_INVALID)?;
+        let est = bt.estimator.estimate(&segments, truth.scenario_s(time));
+        for (j, e) in sk.joints.iter_mut().zip(est) {
+            j.stage_from_joint = e.stage_from_segment;
+            j.tracked = e.tracked;
+        }
+        let mut locs = Vec::with_capacity(FB_BODY_JOINT_COUNT);
+        if !locate_body(Some(&sk), JointSet::FbBody, &mut locs) {
+            return Ok(None);
+        }
+        let base_from_stage = b.inverse();
+        Ok(Some(
+            locs.iter()
+                .map(|l| BodyJointOut { flags: l.location_flags(), pose: base_from_stage * l.pose })
+                .collect(),
+        ))
+    }
+
+    /// `xrGetBodySkeletonFB`: the truth's body at scenario time 0 mapped to the FB joints (in
+    /// stage space), each joint's parent the FB joint of its segment's parent (an interpolated
+    /// joint's: its segment's; a hand joint's: its wrist; a wrist's: the forearm; the root: -1).
+    pub fn get_body_skeleton_fb(
+        &self,
+        tracker: u64,
+        joint_count: u32,
+    ) -> XrResult<Vec<(i32, Isometry3<f64>)>> {
+        let bt = self.body_trackers.get(&tracker).ok_or(xr::Result::ERROR_HANDLE_INVALID)?;
+        if joint_count as usize != FB_BODY_JOINT_COUNT {
+            return Err(xr::Result::ERROR_VALIDATION_FAILURE);
+        }
+        let s = self.sess(bt.session)?;
+        let truth = self.inst(s.instance)?.truth.clone();
+        let mut locs = Vec::with_capacity(FB_BODY_JOINT_COUNT);
+        locate_body(Some(&truth.skeleton(truth.epoch_ns())), JointSet::FbBody, &mut locs);
+        let defs = JointSet::FbBody.joints();
+        let index_of = |src: JointSourceRef| defs.iter().position(|d| d.source == src);
+        let parent = |src: JointSourceRef| -> i32 {
+            let p = match src {
+                JointSourceRef::Root => None,
+                JointSourceRef::Between(seg, _, _) => index_of(JointSourceRef::Segment(seg)),
+                JointSourceRef::Segment(seg) => {
+                    seg.parent().and_then(|p| index_of(JointSourceRef::Segment(p))).or(Some(0))
+                }
+                JointSourceRef::Hand(side, HandJoint::Wrist) => {
+                    side.hand_segment().parent().and_then(|p| index_of(JointSourceRef::Segment(p)))
+                }
+                JointSourceRef::Hand(side, _) => {
+                    index_of(JointSourceRef::Hand(side, HandJoint::Wrist))
+                }
+            };
+            p.map_or(-1, |i| i as i32)
+        };
+        Ok(defs.iter().zip(&locs).map(|(d, l)| (parent(d.source), l.pose)).collect())
     }
 }
 

@@ -296,6 +296,7 @@ enum Needs {
     Vulkan2,
     Timespec,
     Hand,
+    FbBody,
 }
 
 macro_rules! void {
@@ -454,6 +455,14 @@ fn lookup(name: &str) -> Option<(Needs, pfn::VoidFunction)> {
             (Hand, void!(destroy_hand_tracker as pfn::DestroyHandTrackerEXT))
         }
         "xrLocateHandJointsEXT" => (Hand, void!(locate_hand_joints as pfn::LocateHandJointsEXT)),
+        "xrCreateBodyTrackerFB" => {
+            (FbBody, void!(create_body_tracker_fb as pfn::CreateBodyTrackerFB))
+        }
+        "xrDestroyBodyTrackerFB" => {
+            (FbBody, void!(destroy_body_tracker_fb as pfn::DestroyBodyTrackerFB))
+        }
+        "xrLocateBodyJointsFB" => (FbBody, void!(locate_body_joints_fb as pfn::LocateBodyJointsFB)),
+        "xrGetBodySkeletonFB" => (FbBody, void!(get_body_skeleton_fb as pfn::GetBodySkeletonFB)),
         _ => return None,
     })
 }
@@ -488,6 +497,7 @@ unsafe extern "system" fn get_instance_proc_addr(
                 Needs::Vulkan2 => enabled.vulkan2,
                 Needs::Timespec => enabled.timespec,
                 Needs::Hand => enabled.hand_tracking,
+                Needs::FbBody => enabled.fb_body,
             };
             if !ok {
                 return Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED);
@@ -713,6 +723,7 @@ unsafe extern "system" fn get_system_properties(
         check_ty(p.ty, xr::StructureType::SYSTEM_PROPERTIES)?;
         with(|rt| rt.check_system(raw, system.into_raw()))?;
         let hands = with(|rt| rt.supports_hand_tracking(raw))?;
+        let body = with(|rt| rt.supports_body_tracking(raw))?;
         p.system_id = system;
         p.vendor_id = VENDOR_ID;
         write_fixed(&mut p.system_name, SYSTEM_NAME);
@@ -733,6 +744,15 @@ unsafe extern "system" fn get_system_properties(
             )
         } {
             ht.supports_hand_tracking = xr_bool(hands);
+        }
+        // SAFETY: the app's output chain.
+        if let Some(bt) = unsafe {
+            find_out::<xr::SystemBodyTrackingPropertiesFB>(
+                p.next,
+                xr::StructureType::SYSTEM_BODY_TRACKING_PROPERTIES_FB,
+            )
+        } {
+            bt.supports_body_tracking = xr_bool(body);
         }
         OK
     })
@@ -1798,6 +1818,105 @@ unsafe extern "system" fn locate_hand_joints(
                     }
                 }
             }
+        }
+        OK
+    })
+}
+
+// ---- XR_FB_body_tracking ------------------------------------------------------------------
+
+unsafe extern "system" fn create_body_tracker_fb(
+    session: xr::Session,
+    info: *const xr::BodyTrackerCreateInfoFB,
+    out: *mut xr::BodyTrackerFB,
+) -> xr::Result {
+    guard("xrCreateBodyTrackerFB", || {
+        // SAFETY: app-provided pointers, NULL-checked.
+        let i = unsafe { input(info) }?;
+        // SAFETY: as above.
+        let out = unsafe { output(out) }?;
+        check_ty(i.ty, xr::StructureType::BODY_TRACKER_CREATE_INFO_FB)?;
+        let t = with(|rt| rt.create_body_tracker_fb(h(session.into_raw())?, i.body_joint_set))?;
+        *out = xr::BodyTrackerFB::from_raw(t);
+        OK
+    })
+}
+
+unsafe extern "system" fn destroy_body_tracker_fb(tracker: xr::BodyTrackerFB) -> xr::Result {
+    guard("xrDestroyBodyTrackerFB", || {
+        with(|rt| rt.destroy_body_tracker_fb(h(tracker.into_raw())?))?;
+        OK
+    })
+}
+
+unsafe extern "system" fn locate_body_joints_fb(
+    tracker: xr::BodyTrackerFB,
+    info: *const xr::BodyJointsLocateInfoFB,
+    locations: *mut xr::BodyJointLocationsFB,
+) -> xr::Result {
+    guard("xrLocateBodyJointsFB", || {
+        // SAFETY: app-provided pointers, NULL-checked.
+        let i = unsafe { input(info) }?;
+        // SAFETY: as above.
+        let l = unsafe { output(locations) }?;
+        check_ty(i.ty, xr::StructureType::BODY_JOINTS_LOCATE_INFO_FB)?;
+        check_ty(l.ty, xr::StructureType::BODY_JOINT_LOCATIONS_FB)?;
+        if l.joint_locations.is_null() {
+            return Err(INVALID);
+        }
+        let joints = with(|rt| {
+            rt.locate_body_joints_fb(
+                h(tracker.into_raw())?,
+                h(i.base_space.into_raw())?,
+                i.time.as_nanos(),
+                l.joint_count,
+            )
+        })?;
+        // SAFETY: `joint_count` (checked = 70) writable joint locations.
+        let out =
+            unsafe { std::slice::from_raw_parts_mut(l.joint_locations, l.joint_count as usize) };
+        l.time = i.time;
+        match joints {
+            Some(js) => {
+                l.is_active = xr::TRUE;
+                l.confidence = 1.0;
+                for (o, j) in out.iter_mut().zip(&js) {
+                    o.location_flags = xr::SpaceLocationFlags::from_raw(j.flags);
+                    o.pose = pose_to_xr(&j.pose);
+                }
+            }
+            None => {
+                l.is_active = xr::FALSE;
+                l.confidence = 0.0;
+                for o in out.iter_mut() {
+                    o.location_flags = xr::SpaceLocationFlags::EMPTY;
+                }
+            }
+        }
+        OK
+    })
+}
+
+unsafe extern "system" fn get_body_skeleton_fb(
+    tracker: xr::BodyTrackerFB,
+    skeleton: *mut xr::BodySkeletonFB,
+) -> xr::Result {
+    guard("xrGetBodySkeletonFB", || {
+        // SAFETY: app-provided pointer, NULL-checked.
+        let s = unsafe { output(skeleton) }?;
+        check_ty(s.ty, xr::StructureType::BODY_SKELETON_FB)?;
+        if s.joints.is_null() {
+            return Err(INVALID);
+        }
+        let joints = with(|rt| rt.get_body_skeleton_fb(h(tracker.into_raw())?, s.joint_count))?;
+        // SAFETY: `joint_count` (checked = 70) writable joints.
+        let out = unsafe { std::slice::from_raw_parts_mut(s.joints, s.joint_count as usize) };
+        for (k, (o, (parent, pose))) in out.iter_mut().zip(&joints).enumerate() {
+            *o = xr::BodySkeletonJointFB {
+                joint: k as i32,
+                parent_joint: *parent,
+                pose: pose_to_xr(pose),
+            };
         }
         OK
     })

@@ -571,6 +571,81 @@ fn native_hand_joints_are_the_truth_and_need_focus_and_26_joints() {
     );
 }
 
+/// The native FB body: the spec's errors (joint set, joint count, time, handle), inactive
+/// before focus; then the truth's body through the simulated estimator: every joint valid,
+/// about the configured error off the truth (none at 0 mm), some joints only inferred over a
+/// minute with frequent gaps; a skeleton of 70 joints rooted at ROOT.
+#[test]
+fn native_body_joints_are_the_truth_with_estimator_error_and_the_specs_errors() {
+    use xrfusion_engine::skeleton::joint_sets::{locate_body, JointSet};
+    let mean_error = |mm: f64, per_min: f64| {
+        let mut rt = Runtime::default();
+        let mut cfg = Config { native_body_tracking: true, ..config() };
+        let k = mm * 1e-3 / crate::config::native_body_rms_m(&cfg.native_body_noise);
+        let n = &mut cfg.native_body_noise;
+        (n.bias_m, n.white_m, n.rotation_rad) = (n.bias_m * k, n.white_m * k, n.rotation_rad * k);
+        n.untracked_per_min = per_min;
+        let inst = rt.create_instance(&info(&[EXT_HEADLESS, EXT_FB_BODY]), cfg).unwrap();
+        assert!(rt.supports_body_tracking(inst).unwrap());
+        let truth = rt.truth(inst).unwrap();
+        let s = rt.create_session(inst, SYSTEM_ID, None, None).unwrap();
+        let stage = rt.create_reference_space(s, xr::ReferenceSpaceType::STAGE, &IDENTITY).unwrap();
+        assert_eq!(
+            rt.create_body_tracker_fb(s, xr::BodyJointSetFB::from_raw(7)),
+            Err(xr::Result::ERROR_VALIDATION_FAILURE)
+        );
+        let bt = rt.create_body_tracker_fb(s, xr::BodyJointSetFB::DEFAULT).unwrap();
+        let t0 = truth.epoch_ns() + 500_000_000;
+        assert_eq!(
+            rt.locate_body_joints_fb(bt, stage, t0, 84),
+            Err(xr::Result::ERROR_VALIDATION_FAILURE)
+        );
+        assert_eq!(rt.locate_body_joints_fb(bt, stage, 0, 70), Err(xr::Result::ERROR_TIME_INVALID));
+        assert_eq!(
+            rt.locate_body_joints_fb(bt + 1, stage, t0, 70),
+            Err(xr::Result::ERROR_HANDLE_INVALID)
+        );
+        assert_eq!(rt.locate_body_joints_fb(bt, stage, t0, 70), Ok(None), "inactive before focus");
+        rt.begin_session(s, xr::ViewConfigurationType::PRIMARY_STEREO).unwrap();
+        let (mut sum, mut n, mut inferred) = (0.0, 0.0, 0);
+        let mut want = Vec::new();
+        for f in 0..(60 * 30) {
+            let t = t0 + f * 33_333_333;
+            let joints = rt.locate_body_joints_fb(bt, stage, t, 70).unwrap().unwrap();
+            assert!(locate_body(Some(&truth.skeleton(t)), JointSet::FbBody, &mut want));
+            // The body joints (0-17); the hands (18-69) are the truth's.
+            for (j, w) in joints.iter().zip(&want).take(18) {
+                assert_eq!(j.flags & 0b11, 0b11, "always valid");
+                inferred += (j.flags & 0b1100 == 0) as usize;
+                sum += (j.pose.translation.vector - w.pose.translation.vector).norm();
+                n += 1.0;
+            }
+        }
+        let skel = rt.get_body_skeleton_fb(bt, 70).unwrap();
+        assert_eq!(skel.len(), 70);
+        assert_eq!(skel[0].0, -1, "ROOT has no parent");
+        assert!(skel.iter().skip(1).all(|(p, _)| (0..70).contains(p)));
+        assert_eq!(rt.get_body_skeleton_fb(bt, 69), Err(xr::Result::ERROR_VALIDATION_FAILURE));
+        rt.destroy_body_tracker_fb(bt).unwrap();
+        assert_eq!(rt.destroy_body_tracker_fb(bt), Err(xr::Result::ERROR_HANDLE_INVALID));
+        (sum / n, inferred)
+    };
+    let (exact, none) = mean_error(0.0, 0.0);
+    assert!(exact < 1e-9 && none == 0, "{exact} {none}");
+    let (e, inferred) = mean_error(30.0, 20.0);
+    // Mean 3-D error of a 30 mm RMS Gaussian-like error: ~25 mm (inferred joints twice that).
+    assert!((0.015..0.04).contains(&e), "{e}");
+    assert!(inferred > 100, "{inferred}");
+    // Without the extension enabled there is no body tracking.
+    let mut rt = Runtime::default();
+    let plain = rt.create_instance(&info(&[EXT_HEADLESS]), config()).unwrap();
+    let s2 = rt.create_session(plain, SYSTEM_ID, None, None).unwrap();
+    assert_eq!(
+        rt.create_body_tracker_fb(s2, xr::BodyJointSetFB::DEFAULT),
+        Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED)
+    );
+}
+
 #[test]
 fn timespec_conversion_is_one_to_one() {
     let mut rt = Runtime::default();
