@@ -76,6 +76,26 @@ fn update(sh: &Shared, id: u64, f: impl FnOnce(&mut ConsumerInfo)) {
     }
 }
 
+/// Queues a validated native hand or body for the engine (a refused one is only counted by the
+/// caller) and records the consumer's activity; whether it validated.
+fn forward_native<E>(
+    sh: &Shared,
+    id: u64,
+    tx: &SyncSender<Input>,
+    malformed: u64,
+    now: i64,
+    input: Result<Input, E>,
+) -> bool {
+    let ok = input.is_ok();
+    let full = input.is_ok_and(|i| matches!(tx.try_send(i), Err(TrySendError::Full(_))));
+    update(sh, id, |c| {
+        c.malformed = malformed;
+        c.last_seen_ns = now;
+        c.dropped_queue_full += full as u64;
+    });
+    ok
+}
+
 fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) {
     if conn.set_read_timeout(Some(Duration::from_millis(100))).is_err() {
         return;
@@ -170,38 +190,22 @@ fn consumer(sh: &Shared, mut conn: Conn, tx: SyncSender<Input>, too_many: bool) 
                 }
                 Ok(Some(Message::HandJoints { hand })) => {
                     let now = xrfusion_ipc::host_now_ns();
-                    let (ok, full) = match xrfusion_ipc::skeleton::native_hand_sample(&hand, now) {
-                        Ok(s) => {
-                            let r = tx.try_send(Input::Hand(Box::new(s)));
-                            (true, matches!(r, Err(TrySendError::Full(_))))
-                        }
-                        Err(_) => (false, false),
-                    };
-                    let malformed = conn.malformed;
+                    let input = xrfusion_ipc::skeleton::native_hand_sample(&hand, now)
+                        .map(|s| Input::Hand(Box::new(s)));
+                    let ok = forward_native(sh, id, &tx, conn.malformed, now, input);
                     update(sh, id, |c| {
-                        c.malformed = malformed;
-                        c.last_seen_ns = now;
                         c.hands += ok as u64;
                         c.hands_rejected += !ok as u64;
-                        c.dropped_queue_full += full as u64;
                     });
                 }
                 Ok(Some(Message::BodyJoints { body })) => {
                     let now = xrfusion_ipc::host_now_ns();
-                    let (ok, full) = match xrfusion_ipc::skeleton::native_body_sample(&body, now) {
-                        Ok(s) => {
-                            let r = tx.try_send(Input::Body(Box::new(s)));
-                            (true, matches!(r, Err(TrySendError::Full(_))))
-                        }
-                        Err(_) => (false, false),
-                    };
-                    let malformed = conn.malformed;
+                    let input = xrfusion_ipc::skeleton::native_body_sample(&body, now)
+                        .map(|s| Input::Body(Box::new(s)));
+                    let ok = forward_native(sh, id, &tx, conn.malformed, now, input);
                     update(sh, id, |c| {
-                        c.malformed = malformed;
-                        c.last_seen_ns = now;
                         c.bodies += ok as u64;
                         c.bodies_rejected += !ok as u64;
-                        c.dropped_queue_full += full as u64;
                     });
                 }
                 Ok(Some(Message::StatusRequest)) => {
