@@ -515,3 +515,68 @@ fn native_hands_are_validated_counted_and_drive_the_fused_hand() {
     );
     hub.shutdown();
 }
+
+/// A native FB body (70 joints) at rest in front of the stage origin, every joint tracked.
+fn native_body(t: i64) -> xrfusion_ipc::NativeBody {
+    xrfusion_ipc::NativeBody {
+        set: xrfusion_ipc::BodyJointSet::FbBody,
+        time_ns: t,
+        joints: (0..70)
+            .map(|i| xrfusion_ipc::NativeBodyJoint {
+                position: [0.0, 0.3 + i as f64 * 0.02, -0.3],
+                orientation: [0.0, 1.0, 0.0, 0.0],
+                flags: xrfusion_ipc::layout::JOINT_VALID | xrfusion_ipc::layout::JOINT_TRACKED,
+            })
+            .collect(),
+    }
+}
+
+/// Native bodies from a consumer: malformed ones (a wrong joint count for the set, a bad
+/// quaternion, a NaN that JSON cannot carry) are dropped and counted, one going back in time is
+/// counted as out of order, and the client refuses a malformed body before sending it.
+#[test]
+fn native_bodies_are_validated_and_counted() {
+    use std::io::Write;
+    use std::os::unix::net::UnixStream;
+    let dir = temp("bodies");
+    let hub = Hub::start(config(&dir)).unwrap();
+    let sock = xrfusion_ipc::transport::socket_path(&dir);
+    let mut raw = UnixStream::connect(&sock).unwrap();
+    let hello =
+        r#"{"type":"hello","protocol":1,"kind":"layer","runtime":"rt","name":"raw","pid":1}"#;
+    raw.write_all(&raw_frame(hello)).unwrap();
+    let send = |raw: &mut UnixStream, b: &xrfusion_ipc::NativeBody| {
+        let m = xrfusion_ipc::Message::BodyJoints { body: b.clone() };
+        raw.write_all(&raw_frame(&serde_json::to_string(&m).unwrap())).unwrap();
+    };
+    let now = xrfusion_ipc::host_now_ns();
+    let mut htc = native_body(now + 1);
+    htc.set = xrfusion_ipc::BodyJointSet::HtcBody;
+    let mut bad_q = native_body(now + 2);
+    bad_q.joints[3].orientation = [0.0, 0.5, 0.0, 0.0];
+    for b in [native_body(now), htc, bad_q, native_body(now - 1_000_000)] {
+        send(&mut raw, &b);
+    }
+    let nan = serde_json::to_string(&xrfusion_ipc::Message::BodyJoints { body: native_body(now) })
+        .unwrap()
+        .replacen("-0.3", "NaN", 1);
+    raw.write_all(&raw_frame(&nan)).unwrap();
+    // The malformed count reaches status with the next message.
+    send(&mut raw, &native_body(now + 3));
+    wait_for("bodies counted", Duration::from_secs(5), || {
+        let st = hub.status();
+        let c = st["consumers"].as_array().unwrap().iter().find(|c| c["name"] == "raw").cloned();
+        c.is_some_and(|c| {
+            c["bodies"] == 3 && c["bodies_rejected"] == 2 && c["malformed_messages"] == 1
+        }) && st["native"]["bodies"]["out_of_order"] == 1
+    });
+    assert_eq!(hub.status()["native"]["bodies"]["accepted"], 2);
+    let good = consumer(&dir, "bodies");
+    wait_for("consumer", Duration::from_secs(3), || good.is_connected());
+    let mut bad = native_body(now);
+    bad.joints.pop();
+    assert!(!good.push_body(bad));
+    assert_eq!(good.stats().dropped_invalid_bodies, 1);
+    assert!(good.push_body(native_body(now + 4)));
+    hub.shutdown();
+}
