@@ -89,6 +89,10 @@ pub struct ExtPlan {
     pub native_hand_tracking: bool,
     /// The same for XR_FB_body_tracking (its trackers of either FB joint set).
     pub native_fb_body: bool,
+    /// XR_HTC_body_tracking / XR_BD_body_tracking natively: forwarded, located bodies pushed to
+    /// the hub (the app keeps the runtime's answer).
+    pub native_htc_body: bool,
+    pub native_bd_body: bool,
     /// XR_KHR_convert_timespec_time is enabled on the runtime (by the app or added by us).
     pub timespec: bool,
     /// The extension names sent down, in order.
@@ -127,8 +131,9 @@ pub fn plan(requested: &[String], runtime: Option<&[String]>) -> ExtPlan {
     }
     p.native_hand_tracking = !p.emulated.contains(Ext::HandTracking)
         && requested.iter().any(|n| n == Ext::HandTracking.name());
-    p.native_fb_body =
-        !p.emulated.contains(Ext::FbBody) && requested.iter().any(|n| n == Ext::FbBody.name());
+    let native = |e: Ext| !p.emulated.contains(e) && requested.iter().any(|n| n == e.name());
+    (p.native_fb_body, p.native_htc_body, p.native_bd_body) =
+        (native(Ext::FbBody), native(Ext::HtcBody), native(Ext::BdBody));
     let timespec = "XR_KHR_convert_timespec_time";
     if !p.down.iter().any(|n| n == timespec) && has(timespec) {
         p.down.push(timespec.into());
@@ -174,6 +179,9 @@ mod tests {
         // Emulated when the runtime lacks it; not native when the app did not ask.
         assert!(!plan(&s(&["XR_FB_body_tracking"]), Some(&[])).native_fb_body);
         assert!(!plan(&[], Some(&s(&["XR_FB_body_tracking"]))).native_fb_body);
+        let both = s(&["XR_HTC_body_tracking", "XR_BD_body_tracking"]);
+        let p = plan(&both, Some(&both));
+        assert!(p.native_htc_body && p.native_bd_body && !p.native_fb_body);
     }
 
     #[test]

@@ -41,6 +41,10 @@ fn private_dir() -> tempfile::TempDir {
 }
 
 /// An app whose layer instance reads the hub at `dir` (an empty directory = no hub).
+/// The native-tracking tests, one at a time: each runs a stand-in hub and times the layer's
+/// switch between the runtime's answer and the fused one.
+static NATIVE_TESTS: Mutex<()> = Mutex::new(());
+
 fn app_at(dir: &Path, exts: &[&str]) -> App {
     let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
     std::env::set_var(xrfusion_layer::hub::HUB_DIR_ENV, dir);
@@ -1445,6 +1449,7 @@ fn xyz(p: &sys::Posef) -> Vector3<f64> {
 /// query the runtime just lost.
 #[test]
 fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
+    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = private_dir();
     // A stand-in hub: the control socket (collecting hands) and the snapshot.
     let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
@@ -1595,6 +1600,7 @@ fn locate_fb(
 /// kept; with a dead hub the runtime's answer is untouched.
 #[test]
 fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
+    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
     let dir = private_dir();
     let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
@@ -1691,5 +1697,115 @@ fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
     let destroy: pfn::DestroyBodyTrackerFB = app.f("xrDestroyBodyTrackerFB");
     // SAFETY: the runtime's handle, destroyed once.
     assert_eq!(unsafe { destroy(t) }, sys::Result::SUCCESS);
+    app.destroy();
+}
+
+/// A runtime with its own XR_HTC_body_tracking and XR_BD_body_tracking (24 joints): the app's
+/// trackers are the runtime's, its answers untouched, and every located body is pushed to the
+/// hub in STAGE with its set, the invalid joint without flags and the inferred one not tracked.
+#[test]
+fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_keeps_the_runtimes_answer() {
+    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    use xrfusion_ipc::BodyJointSet;
+    let dir = private_dir();
+    let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
+    let exts = ["XR_HTC_body_tracking", "XR_BD_body_tracking", "XR_KHR_convert_timespec_time"];
+    fake::set_runtime_extensions(&exts);
+    let app = app_at(dir.path(), &["XR_HTC_body_tracking", "XR_BD_body_tracking"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let chtc: pfn::CreateBodyTrackerHTC = app.f("xrCreateBodyTrackerHTC");
+    let lhtc: pfn::LocateBodyJointsHTC = app.f("xrLocateBodyJointsHTC");
+    let cbd: pfn::CreateBodyTrackerBD = app.f("xrCreateBodyTrackerBD");
+    let lbd: pfn::LocateBodyJointsBD = app.f("xrLocateBodyJointsBD");
+    let mut th = sys::BodyTrackerHTC::NULL;
+    let ci = sys::BodyTrackerCreateInfoHTC {
+        ty: sys::BodyTrackerCreateInfoHTC::TYPE,
+        next: std::ptr::null(),
+        body_joint_set: sys::BodyJointSetHTC::FULL,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { chtc(app.session, &ci, &mut th) }, sys::Result::SUCCESS);
+    assert_eq!(th.into_raw(), fake::NATIVE_BODY_TRACKER + 1, "the runtime's own handle");
+    let mut tb = sys::BodyTrackerBD::NULL;
+    let ci = sys::BodyTrackerCreateInfoBD {
+        ty: sys::BodyTrackerCreateInfoBD::TYPE,
+        next: std::ptr::null(),
+        joint_set: sys::BodyJointSetBD::FULL_BODY_JOINTS,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { cbd(app.session, &ci, &mut tb) }, sys::Result::SUCCESS);
+    let id = xrfusion_layer::convert::IDENTITY;
+    let flags = sys::SpaceLocationFlags::EMPTY;
+    let mut hj = vec![sys::BodyJointLocationHTC { location_flags: flags, pose: id }; 26];
+    let mut bj = vec![sys::BodyJointLocationBD { location_flags: flags, pose: id }; 24];
+    let (mut htc, mut bd) = (None, None);
+    let start = std::time::Instant::now();
+    while htc.is_none() || bd.is_none() {
+        let time = now();
+        let hi = sys::BodyJointsLocateInfoHTC {
+            ty: sys::BodyJointsLocateInfoHTC::TYPE,
+            next: std::ptr::null(),
+            base_space: local,
+            time,
+        };
+        let mut hl = sys::BodyJointLocationsHTC {
+            ty: sys::BodyJointLocationsHTC::TYPE,
+            next: std::ptr::null_mut(),
+            combined_location_flags: flags,
+            confidence_level: sys::BodyJointConfidenceHTC::NONE,
+            joint_location_count: 26,
+            joint_locations: hj.as_mut_ptr(),
+            skeleton_generation_id: 0,
+        };
+        // SAFETY: valid pointers.
+        assert_eq!(unsafe { lhtc(th, &hi, &mut hl) }, sys::Result::SUCCESS);
+        assert_eq!(hl.confidence_level, sys::BodyJointConfidenceHTC::HIGH, "the runtime's");
+        let bi = sys::BodyJointsLocateInfoBD {
+            ty: sys::BodyJointsLocateInfoBD::TYPE,
+            next: std::ptr::null(),
+            base_space: local,
+            time,
+        };
+        let mut bl = sys::BodyJointLocationsBD {
+            ty: sys::BodyJointLocationsBD::TYPE,
+            next: std::ptr::null_mut(),
+            all_joint_poses_tracked: sys::TRUE,
+            joint_location_count: 24,
+            joint_locations: bj.as_mut_ptr(),
+        };
+        // SAFETY: valid pointers.
+        assert_eq!(unsafe { lbd(tb, &bi, &mut bl) }, sys::Result::SUCCESS);
+        assert_eq!(bl.all_joint_poses_tracked, sys::FALSE, "the runtime's");
+        while let Ok(m) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
+            if let xrfusion_ipc::Message::BodyJoints { body } = m {
+                match body.set {
+                    BodyJointSet::HtcBody => htc = Some(body),
+                    BodyJointSet::BdBody => bd = Some(body),
+                    _ => panic!("{body:?}"),
+                }
+            }
+        }
+        assert!(start.elapsed().as_secs() < 5, "no HTC and BD bodies reached the hub");
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hub_thread.join().unwrap();
+    for (body, n) in [(htc.unwrap(), 26), (bd.unwrap(), 24)] {
+        assert_eq!(body.joints.len(), n);
+        assert!(xrfusion_ipc::skeleton::validate_native_body(&body).is_ok());
+        for (k, j) in body.joints.iter().enumerate() {
+            match k {
+                fake::NATIVE_BODY_INVALID => {
+                    assert_eq!(j.flags, 0);
+                    continue;
+                }
+                fake::NATIVE_BODY_INFERRED => assert_eq!(j.flags, JOINT_VALID),
+                _ => assert_eq!(j.flags, JOINT_VALID | JOINT_TRACKED),
+            }
+            let e = (Vector3::from(j.position) - fake::native_body_joint_in_world(k)).norm();
+            assert!(e < 1e-5, "{:?} joint {k} in stage: {e}", body.set);
+        }
+    }
     app.destroy();
 }

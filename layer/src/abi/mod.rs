@@ -550,8 +550,10 @@ fn lookup(
             }
         } else if (e == Ext::HandTracking && inst.plan.native_hand_tracking)
             || (e == Ext::FbBody && inst.plan.native_fb_body)
+            || (e == Ext::HtcBody && inst.plan.native_htc_body)
+            || (e == Ext::BdBody && inst.plan.native_bd_body)
         {
-            // xrGetBodySkeletonFB is not among them: the runtime's own, untouched.
+            // xrGetBodySkeletonFB/HTC are not among them: the runtime's own, untouched.
             if let Some(f) = native::function(s) {
                 return (sys::Result::SUCCESS, Some(f));
             }

@@ -19,6 +19,9 @@
 //! its body measured ([`joints::has_measured_body`]) and the session FOCUSED, the joints are the
 //! fused ones, predicted to the query's time in its base space (the runtime's `confidence`,
 //! `skeletonChangedCount` and `time` stay, as `xrGetBodySkeletonFB` stays the runtime's).
+//!
+//! XR_HTC_body_tracking and XR_BD_body_tracking (its 24-joint set): forwarded and each located
+//! body pushed the same way; the app keeps the runtime's answer (not yet the fused one).
 
 use std::sync::atomic::Ordering;
 
@@ -26,6 +29,7 @@ use openxr_sys as sys;
 use sys::pfn;
 #[allow(unused_imports)]
 use sys::Handle as _;
+use xrfusion_engine::skeleton::joint_sets::{BD_BODY_JOINT_COUNT, HTC_BODY_JOINT_COUNT};
 use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
 
 use super::hooks::{locate, xr_to_host};
@@ -44,6 +48,12 @@ pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
         "xrCreateBodyTrackerFB" => f!(create_body_tracker_fb, pfn::CreateBodyTrackerFB),
         "xrDestroyBodyTrackerFB" => f!(destroy_body_tracker_fb, pfn::DestroyBodyTrackerFB),
         "xrLocateBodyJointsFB" => f!(locate_body_joints_fb, pfn::LocateBodyJointsFB),
+        "xrCreateBodyTrackerHTC" => f!(create_body_tracker_htc, pfn::CreateBodyTrackerHTC),
+        "xrDestroyBodyTrackerHTC" => f!(destroy_body_tracker_htc, pfn::DestroyBodyTrackerHTC),
+        "xrLocateBodyJointsHTC" => f!(locate_body_joints_htc, pfn::LocateBodyJointsHTC),
+        "xrCreateBodyTrackerBD" => f!(create_body_tracker_bd, pfn::CreateBodyTrackerBD),
+        "xrDestroyBodyTrackerBD" => f!(destroy_body_tracker_bd, pfn::DestroyBodyTrackerBD),
+        "xrLocateBodyJointsBD" => f!(locate_body_joints_bd, pfn::LocateBodyJointsBD),
         _ => None,
     }
 }
@@ -254,22 +264,17 @@ unsafe fn feed_and_fuse_body(
 ) {
     let s = &t.session;
     let set = xrfusion_ipc::skeleton::engine_set(t.set);
-    if l.joint_count as usize != set.count()
-        || l.joint_locations.is_null()
-        || s.stage == sys::Space::NULL
-    {
+    if l.joint_count as usize != set.count() || l.joint_locations.is_null() {
         return;
     }
-    let Ok(Some((base_from_stage, _))) = locate(inst, s.stage, i.base_space, i.time) else {
-        return;
-    };
     // SAFETY: the app's array of the set's joints (count checked), just written by the runtime.
     let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, set.count()) };
-    let host = xr_to_host(inst, i.time);
-    if l.is_active == sys::TRUE {
-        let located = out.iter().map(|j| (j.location_flags, j.pose));
-        inst.hub.push_body(joints::native_body(t.set, host, &base_from_stage, located));
-    }
+    let active = l.is_active == sys::TRUE;
+    let located = out.iter().map(|j| (j.location_flags, j.pose));
+    let Some((base_from_stage, host)) = push_body(inst, t, i.base_space, i.time, active, located)
+    else {
+        return;
+    };
     if !s.focused.load(Ordering::Relaxed) {
         return;
     }
@@ -283,4 +288,197 @@ unsafe fn feed_and_fuse_body(
         l.is_active = sys::TRUE;
     }
     inst.hub.note_native_body_answer(fused);
+}
+
+/// Pushes one located body of `t` (`located`: the set's joints in `base` at `time`, as the
+/// runtime answered) to the hub when `active`; the layer's STAGE in `base` and the host time,
+/// for the fused answer, or `None` when STAGE cannot be located there.
+fn push_body(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    base: sys::Space,
+    time: sys::Time,
+    active: bool,
+    located: impl Iterator<Item = (sys::SpaceLocationFlags, sys::Posef)>,
+) -> Option<(nalgebra::Isometry3<f64>, i64)> {
+    let stage = t.session.stage;
+    if stage == sys::Space::NULL {
+        return None;
+    }
+    let Ok(Some((base_from_stage, _))) = locate(inst, stage, base, time) else { return None };
+    let host = xr_to_host(inst, time);
+    if active {
+        inst.hub.push_body(joints::native_body(t.set, host, &base_from_stage, located));
+    }
+    Some((base_from_stage, host))
+}
+
+/// The forwarded create call of a native body tracker, recording the tracker when the runtime
+/// made one of a set the hub knows (`set`: `None` for others, e.g. BD's 16-joint set).
+fn created_body_tracker(
+    name: &'static str,
+    session: sys::Session,
+    forward: impl FnOnce(&InstanceState) -> Option<(sys::Result, Option<u64>)>,
+    set: Option<xrfusion_ipc::BodyJointSet>,
+) -> sys::Result {
+    let s = state::session(session);
+    let Some(inst) = s.as_ref().map(|s| s.instance.clone()).or_else(state::any_instance) else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    let Some((r, raw)) = forward(&inst) else { return MISSING };
+    if let (sys::Result::SUCCESS, Some(s), Some(raw), Some(set)) = (r, s, raw, set) {
+        catch(&inst, name, || state::add_native_body(raw, NativeBodyTracker { set, session: s }));
+    }
+    r
+}
+
+/// The forwarded destroy call of a native body tracker.
+fn destroyed_body_tracker(
+    raw: u64,
+    forward: impl FnOnce(&InstanceState) -> Option<sys::Result>,
+) -> sys::Result {
+    let ours = state::native_body(raw);
+    let Some(inst) = ours.as_ref().map(|o| o.session.instance.clone()).or_else(state::any_instance)
+    else {
+        return MISSING;
+    };
+    let Some(r) = forward(&inst) else { return MISSING };
+    if r == sys::Result::SUCCESS {
+        state::remove_native_body(raw);
+    }
+    r
+}
+
+unsafe extern "system" fn create_body_tracker_htc(
+    session: sys::Session,
+    info: *const sys::BodyTrackerCreateInfoHTC,
+    out: *mut sys::BodyTrackerHTC,
+) -> sys::Result {
+    entry("xrCreateBodyTrackerHTC", || {
+        let forward = |inst: &InstanceState| {
+            let f = inst.next.create_body_tracker_htc?;
+            // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+            let r = unsafe { f(session, info, out) };
+            // SAFETY: non-null (checked); the runtime wrote the handle on success.
+            let raw = (!out.is_null()).then(|| unsafe { (*out).into_raw() });
+            Some((r, raw))
+        };
+        let set = Some(xrfusion_ipc::BodyJointSet::HtcBody);
+        created_body_tracker("xrCreateBodyTrackerHTC", session, forward, set)
+    })
+}
+
+unsafe extern "system" fn destroy_body_tracker_htc(t: sys::BodyTrackerHTC) -> sys::Result {
+    entry("xrDestroyBodyTrackerHTC", || {
+        destroyed_body_tracker(t.into_raw(), |inst| {
+            // SAFETY: the app's handle, forwarded unchanged.
+            inst.next.destroy_body_tracker_htc.map(|f| unsafe { f(t) })
+        })
+    })
+}
+
+unsafe extern "system" fn locate_body_joints_htc(
+    tracker: sys::BodyTrackerHTC,
+    info: *const sys::BodyJointsLocateInfoHTC,
+    locations: *mut sys::BodyJointLocationsHTC,
+) -> sys::Result {
+    entry("xrLocateBodyJointsHTC", || {
+        let t = state::native_body(tracker.into_raw());
+        let Some(inst) =
+            t.as_ref().map(|t| t.session.instance.clone()).or_else(state::any_instance)
+        else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.locate_body_joints_htc else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        let r = unsafe { f(tracker, info, locations) };
+        if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
+            if !info.is_null() && !locations.is_null() && !inst.bypassed() {
+                catch(&inst, "xrLocateBodyJointsHTC", || {
+                    // SAFETY: non-null, and valid: the runtime just answered the same call.
+                    let (i, l) = unsafe { (&*info, &*locations) };
+                    let n = l.joint_location_count as usize;
+                    if n != HTC_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+                        return;
+                    }
+                    // SAFETY: the app's array of 26 joints (count checked), just written.
+                    let js = unsafe { std::slice::from_raw_parts(l.joint_locations, n) };
+                    // HTC has no isActive: a body with no valid joint is not one.
+                    let active = !l.combined_location_flags.is_empty();
+                    let located = js.iter().map(|j| (j.location_flags, j.pose));
+                    push_body(&inst, &t, i.base_space, i.time, active, located);
+                });
+            }
+        }
+        r
+    })
+}
+
+unsafe extern "system" fn create_body_tracker_bd(
+    session: sys::Session,
+    info: *const sys::BodyTrackerCreateInfoBD,
+    out: *mut sys::BodyTrackerBD,
+) -> sys::Result {
+    entry("xrCreateBodyTrackerBD", || {
+        // Only the full 24-joint set feeds the hub (the 16-joint one lacks the arms).
+        // SAFETY: the app's struct, read only when non-null.
+        let full = !info.is_null()
+            && unsafe { (*info).joint_set } == sys::BodyJointSetBD::FULL_BODY_JOINTS;
+        let forward = |inst: &InstanceState| {
+            let f = inst.next.create_body_tracker_bd?;
+            // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+            let r = unsafe { f(session, info, out) };
+            // SAFETY: non-null (checked); the runtime wrote the handle on success.
+            let raw = (!out.is_null()).then(|| unsafe { (*out).into_raw() });
+            Some((r, raw))
+        };
+        let set = full.then_some(xrfusion_ipc::BodyJointSet::BdBody);
+        created_body_tracker("xrCreateBodyTrackerBD", session, forward, set)
+    })
+}
+
+unsafe extern "system" fn destroy_body_tracker_bd(t: sys::BodyTrackerBD) -> sys::Result {
+    entry("xrDestroyBodyTrackerBD", || {
+        destroyed_body_tracker(t.into_raw(), |inst| {
+            // SAFETY: the app's handle, forwarded unchanged.
+            inst.next.destroy_body_tracker_bd.map(|f| unsafe { f(t) })
+        })
+    })
+}
+
+unsafe extern "system" fn locate_body_joints_bd(
+    tracker: sys::BodyTrackerBD,
+    info: *const sys::BodyJointsLocateInfoBD,
+    locations: *mut sys::BodyJointLocationsBD,
+) -> sys::Result {
+    entry("xrLocateBodyJointsBD", || {
+        let t = state::native_body(tracker.into_raw());
+        let Some(inst) =
+            t.as_ref().map(|t| t.session.instance.clone()).or_else(state::any_instance)
+        else {
+            return sys::Result::ERROR_HANDLE_INVALID;
+        };
+        let Some(f) = inst.next.locate_body_joints_bd else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        let r = unsafe { f(tracker, info, locations) };
+        if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
+            if !info.is_null() && !locations.is_null() && !inst.bypassed() {
+                catch(&inst, "xrLocateBodyJointsBD", || {
+                    // SAFETY: non-null, and valid: the runtime just answered the same call.
+                    let (i, l) = unsafe { (&*info, &*locations) };
+                    let n = l.joint_location_count as usize;
+                    if n != BD_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+                        return;
+                    }
+                    // SAFETY: the app's array of 24 joints (count checked), just written.
+                    let js = unsafe { std::slice::from_raw_parts(l.joint_locations, n) };
+                    let located = js.iter().map(|j| (j.location_flags, j.pose));
+                    let valid = sys::SpaceLocationFlags::POSITION_VALID;
+                    let active = js.iter().any(|j| j.location_flags.contains(valid));
+                    push_body(&inst, &t, i.base_space, i.time, active, located);
+                });
+            }
+        }
+        r
+    })
 }

@@ -38,6 +38,13 @@ pub struct Next {
     pub create_body_tracker_fb: Option<pfn::CreateBodyTrackerFB>,
     pub destroy_body_tracker_fb: Option<pfn::DestroyBodyTrackerFB>,
     pub locate_body_joints_fb: Option<pfn::LocateBodyJointsFB>,
+    /// The runtime's own XR_HTC_body_tracking and XR_BD_body_tracking (likewise).
+    pub create_body_tracker_htc: Option<pfn::CreateBodyTrackerHTC>,
+    pub destroy_body_tracker_htc: Option<pfn::DestroyBodyTrackerHTC>,
+    pub locate_body_joints_htc: Option<pfn::LocateBodyJointsHTC>,
+    pub create_body_tracker_bd: Option<pfn::CreateBodyTrackerBD>,
+    pub destroy_body_tracker_bd: Option<pfn::DestroyBodyTrackerBD>,
+    pub locate_body_joints_bd: Option<pfn::LocateBodyJointsBD>,
 }
 
 /// Resolves `name` (NUL-terminated) through `gipa` as the function type `T`.
@@ -106,6 +113,12 @@ impl Next {
             create_body_tracker_fb: get!("xrCreateBodyTrackerFB"),
             destroy_body_tracker_fb: get!("xrDestroyBodyTrackerFB"),
             locate_body_joints_fb: get!("xrLocateBodyJointsFB"),
+            create_body_tracker_htc: get!("xrCreateBodyTrackerHTC"),
+            destroy_body_tracker_htc: get!("xrDestroyBodyTrackerHTC"),
+            locate_body_joints_htc: get!("xrLocateBodyJointsHTC"),
+            create_body_tracker_bd: get!("xrCreateBodyTrackerBD"),
+            destroy_body_tracker_bd: get!("xrDestroyBodyTrackerBD"),
+            locate_body_joints_bd: get!("xrLocateBodyJointsBD"),
         }
     }
 }

@@ -220,6 +220,13 @@ pub unsafe extern "system" fn gipa(
         .instances
         .get(&instance.into_raw())
         .is_some_and(|i| i.extensions.iter().any(|e| e == "XR_FB_body_tracking"));
+    let has = |ext: &str| {
+        world()
+            .instances
+            .get(&instance.into_raw())
+            .is_some_and(|i| i.extensions.iter().any(|e| e == ext))
+    };
+    let (native_htc, native_bd) = (has("XR_HTC_body_tracking"), has("XR_BD_body_tracking"));
     let f = match name {
         "xrEnumerateInstanceExtensionProperties" => {
             f!(enumerate_extensions, pfn::EnumerateInstanceExtensionProperties)
@@ -262,6 +269,18 @@ pub unsafe extern "system" fn gipa(
         }
         "xrLocateBodyJointsFB" if native_body => {
             f!(native_locate_body_joints, pfn::LocateBodyJointsFB)
+        }
+        "xrCreateBodyTrackerHTC" if native_htc => {
+            f!(native_create_body_tracker_htc, pfn::CreateBodyTrackerHTC)
+        }
+        "xrLocateBodyJointsHTC" if native_htc => {
+            f!(native_locate_body_joints_htc, pfn::LocateBodyJointsHTC)
+        }
+        "xrCreateBodyTrackerBD" if native_bd => {
+            f!(native_create_body_tracker_bd, pfn::CreateBodyTrackerBD)
+        }
+        "xrLocateBodyJointsBD" if native_bd => {
+            f!(native_locate_body_joints_bd, pfn::LocateBodyJointsBD)
         }
         "xrConvertTimeToTimespecTimeKHR" if timespec => {
             f!(time_to_timespec, pfn::ConvertTimeToTimespecTimeKHR)
@@ -805,9 +824,8 @@ pub fn native_body_joint_in_world(j: usize) -> Vector3<f64> {
     Vector3::new(-0.2 + 0.005 * j as f64, 1.1, -0.3)
 }
 
-/// The fake's native body (any joint count): joints at [`native_body_joint_in_world`] with the
-/// identity rotation and all four flags, except [`NATIVE_BODY_INFERRED`] (valid only) and
-/// [`NATIVE_BODY_INVALID`] (no flags); always active.
+/// The fake's native FB body (any joint count): the joints of [`native_body_joint`]; always
+/// active.
 unsafe extern "system" fn native_locate_body_joints(
     t: sys::BodyTrackerFB,
     info: *const sys::BodyJointsLocateInfoFB,
@@ -827,24 +845,101 @@ unsafe extern "system" fn native_locate_body_joints(
     // SAFETY: the app's array of joint_count joints.
     let joints =
         unsafe { std::slice::from_raw_parts_mut(l.joint_locations, l.joint_count as usize) };
+    for (j, o) in joints.iter_mut().enumerate() {
+        let (location_flags, pose) = native_body_joint(&base, j);
+        *o = sys::BodyJointLocationFB { location_flags, pose };
+    }
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn native_create_body_tracker_htc(
+    _session: sys::Session,
+    _info: *const sys::BodyTrackerCreateInfoHTC,
+    out: *mut sys::BodyTrackerHTC,
+) -> sys::Result {
+    // SAFETY: valid out pointer.
+    unsafe { *out = sys::BodyTrackerHTC::from_raw(NATIVE_BODY_TRACKER + 1) };
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn native_create_body_tracker_bd(
+    _session: sys::Session,
+    _info: *const sys::BodyTrackerCreateInfoBD,
+    out: *mut sys::BodyTrackerBD,
+) -> sys::Result {
+    // SAFETY: valid out pointer.
+    unsafe { *out = sys::BodyTrackerBD::from_raw(NATIVE_BODY_TRACKER + 2) };
+    sys::Result::SUCCESS
+}
+
+/// The fake's native body joint `j` in `base`: at [`native_body_joint_in_world`] with the
+/// identity rotation and all four flags, except [`NATIVE_BODY_INFERRED`] (valid only) and
+/// [`NATIVE_BODY_INVALID`] (no flags).
+fn native_body_joint(base: &Isometry3<f64>, j: usize) -> (sys::SpaceLocationFlags, sys::Posef) {
+    let world_from_joint = Isometry3::from_parts(
+        Translation3::from(native_body_joint_in_world(j)),
+        UnitQuaternion::identity(),
+    );
     let valid =
         sys::SpaceLocationFlags::ORIENTATION_VALID | sys::SpaceLocationFlags::POSITION_VALID;
+    let flags = match j {
+        NATIVE_BODY_INVALID => sys::SpaceLocationFlags::EMPTY,
+        NATIVE_BODY_INFERRED => valid,
+        _ => {
+            valid
+                | sys::SpaceLocationFlags::ORIENTATION_TRACKED
+                | sys::SpaceLocationFlags::POSITION_TRACKED
+        }
+    };
+    (flags, posef(&(base.inverse() * world_from_joint)))
+}
+
+/// The fake's native HTC body: the joints of [`native_body_joint`].
+unsafe extern "system" fn native_locate_body_joints_htc(
+    _t: sys::BodyTrackerHTC,
+    info: *const sys::BodyJointsLocateInfoHTC,
+    locations: *mut sys::BodyJointLocationsHTC,
+) -> sys::Result {
+    // SAFETY: the app's valid structs.
+    let (i, l) = unsafe { (&*info, &mut *locations) };
+    let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    // SAFETY: the app's array of joint_location_count joints.
+    let joints = unsafe {
+        std::slice::from_raw_parts_mut(l.joint_locations, l.joint_location_count as usize)
+    };
+    let mut combined = 0;
     for (j, o) in joints.iter_mut().enumerate() {
-        let world_from_joint = Isometry3::from_parts(
-            Translation3::from(native_body_joint_in_world(j)),
-            UnitQuaternion::identity(),
-        );
-        o.pose = posef(&(base.inverse() * world_from_joint));
-        o.location_flags = match j {
-            NATIVE_BODY_INVALID => sys::SpaceLocationFlags::EMPTY,
-            NATIVE_BODY_INFERRED => valid,
-            _ => {
-                valid
-                    | sys::SpaceLocationFlags::ORIENTATION_TRACKED
-                    | sys::SpaceLocationFlags::POSITION_TRACKED
-            }
-        };
+        let (location_flags, pose) = native_body_joint(&base, j);
+        combined |= location_flags.into_raw();
+        *o = sys::BodyJointLocationHTC { location_flags, pose };
     }
+    l.combined_location_flags = sys::SpaceLocationFlags::from_raw(combined);
+    l.confidence_level = sys::BodyJointConfidenceHTC::HIGH;
+    sys::Result::SUCCESS
+}
+
+/// The fake's native BD body: the joints of [`native_body_joint`].
+unsafe extern "system" fn native_locate_body_joints_bd(
+    _t: sys::BodyTrackerBD,
+    info: *const sys::BodyJointsLocateInfoBD,
+    locations: *mut sys::BodyJointLocationsBD,
+) -> sys::Result {
+    // SAFETY: the app's valid structs.
+    let (i, l) = unsafe { (&*info, &mut *locations) };
+    let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    // SAFETY: the app's array of joint_location_count joints.
+    let joints = unsafe {
+        std::slice::from_raw_parts_mut(l.joint_locations, l.joint_location_count as usize)
+    };
+    for (j, o) in joints.iter_mut().enumerate() {
+        let (location_flags, pose) = native_body_joint(&base, j);
+        *o = sys::BodyJointLocationBD { location_flags, pose };
+    }
+    l.all_joint_poses_tracked = sys::FALSE;
     sys::Result::SUCCESS
 }
 
