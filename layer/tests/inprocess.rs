@@ -41,6 +41,10 @@ fn private_dir() -> tempfile::TempDir {
 }
 
 /// An app whose layer instance reads the hub at `dir` (an empty directory = no hub).
+/// The native-tracking tests, one at a time: each runs a stand-in hub and times the layer's
+/// switch between the runtime's answer and the fused one.
+static NATIVE_TESTS: Mutex<()> = Mutex::new(());
+
 fn app_at(dir: &Path, exts: &[&str]) -> App {
     let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
     std::env::set_var(xrfusion_layer::hub::HUB_DIR_ENV, dir);
@@ -1445,6 +1449,7 @@ fn xyz(p: &sys::Posef) -> Vector3<f64> {
 /// query the runtime just lost.
 #[test]
 fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
+    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = private_dir();
     // A stand-in hub: the control socket (collecting hands) and the snapshot.
     let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
@@ -1466,8 +1471,10 @@ fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
     let (pushed, query_ns) = loop {
         let q = now();
         assert_eq!(locate_hand(&app, t, local, q, &mut joints, None).0, sys::Result::SUCCESS);
-        if let Ok(h) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
-            break (h, q.as_nanos());
+        if let Ok(xrfusion_ipc::Message::HandJoints { hand }) =
+            rx.recv_timeout(std::time::Duration::from_millis(10))
+        {
+            break (hand, q.as_nanos());
         }
         assert!(start.elapsed().as_secs() < 5, "no hand reached the hub");
     };
@@ -1543,11 +1550,262 @@ fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
     let start = std::time::Instant::now();
     while !locate_hand(&app, t, stage, now(), &mut joints, None).1 {
         assert!(start.elapsed().as_secs() < 3, "the hub's hand never answered");
+        // Alive as a hub is: a single publish goes stale after 500 ms, which a loaded machine
+        // can spend before the reader's next reopen.
+        hub.heartbeat();
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
     fake::set_native_hand_active(true);
     // 4. A dead hub: the runtime's answer, untouched.
     drop(hub);
     assert!(untouched(&app, &mut joints));
+    app.destroy();
+}
+
+/// Locates the app's FB body `t` (70 joints) into `joints`: the result, `isActive` and the
+/// confidence.
+fn locate_fb(
+    app: &App,
+    t: sys::BodyTrackerFB,
+    base: sys::Space,
+    time: sys::Time,
+    joints: &mut [sys::BodyJointLocationFB],
+) -> (sys::Result, bool, f32) {
+    let f: pfn::LocateBodyJointsFB = app.f("xrLocateBodyJointsFB");
+    let info = sys::BodyJointsLocateInfoFB {
+        ty: sys::BodyJointsLocateInfoFB::TYPE,
+        next: std::ptr::null(),
+        base_space: base,
+        time,
+    };
+    let mut l = sys::BodyJointLocationsFB {
+        ty: sys::BodyJointLocationsFB::TYPE,
+        next: std::ptr::null_mut(),
+        is_active: sys::FALSE,
+        confidence: 0.0,
+        joint_count: joints.len() as u32,
+        joint_locations: joints.as_mut_ptr(),
+        skeleton_changed_count: 0,
+        time: sys::Time::from_nanos(0),
+    };
+    // SAFETY: valid pointers for this call.
+    let r = unsafe { f(t, &info, &mut l) };
+    (r, l.is_active == sys::TRUE, l.confidence)
+}
+
+/// A runtime with its own XR_FB_body_tracking: every located body is pushed to the hub in
+/// STAGE (from a LOCAL query here, so the layer's conversion shows), its invalid joint without
+/// flags and its inferred joint valid but not tracked; the app gets the hub's fused body
+/// (predicted to the query's time) while the hub's body is measured, the runtime's confidence
+/// kept; with a dead hub the runtime's answer is untouched.
+#[test]
+fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
+    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    let dir = private_dir();
+    let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
+    let t0 = xrfusion_ipc::host_now_ns();
+    let hub = publish(dir.path(), &skeleton(t0));
+    fake::set_runtime_extensions(&["XR_FB_body_tracking", "XR_KHR_convert_timespec_time"]);
+    let app = app_at(dir.path(), &["XR_FB_body_tracking"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let create: pfn::CreateBodyTrackerFB = app.f("xrCreateBodyTrackerFB");
+    let ci = sys::BodyTrackerCreateInfoFB {
+        ty: sys::BodyTrackerCreateInfoFB::TYPE,
+        next: std::ptr::null(),
+        body_joint_set: sys::BodyJointSetFB::DEFAULT,
+    };
+    let mut t = sys::BodyTrackerFB::NULL;
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { create(app.session, &ci, &mut t) }, sys::Result::SUCCESS);
+    assert_eq!(t.into_raw(), fake::NATIVE_BODY_TRACKER, "the runtime's own handle");
+    let empty = sys::BodyJointLocationFB {
+        location_flags: sys::SpaceLocationFlags::EMPTY,
+        pose: xrfusion_layer::convert::IDENTITY,
+    };
+    let mut joints = vec![empty; 70];
+
+    // 1. The pushed body: the runtime's joints in STAGE, at the query's host time.
+    let start = std::time::Instant::now();
+    let (pushed, query_ns) = loop {
+        let q = now();
+        assert_eq!(locate_fb(&app, t, local, q, &mut joints).0, sys::Result::SUCCESS);
+        if let Ok(xrfusion_ipc::Message::BodyJoints { body }) =
+            rx.recv_timeout(std::time::Duration::from_millis(10))
+        {
+            break (body, q.as_nanos());
+        }
+        assert!(start.elapsed().as_secs() < 5, "no body reached the hub");
+    };
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hub_thread.join().unwrap();
+    assert_eq!(pushed.set, xrfusion_ipc::BodyJointSet::FbBody);
+    assert!(pushed.time_ns <= query_ns && pushed.time_ns > t0, "the query's time");
+    assert_eq!(pushed.joints.len(), 70);
+    assert!(xrfusion_ipc::skeleton::validate_native_body(&pushed).is_ok());
+    for (k, j) in pushed.joints.iter().enumerate() {
+        match k {
+            fake::NATIVE_BODY_INVALID => {
+                assert_eq!((j.flags, j.orientation), (0, [0.0, 0.0, 0.0, 1.0]));
+                continue;
+            }
+            fake::NATIVE_BODY_INFERRED => assert_eq!(j.flags, JOINT_VALID),
+            _ => assert_eq!(j.flags, JOINT_VALID | JOINT_TRACKED),
+        }
+        let e = (Vector3::from(j.position) - fake::native_body_joint_in_world(k)).norm();
+        assert!(e < 1e-5, "joint {k} in stage: {e}");
+    }
+
+    // 2. The hub's body is measured (hips tracked): the app gets it, predicted (0.5 m/s along
+    // x), with the runtime's confidence.
+    let sk = skeleton(t0);
+    let q = now();
+    let (r, active, confidence) = locate_fb(&app, t, stage, q, &mut joints);
+    assert!(r == sys::Result::SUCCESS && active);
+    assert_eq!(confidence, 0.75);
+    let dt = (q.as_nanos() - t0) as f64 * 1e-9;
+    for (k, seg) in [(1, Segment::Hips), (7, Segment::Head), (11, Segment::LeftLowerArm)] {
+        let want = sk.body(seg).unwrap().stage_from_joint.translation.vector
+            + Vector3::new(0.5 * dt, 0.0, 0.0);
+        assert!((xyz(&joints[k].pose) - want).norm() < 1e-4, "fused joint {k}");
+    }
+
+    // 3. A dead hub: the runtime's answer, untouched.
+    let untouched = |app: &App, joints: &mut Vec<sys::BodyJointLocationFB>| {
+        let start = std::time::Instant::now();
+        loop {
+            let (r, active, _) = locate_fb(app, t, stage, now(), joints);
+            assert!(r == sys::Result::SUCCESS && active);
+            let native = joints.iter().enumerate().all(|(k, j)| {
+                k == fake::NATIVE_BODY_INVALID
+                    || (xyz(&j.pose) - fake::native_body_joint_in_world(k)).norm() < 1e-5
+            });
+            if native {
+                assert_eq!(joints[fake::NATIVE_BODY_INVALID].location_flags.into_raw(), 0);
+                return;
+            }
+            // The reader picks the new file up within its reopen period.
+            assert!(start.elapsed().as_secs() < 3, "still fused");
+            std::thread::sleep(std::time::Duration::from_millis(20));
+        }
+    };
+    // A dead hub: the runtime's answer.
+    drop(hub);
+    untouched(&app, &mut joints);
+    let destroy: pfn::DestroyBodyTrackerFB = app.f("xrDestroyBodyTrackerFB");
+    // SAFETY: the runtime's handle, destroyed once.
+    assert_eq!(unsafe { destroy(t) }, sys::Result::SUCCESS);
+    app.destroy();
+}
+
+/// A runtime with its own XR_HTC_body_tracking and XR_BD_body_tracking (24 joints): the app's
+/// trackers are the runtime's, its answers untouched, and every located body is pushed to the
+/// hub in STAGE with its set, the invalid joint without flags and the inferred one not tracked.
+#[test]
+fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_keeps_the_runtimes_answer() {
+    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    use xrfusion_ipc::BodyJointSet;
+    let dir = private_dir();
+    let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
+    let exts = ["XR_HTC_body_tracking", "XR_BD_body_tracking", "XR_KHR_convert_timespec_time"];
+    fake::set_runtime_extensions(&exts);
+    let app = app_at(dir.path(), &["XR_HTC_body_tracking", "XR_BD_body_tracking"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let chtc: pfn::CreateBodyTrackerHTC = app.f("xrCreateBodyTrackerHTC");
+    let lhtc: pfn::LocateBodyJointsHTC = app.f("xrLocateBodyJointsHTC");
+    let cbd: pfn::CreateBodyTrackerBD = app.f("xrCreateBodyTrackerBD");
+    let lbd: pfn::LocateBodyJointsBD = app.f("xrLocateBodyJointsBD");
+    let mut th = sys::BodyTrackerHTC::NULL;
+    let ci = sys::BodyTrackerCreateInfoHTC {
+        ty: sys::BodyTrackerCreateInfoHTC::TYPE,
+        next: std::ptr::null(),
+        body_joint_set: sys::BodyJointSetHTC::FULL,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { chtc(app.session, &ci, &mut th) }, sys::Result::SUCCESS);
+    assert_eq!(th.into_raw(), fake::NATIVE_BODY_TRACKER + 1, "the runtime's own handle");
+    let mut tb = sys::BodyTrackerBD::NULL;
+    let ci = sys::BodyTrackerCreateInfoBD {
+        ty: sys::BodyTrackerCreateInfoBD::TYPE,
+        next: std::ptr::null(),
+        joint_set: sys::BodyJointSetBD::FULL_BODY_JOINTS,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { cbd(app.session, &ci, &mut tb) }, sys::Result::SUCCESS);
+    let id = xrfusion_layer::convert::IDENTITY;
+    let flags = sys::SpaceLocationFlags::EMPTY;
+    let mut hj = vec![sys::BodyJointLocationHTC { location_flags: flags, pose: id }; 26];
+    let mut bj = vec![sys::BodyJointLocationBD { location_flags: flags, pose: id }; 24];
+    let (mut htc, mut bd) = (None, None);
+    let start = std::time::Instant::now();
+    while htc.is_none() || bd.is_none() {
+        let time = now();
+        let hi = sys::BodyJointsLocateInfoHTC {
+            ty: sys::BodyJointsLocateInfoHTC::TYPE,
+            next: std::ptr::null(),
+            base_space: local,
+            time,
+        };
+        let mut hl = sys::BodyJointLocationsHTC {
+            ty: sys::BodyJointLocationsHTC::TYPE,
+            next: std::ptr::null_mut(),
+            combined_location_flags: flags,
+            confidence_level: sys::BodyJointConfidenceHTC::NONE,
+            joint_location_count: 26,
+            joint_locations: hj.as_mut_ptr(),
+            skeleton_generation_id: 0,
+        };
+        // SAFETY: valid pointers.
+        assert_eq!(unsafe { lhtc(th, &hi, &mut hl) }, sys::Result::SUCCESS);
+        assert_eq!(hl.confidence_level, sys::BodyJointConfidenceHTC::HIGH, "the runtime's");
+        let bi = sys::BodyJointsLocateInfoBD {
+            ty: sys::BodyJointsLocateInfoBD::TYPE,
+            next: std::ptr::null(),
+            base_space: local,
+            time,
+        };
+        let mut bl = sys::BodyJointLocationsBD {
+            ty: sys::BodyJointLocationsBD::TYPE,
+            next: std::ptr::null_mut(),
+            all_joint_poses_tracked: sys::TRUE,
+            joint_location_count: 24,
+            joint_locations: bj.as_mut_ptr(),
+        };
+        // SAFETY: valid pointers.
+        assert_eq!(unsafe { lbd(tb, &bi, &mut bl) }, sys::Result::SUCCESS);
+        assert_eq!(bl.all_joint_poses_tracked, sys::FALSE, "the runtime's");
+        while let Ok(m) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
+            if let xrfusion_ipc::Message::BodyJoints { body } = m {
+                match body.set {
+                    BodyJointSet::HtcBody => htc = Some(body),
+                    BodyJointSet::BdBody => bd = Some(body),
+                    _ => panic!("{body:?}"),
+                }
+            }
+        }
+        assert!(start.elapsed().as_secs() < 5, "no HTC and BD bodies reached the hub");
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hub_thread.join().unwrap();
+    for (body, n) in [(htc.unwrap(), 26), (bd.unwrap(), 24)] {
+        assert_eq!(body.joints.len(), n);
+        assert!(xrfusion_ipc::skeleton::validate_native_body(&body).is_ok());
+        for (k, j) in body.joints.iter().enumerate() {
+            match k {
+                fake::NATIVE_BODY_INVALID => {
+                    assert_eq!(j.flags, 0);
+                    continue;
+                }
+                fake::NATIVE_BODY_INFERRED => assert_eq!(j.flags, JOINT_VALID),
+                _ => assert_eq!(j.flags, JOINT_VALID | JOINT_TRACKED),
+            }
+            let e = (Vector3::from(j.position) - fake::native_body_joint_in_world(k)).norm();
+            assert!(e < 1e-5, "{:?} joint {k} in stage: {e}", body.set);
+        }
+    }
     app.destroy();
 }
