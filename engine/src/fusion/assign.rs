@@ -55,8 +55,10 @@ const SWING_SIGMA_M: f64 = 0.25;
 const WORN_ABOVE_JOINT_M: f64 = 0.05;
 /// The quantile of the height that is compared with the nominal height.
 pub const HEIGHT_QUANTILE: f64 = 0.2;
-/// Rate (template m/s) at which the height quantile follows.
-const QUANTILE_RATE: f64 = 2.0;
+/// Rate (template m/s) at which the height quantile follows: slow against a stride (a foot
+/// lifted for a tenth of a second moves it 4 cm; at 2 m/s it moved 13 cm and a foot tracker
+/// was taken for a knee tracker for a moment).
+const QUANTILE_RATE: f64 = 0.5;
 /// Spread of an arm tracker's distance to its controller (template m): the device's and the
 /// strap's offsets, and the elbow's flexion for the upper arm.
 const HAND_DISTANCE_SIGMA: f64 = 0.08;
@@ -70,6 +72,9 @@ const MIN_EVIDENCE_S: f64 = 2.0;
 pub const NOT_ON_BODY_COST: f64 = 16.0;
 /// How much lower the committed candidate's cost must be than the runner-up's.
 pub const COMMIT_MARGIN: f64 = 3.0;
+/// How much lower a candidate's cost must be than the current assignment's to replace it, and
+/// how far above [`NOT_ON_BODY_COST`] the current one must rise to be dropped.
+pub const REASSIGN_MARGIN: f64 = 8.0;
 
 /// The candidate's nominal point in the body frame, relative to the eyes (template metres,
 /// height above the floor for `y`).
@@ -209,11 +214,17 @@ impl Assigner {
         order.sort_by(|a, b| cost[*a].total_cmp(&cost[*b]));
         let (best, second) = (order[0], order[1]);
         let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
-        if current.is_some_and(|c| cost[c] > NOT_ON_BODY_COST) {
+        // Hysteresis: a committed segment is left only for a clearly better one, or dropped only
+        // when clearly off the body (a foot's swing and the clip's phases move the costs of the
+        // foot and the knee by a few units; each switch restarts the mount's learning).
+        let mut current = current;
+        if current.is_some_and(|c| cost[c] > NOT_ON_BODY_COST + REASSIGN_MARGIN) {
             self.assigned = None;
+            current = None;
         }
         let clear = cost[best] < NOT_ON_BODY_COST && cost[second] - cost[best] >= COMMIT_MARGIN;
-        if clear && current != Some(best) {
+        let better = current.is_none_or(|c| cost[c] - cost[best] >= REASSIGN_MARGIN);
+        if clear && better && current != Some(best) {
             self.assigned = Some(CANDIDATES[best]);
         }
         self.assigned

@@ -30,8 +30,14 @@
 //!   and hands are learned from named skeleton joints when there are any, else taken from the
 //!   body template (the head joint below and behind the eyes, hands at the controllers).
 //! - A tracker with neither a name nor a link is placed by its movement ([`assign`]): the
-//!   segment it is worn on, or none (a decoy). Assigned torso trackers (hips, chest) are fused
-//!   as positions of their segment's joint; limb assignments are found but not fused yet.
+//!   segment it is worn on, or none (a decoy). Its mount rotation on that segment is learned
+//!   first (against the headset's heading for the torso and legs, whose rest frames face it on
+//!   average; against the filter's own arm for the arms), then it is fused as a 6DoF
+//!   measurement: the position of the segment's nominal point (the joint, or the middle of a
+//!   limb's bone) and the segment's rotation. A foot tracker places the whole leg: the knee by
+//!   two-bone inverse kinematics ([`limb_ik`]) from the hip joint, bending towards the foot's
+//!   forward axis, with the leg's length learned from the foot's reach, fused as rotation
+//!   measurements of the upper and lower leg.
 //! - Bone lengths come from the headset height (template scale) and are then learned from
 //!   skeleton streams that see both ends of a bone.
 //! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
@@ -44,6 +50,7 @@
 pub mod assign;
 pub mod filter;
 pub mod fingers;
+pub mod limb_ik;
 pub mod one_euro;
 pub mod points;
 pub mod smooth;
@@ -74,10 +81,22 @@ use filter::{Body, Bone, UpdateOutcome};
 /// correction kick the whole chain (measured: 5 mm gave 2x the error of 30 mm on kinect-skeleton).
 const ANCHOR_FILTER_SIGMA_M: f64 = 0.03;
 
-/// Assigned segments whose tracker is fused. A lone limb tracker is not (yet): with no sensor
-/// between it and the torso, its position update swings the whole leg chain (measured: the
-/// feet of `headset-and-lighthouse-trackers` seed 2 went from 0.3 to 0.7 m error).
-const FUSED_ASSIGNMENTS: [Segment; 2] = [Segment::Hips, Segment::Chest];
+/// Samples of an assigned tracker averaged into its mount rotation before its rotation (and a
+/// limb's position) is fused, and the cap on the running mean's count (it keeps following a
+/// strap that slips, over about this many samples).
+const MOUNT_MIN_SAMPLES: f64 = 60.0;
+const MOUNT_CAP_SAMPLES: f64 = 2000.0;
+
+/// Noise (rad) of the leg rotations a foot tracker implies through the knee's inverse
+/// kinematics ([`limb_ik`]): the model's error (bone lengths, the hip joint, the mount), not
+/// the tracker's. The twist about the bone is not seen at all.
+const LEG_IK_SIGMA_RAD: f64 = 0.05;
+const LEG_IK_TWIST_SIGMA_RAD: f64 = 1.0;
+/// A foot tracker farther than this many leg lengths from the hip joint is an outlier.
+const LEG_REACH_GATE: f64 = 1.5;
+/// A measurement whose position noise (with the model floor and the calibration's) is under
+/// this comes from a precise tracker (Lighthouse-class, not a camera skeleton).
+const PRECISE_SIGMA_M: f64 = 0.01;
 
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
@@ -242,9 +261,28 @@ pub struct SkeletonFusion {
     faulted: Vec<SystemId>,
     /// Per side: the blend between the native hand tracking and the relaxed model.
     fingers: [fingers::FingerBlend; 2],
+    /// When a precise tracker (position noise under [`PRECISE_SIGMA_M`]) last placed each
+    /// segment: the blend lets those follow at their own speed.
+    precise_obs: [Option<Timestamp>; SEGMENT_COUNT],
+    /// Per leg (left, right): its length learned from a foot tracker's reach.
+    leg_length: [limb_ik::LimbLength; 2],
     /// Running mean of the sign of the headset's X axis along the user's left (negative: X is
     /// the user's right, as OpenXR defines it).
     head_x_left: f64,
+}
+
+/// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
+fn body_frame(left: &Vector3<f64>) -> UnitQuaternion<f64> {
+    let up = Vector3::y();
+    let fwd = left.cross(&up);
+    UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(
+        Matrix3::from_columns(&[*left, up, fwd]),
+    ))
+}
+
+fn is_arm(s: Segment) -> bool {
+    use Segment::*;
+    matches!(s, LeftUpperArm | RightUpperArm | LeftLowerArm | RightLowerArm)
 }
 
 fn segment_of_role(role: DeviceRole) -> Option<Segment> {
@@ -331,6 +369,8 @@ impl SkeletonFusion {
             faulted: Vec::new(),
             fingers: Default::default(),
             head_x_left: 0.0,
+            leg_length: Default::default(),
+            precise_obs: [None; SEGMENT_COUNT],
             config,
         }
     }
@@ -524,7 +564,6 @@ impl SkeletonFusion {
         };
         let (lh, rh) = (hand_pos(Segment::LeftHand), hand_pos(Segment::RightHand));
         // The body frame: X to the user's left (from the controllers), Y up, Z forward.
-        let up = Vector3::y();
         let left = match (lh, rh) {
             (Some(l), Some(r)) => {
                 let d = l.translation.vector - r.translation.vector;
@@ -537,10 +576,7 @@ impl SkeletonFusion {
             let x = hmd.rotation * -Vector3::x();
             Vector3::new(x.x, 0.0, x.z).try_normalize(1e-6).unwrap_or(Vector3::x())
         });
-        let fwd = left.cross(&up);
-        let body_frame = UnitQuaternion::from_rotation_matrix(
-            &nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[left, up, fwd])),
-        );
+        let body_frame = body_frame(&left);
         let template = BodyTemplate::scaled(hmd.translation.y);
         // Global rotations of the start pose.
         let mut g = [body_frame; SEGMENT_COUNT];
@@ -669,12 +705,20 @@ impl SkeletonFusion {
     fn fuse_pending(&mut self, ctx: &StepContext<'_>, m: &Pending, late_s: f64) {
         let cfg = self.config.clone();
         let Some(Some(mut src)) = self.sources.get(&m.stream).cloned() else { return };
+        // The headset's heading frame at the sample's time (assigned trackers).
+        let mut heading = UnitQuaternion::identity();
         if src.semantics == Semantics::AssignedTracker {
-            let Some(seg) = self.assign_segment(ctx, m) else { return };
-            if !FUSED_ASSIGNMENTS.contains(&seg) {
-                return;
+            let Some((seg, h)) = self.assign_segment(ctx, m) else { return };
+            heading = h;
+            if seg != src.segment {
+                // Placed (again): the mount on the new segment is learned from scratch.
+                src.segment = seg;
+                src.offset = MeanPose::new();
+                if let Some(Some(s)) = self.sources.get_mut(&m.stream) {
+                    s.segment = seg;
+                    s.offset = src.offset;
+                }
             }
-            src.segment = seg;
         }
         let k = src.segment.index();
         if self.body.is_none() {
@@ -689,6 +733,7 @@ impl SkeletonFusion {
             rot_cov += Matrix3::identity() * (3.0 * late_s).powi(2);
         }
         let mut sensor_on_segment = Isometry3::identity();
+        let mut mount_pending = false;
         match src.semantics {
             Semantics::LinkedTracker => {
                 let Some(dev) = src.device else { return };
@@ -706,9 +751,38 @@ impl SkeletonFusion {
                 sensor_on_segment = off.pose;
             }
             Semantics::AssignedTracker => {
+                let Some(body) = self.body.as_ref() else { return };
                 // The nominal point: the joint, or the middle of the bone for a limb.
-                if let (Some(c), Some(body)) = (assign::child_of(src.segment), self.body.as_ref()) {
+                if let Some(c) = assign::child_of(src.segment) {
                     sensor_on_segment.translation.vector = 0.5 * body.bones[c.index()].offset;
+                }
+                if src.kind.has_rotation() {
+                    // The mount rotation: the torso's and the legs' rest frames are the body
+                    // frame, so on average they face the headset's heading (a worn headset faces
+                    // forward); the arms' rest is no such pose, their reference is the filter's
+                    // own estimate (pulled by the controllers).
+                    let reference =
+                        if is_arm(src.segment) { body.world[k].rotation } else { heading };
+                    let mut off = src.offset;
+                    off.add(
+                        &Isometry3::from_parts(
+                            Translation3::identity(),
+                            reference.inverse() * m.pose.rotation,
+                        ),
+                        MOUNT_CAP_SAMPLES,
+                    );
+                    if let Some(Some(s)) = self.sources.get_mut(&m.stream) {
+                        s.offset = off;
+                    }
+                    sensor_on_segment.rotation = off.pose.rotation;
+                    // Until the mount is known, only a torso tracker's position is fused (a
+                    // limb's needs the rotation to place it on its bone).
+                    if off.n < MOUNT_MIN_SAMPLES {
+                        if !matches!(src.segment, Segment::Hips | Segment::Chest) {
+                            return;
+                        }
+                        mount_pending = true;
+                    }
                 }
             }
             Semantics::NamedJoint => {
@@ -752,24 +826,44 @@ impl SkeletonFusion {
         let mut gated = false;
         let mut worst = 0.0f64;
         let depth = cfg.external_depth;
+        // A foot tracker places the whole leg: the knee by inverse kinematics from the hip.
+        let leg_ik = src.semantics == Semantics::AssignedTracker
+            && matches!(src.segment, Segment::LeftFoot | Segment::RightFoot);
+        let foot_rotation = (src.kind.has_rotation() && !mount_pending)
+            .then(|| m.pose.rotation * sensor_on_segment.rotation.inverse());
+        let side = usize::from(src.segment == Segment::RightFoot);
+        let template_leg = self.template.as_ref().map_or((0.0, 0.0), |t| {
+            let lower = Segment::ALL[k].parent().unwrap_or(Segment::ALL[k]);
+            (t.bones[lower.index()].norm(), t.bones[k].norm())
+        });
+        let length = &mut self.leg_length[side];
+        let mut leg = |body: &mut Body, inflate: f64, gate: f64| {
+            let ankle = &m.pose.translation.vector;
+            let foot = LegMeasurement { ankle, foot: foot_rotation, heading: &heading };
+            fuse_leg(body, k, &foot, length, template_leg, inflate, gate)
+        };
         if src.kind.has_position() {
             let s = sensor_on_segment.translation.vector;
-            let out = body.update_point(
-                k,
-                &s,
-                &m.pose.translation.vector,
-                &pos_cov,
-                depth,
-                gate,
-                cfg.max_step_m,
-            );
+            let out = if leg_ik {
+                leg(body, 1.0, gate)
+            } else {
+                body.update_point(
+                    k,
+                    &s,
+                    &m.pose.translation.vector,
+                    &pos_cov,
+                    depth,
+                    gate,
+                    cfg.max_step_m,
+                )
+            };
             if let UpdateOutcome::Gated { mahalanobis2 } = out {
                 gated = true;
                 worst = worst.max(mahalanobis2);
             }
         }
-        // An assigned tracker's rotation on its segment is unknown: its position only.
-        let use_rotation = src.kind.has_rotation() && src.semantics != Semantics::AssignedTracker;
+        // An assigned tracker's rotation is fused once its mount is learned.
+        let use_rotation = src.kind.has_rotation() && !mount_pending;
         if use_rotation {
             let mr = sensor_on_segment.rotation;
             let mut yaw = (src.kind == StreamKind::Orientation)
@@ -796,7 +890,9 @@ impl SkeletonFusion {
                 // A real change, not an outlier: let it in with its noise inflated to the gate.
                 s.gated_in_a_row = 0;
                 let inflate = worst / gate;
-                if src.kind.has_position() {
+                if src.kind.has_position() && leg_ik {
+                    leg(body, inflate, f64::INFINITY);
+                } else if src.kind.has_position() {
                     body.update_point(
                         k,
                         &sensor_on_segment.translation.vector,
@@ -823,6 +919,23 @@ impl SkeletonFusion {
         }
         if !gated {
             self.last_obs[k] = Some(m.t.max(self.last_obs[k].unwrap_or(m.t)));
+            if leg_ik {
+                // The knee and the hip joint's rotation were placed too, and the toes move
+                // with the foot.
+                let precise = pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
+                let mut placed = vec![k];
+                let mut p = body.bones[k].parent;
+                for _ in 0..2 {
+                    let Some(j) = p else { break };
+                    self.last_obs[j] = Some(m.t.max(self.last_obs[j].unwrap_or(m.t)));
+                    placed.push(j);
+                    p = body.bones[j].parent;
+                }
+                placed.extend((0..body.bones.len()).filter(|&c| body.bones[c].parent == Some(k)));
+                for j in placed.into_iter().filter(|_| precise) {
+                    self.precise_obs[j] = Some(m.t.max(self.precise_obs[j].unwrap_or(m.t)));
+                }
+            }
             if src.semantics == Semantics::NamedJoint {
                 self.apply_learned_bone(k);
             }
@@ -831,7 +944,11 @@ impl SkeletonFusion {
 
     /// Feeds an unnamed, unlinked tracker's sample to its segment assignment (in the frame of
     /// the headset at the sample's time and the fused body's heading); its segment, if any.
-    fn assign_segment(&mut self, ctx: &StepContext<'_>, m: &Pending) -> Option<Segment> {
+    fn assign_segment(
+        &mut self,
+        ctx: &StepContext<'_>,
+        m: &Pending,
+    ) -> Option<(Segment, UnitQuaternion<f64>)> {
         let scale = self.template.as_ref()?.scale;
         let head = self.anchors.iter().find(|a| a.segment == Segment::Head)?;
         let hmd = Self::device_pose(ctx, head.stream, m.t)?;
@@ -852,7 +969,8 @@ impl SkeletonFusion {
         let Some(Some(src)) = self.sources.get_mut(&m.stream) else { return None };
         let a = src.assigner.as_mut()?;
         let t_s = m.t.as_secs_f64();
-        a.add(t_s, &m.pose.translation.vector, &eyes, &left, hands, scale)
+        let seg = a.add(t_s, &m.pose.translation.vector, &eyes, &left, hands, scale)?;
+        Some((seg, body_frame(&left)))
     }
 
     /// Advances the filter to `t` (never backwards).
@@ -873,7 +991,19 @@ impl SkeletonFusion {
     /// The filter brought to `t` (its velocities kept but not extrapolated, unless
     /// [`FusionConfig::extrapolate_output`]) and pulled onto the anchors at `t` (a copy).
     fn output_body(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Body> {
-        let mut body = self.body.clone()?;
+        self.output_body_from(self.body.clone()?, self.t_f, ctx, t)
+    }
+
+    /// [`Self::output_body`] of `body`, a filter state at time `t_body`.
+    fn output_body_from(
+        &self,
+        mut body: Body,
+        t_body: Timestamp,
+        ctx: &StepContext<'_>,
+        t: Timestamp,
+    ) -> Option<Body> {
+        let kept = (!self.config.extrapolate_output)
+            .then(|| (body.bones.iter().map(|b| b.w).collect::<Vec<_>>(), body.v));
         // The filter's velocities are not extrapolated over the latency: measured with the
         // whole pipeline, constant-velocity extrapolation of bones seen only by a 30 Hz,
         // 15 mm skeleton stream over its 65-75 ms latency raised the mean error (kinect-skeleton
@@ -886,14 +1016,12 @@ impl SkeletonFusion {
             }
             body.v = Vector3::zeros();
         }
-        body.predict((t - self.t_f).as_secs_f64());
-        if !self.config.extrapolate_output {
-            if let Some(src) = self.body.as_ref() {
-                for (b, s) in body.bones.iter_mut().zip(src.bones.iter()) {
-                    b.w = s.w;
-                }
-                body.v = src.v;
+        body.predict((t - t_body).as_secs_f64());
+        if let Some((w, v)) = kept {
+            for (b, w) in body.bones.iter_mut().zip(w) {
+                b.w = w;
             }
+            body.v = v;
         }
         // Anchors on the copy only: the filter itself keeps its own time. The copy is not held
         // to the joint limits: a limit projects a bone pushed past π from its rest onto the
@@ -1096,7 +1224,6 @@ impl SkeletonFusion {
         }
         // The output as it would be without this step's information, to blend the step's
         // corrections in (`smooth`).
-        let before = self.output_body(ctx, t_out).map(|b| b.world);
         // How far the filter may advance: behind every active system's latency.
         let mut lag = Duration::ZERO;
         for (sys, arr) in &self.last_arrival {
@@ -1107,6 +1234,14 @@ impl SkeletonFusion {
             }
         }
         let t_adv = (ctx.now - lag).max(self.t_f);
+        // "Before" includes the motion the filter itself predicts over this step (its mean
+        // advanced to `t_adv`): that is motion, not a correction, and a joint seen only by an
+        // external tracker (a foot) would otherwise reach the output only at the blend's
+        // correction speed.
+        let before = self.body.clone().and_then(|mut b| {
+            b.predict_mean((t_adv - self.t_f).as_secs_f64());
+            self.output_body_from(b, t_adv, ctx, t_out).map(|b| b.world)
+        });
         self.pending.sort_by_key(|p| p.t);
         let mut keep = Vec::new();
         let pending = std::mem::take(&mut self.pending);
@@ -1147,6 +1282,10 @@ impl SkeletonFusion {
             .iter()
             .filter_map(|j| j.body_segment().map(|s| (s, j.stage_from_joint)))
             .collect();
+        let window = Duration::from_secs_f64(self.config.tracked_window_s);
+        for (p, o) in self.blend.precise.iter_mut().zip(self.precise_obs) {
+            *p = o.is_some_and(|o| t_out - o <= window + lag);
+        }
         self.blend.apply(t_out, &mut sk.joints, before.as_deref());
         // Hand joints move with their (blended) hand segment.
         let moved: Vec<(Segment, Isometry3<f64>)> = sk
@@ -1169,6 +1308,88 @@ impl SkeletonFusion {
         }
         Some(sk)
     }
+}
+
+/// A foot tracker's sample for [`fuse_leg`]: the ankle's stage position, the foot's rotation if
+/// its mount is known, the headset's heading frame.
+struct LegMeasurement<'a> {
+    ankle: &'a Vector3<f64>,
+    foot: Option<UnitQuaternion<f64>>,
+    heading: &'a UnitQuaternion<f64>,
+}
+
+/// Fuses a foot tracker as the leg's pose: its ankle at `ankle` (stage), its foot's rotation
+/// `foot` if the mount is known (the knee bends towards the foot's forward axis, else the
+/// heading's). The knee comes from [`limb_ik`] with the filter's hip joint and bone lengths;
+/// the upper and lower leg's rotations that put it there are fused as rotation measurements
+/// (their twist unseen); the foot's own rotation is the caller's. Noise is scaled by `inflate`; any part gated
+/// gates the sample.
+fn fuse_leg(
+    body: &mut Body,
+    foot_k: usize,
+    z: &LegMeasurement<'_>,
+    length: &mut limb_ik::LimbLength,
+    (thigh_len, shin_len): (f64, f64),
+    inflate: f64,
+    gate: f64,
+) -> UpdateOutcome {
+    let invalid = UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
+    let Some(lower) = body.bones[foot_k].parent else { return invalid };
+    let Some(upper) = body.bones[lower].parent else { return invalid };
+    let ankle = z.ankle;
+    let bend = z.foot.unwrap_or(*z.heading) * Vector3::z();
+    let hip = body.world[upper].translation.vector;
+    // The gate is physical: a foot cannot be far beyond the leg's reach from the hip. The
+    // rotations the knee's kinematics imply are not gated against the filter's prediction: in
+    // a kick the leg turns faster than its process model expects, and a gated foot would coast
+    // away on its velocity while the tracker still sees it exactly.
+    let reach = (ankle - hip).norm() / (thigh_len + shin_len);
+    if !(thigh_len > 0.0 && shin_len > 0.0 && reach.is_finite()) {
+        return invalid;
+    }
+    if gate.is_finite() && reach > LEG_REACH_GATE {
+        // Scaled so that the caller's re-admission inflates the noise by the excess.
+        return UpdateOutcome::Gated { mahalanobis2: gate * reach / LEG_REACH_GATE };
+    }
+    // The leg's length from the foot's reach (against the template's lengths, so the learned
+    // value never feeds back into itself).
+    length.add(reach);
+    if let Some(s) = length.scale() {
+        for (j, len) in [(lower, thigh_len), (foot_k, shin_len)] {
+            if let Some(dir) = body.bones[j].offset.try_normalize(1e-9) {
+                body.bones[j].offset = dir * (len * s);
+            }
+        }
+        body.forward();
+    }
+    let (thigh, shin) = (body.bones[lower].offset, body.bones[foot_k].offset);
+    let Some((knee, _)) = limb_ik::middle_joint(&hip, ankle, thigh.norm(), shin.norm(), &bend)
+    else {
+        return invalid;
+    };
+    let cov = |bone: &Vector3<f64>| {
+        let a = bone.normalize();
+        (Matrix3::identity() * LEG_IK_SIGMA_RAD.powi(2)
+            + a * a.transpose() * LEG_IK_TWIST_SIGMA_RAD.powi(2))
+            * inflate
+    };
+    let mut worst = 0.0f64;
+    // Each bone is turned onto its target from where the update before left it (a partial
+    // correction of the thigh is taken up by the shin).
+    for (j, bone, to) in [(upper, thigh, knee), (lower, shin, *ankle)] {
+        let from = body.world[j].translation.vector;
+        let cur = body.world[j].rotation * bone;
+        let Some(turn) = UnitQuaternion::rotation_between(&cur, &(to - from)) else {
+            return invalid;
+        };
+        let z = turn * body.world[j].rotation;
+        let id = UnitQuaternion::identity();
+        match body.update_rotation(j, &id, &z, &cov(&bone), 1, None, f64::INFINITY) {
+            UpdateOutcome::Gated { mahalanobis2 } => return UpdateOutcome::Gated { mahalanobis2 },
+            UpdateOutcome::Applied { mahalanobis2 } => worst = worst.max(mahalanobis2),
+        }
+    }
+    UpdateOutcome::Applied { mahalanobis2: worst }
 }
 
 /// Pulls `body` onto every anchor's runtime pose at `t` (near-exact: the runtime's own noise);

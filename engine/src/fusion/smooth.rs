@@ -109,6 +109,9 @@ struct JointBlend {
 #[derive(Clone, Debug)]
 pub struct OutputBlend {
     pub config: BlendConfig,
+    /// Joints a precise tracker observes right now (set by the caller before each
+    /// [`OutputBlend::apply`]): their glide may be as fast as they move.
+    pub precise: [bool; SEGMENT_COUNT],
     last: Option<Timestamp>,
     joints: [JointBlend; SEGMENT_COUNT],
 }
@@ -149,7 +152,12 @@ fn glide(
 
 impl OutputBlend {
     pub fn new(config: BlendConfig) -> Self {
-        OutputBlend { config, last: None, joints: [JointBlend::default(); SEGMENT_COUNT] }
+        OutputBlend {
+            config,
+            precise: [false; SEGMENT_COUNT],
+            last: None,
+            joints: [JointBlend::default(); SEGMENT_COUNT],
+        }
     }
 
     /// Forgets the offsets: the next output is the filter's (a restarted body).
@@ -241,7 +249,12 @@ impl OutputBlend {
             let speed = prev.speed + lp(1.0) * (velocity.norm() - prev.speed);
             let tau = c.tau_s / (1.0 + speed / c.speed_scale);
             let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
-            let (o_p, v_p) = glide(o_p, prev.v_p, decay, c.max_speed, c.max_accel, dt);
+            // A joint a precise tracker follows closely (a foot in a kick, 5 m/s): the glide's
+            // speed bound grows with the joint's own speed, as One Euro's cutoff does (held at
+            // the rest bound the output trailed such a foot by up to 0.8 m). Its acceleration
+            // bound, which keeps a step within 15 mm of the previous one, does not.
+            let max_speed = if self.precise[i] { c.max_speed + speed } else { c.max_speed };
+            let (o_p, v_p) = glide(o_p, prev.v_p, decay, max_speed, c.max_accel, dt);
             let (o_r, v_r) = glide(o_r, prev.v_r, decay, c.max_rate, c.max_rate_accel, dt);
             let b = JointBlend { o_p, o_r, v_p, v_r, velocity, speed, last_x: Some(x), u };
             j.stage_from_joint = Isometry3::from_parts(
@@ -325,6 +338,44 @@ mod tests {
         }
         assert!(worst < 0.02, "{worst}");
         assert!(worst > 0.005, "the step was blended, not hidden: {worst}");
+    }
+
+    /// A precisely tracked joint moving at 3 m/s whose filter estimate steps by 0.4 m: its
+    /// glide is faster than the rest bound, and its step still never differs from the previous
+    /// one by more than the acceleration bound allows.
+    #[test]
+    fn a_precise_fast_joint_glides_faster_within_the_acceleration_bound() {
+        let run = |precise: bool| {
+            let mut b = OutputBlend::default();
+            b.precise[Segment::LeftFoot.index()] = precise;
+            let v = Vector3::new(3.0, 0.0, 0.0);
+            let step = Vector3::new(0.0, 0.24, 0.32);
+            let pos =
+                |k: usize| v * (k as f64 / 90.0) + if k >= 90 { step } else { Vector3::zeros() };
+            let (mut prev, mut prev_step): (Option<Vector3<f64>>, Option<Vector3<f64>>) =
+                (None, None);
+            let (mut worst, mut caught_up_at) = (0.0f64, None);
+            for k in 0..270usize {
+                let before = if k == 90 { pos(k) - step } else { pos(k) };
+                let y = foot_frame(&mut b, k, before, pos(k), v);
+                if let Some(p) = prev {
+                    if let Some(ps) = prev_step {
+                        worst = worst.max(((y - p) - ps).norm());
+                    }
+                    prev_step = Some(y - p);
+                }
+                prev = Some(y);
+                if k > 90 && caught_up_at.is_none() && (y - pos(k)).norm() < 0.01 {
+                    caught_up_at = Some(k);
+                }
+            }
+            (worst, caught_up_at.unwrap_or(usize::MAX))
+        };
+        let (worst_precise, precise_at) = run(true);
+        let (_, rest_at) = run(false);
+        let bound = 2.0 * OutputBlend::default().config.max_accel / (90.0 * 90.0);
+        assert!(worst_precise <= bound + 1e-6, "{worst_precise} > {bound}");
+        assert!(precise_at < rest_at, "{precise_at} vs {rest_at}");
     }
 
     /// A filter estimate that swings back and forth by 0.3 m at every 30 Hz update (a joint it
