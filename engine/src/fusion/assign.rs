@@ -72,9 +72,8 @@ const MIN_EVIDENCE_S: f64 = 2.0;
 pub const NOT_ON_BODY_COST: f64 = 16.0;
 /// How much lower the committed candidate's cost must be than the runner-up's.
 pub const COMMIT_MARGIN: f64 = 3.0;
-/// How much lower a candidate's cost must be than the current assignment's to replace it, and
-/// how far above [`NOT_ON_BODY_COST`] the current one must rise to be dropped.
-pub const REASSIGN_MARGIN: f64 = 8.0;
+/// How far above [`NOT_ON_BODY_COST`] the current assignment's cost must rise to be dropped.
+pub const DROP_MARGIN: f64 = 8.0;
 
 /// The candidate's nominal point in the body frame, relative to the eyes (template metres,
 /// height above the floor for `y`).
@@ -214,17 +213,15 @@ impl Assigner {
         order.sort_by(|a, b| cost[*a].total_cmp(&cost[*b]));
         let (best, second) = (order[0], order[1]);
         let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
-        // Hysteresis: a committed segment is left only for a clearly better one, or dropped only
-        // when clearly off the body (a foot's swing and the clip's phases move the costs of the
-        // foot and the knee by a few units; each switch restarts the mount's learning).
-        let mut current = current;
-        if current.is_some_and(|c| cost[c] > NOT_ON_BODY_COST + REASSIGN_MARGIN) {
+        // Dropped only when clearly off the body: a foot's cost comes near the "not on the
+        // body" cost in a stride, and each drop restarts the mount's learning. (A margin against
+        // reassignment as well kept a belt tracker that first looked like a chest one on the
+        // chest for good.)
+        if current.is_some_and(|c| cost[c] > NOT_ON_BODY_COST + DROP_MARGIN) {
             self.assigned = None;
-            current = None;
         }
         let clear = cost[best] < NOT_ON_BODY_COST && cost[second] - cost[best] >= COMMIT_MARGIN;
-        let better = current.is_none_or(|c| cost[c] - cost[best] >= REASSIGN_MARGIN);
-        if clear && better && current != Some(best) {
+        if clear && current != Some(best) {
             self.assigned = Some(CANDIDATES[best]);
         }
         self.assigned
