@@ -321,6 +321,7 @@ impl CalibrationStage for FixedCalibration {
             degenerate: None,
             links: Vec::new(),
             store: None,
+            method: Default::default(),
         }]
     }
 }

@@ -25,8 +25,13 @@
 //! pools, builds a shadow solution from post-fault data with the known X's as priors, and blends
 //! it in once it is trusted; the old answer serves meanwhile. If only some links of a system
 //! disagree, those links slipped: their X is re-estimated and Y is kept.
+//!
+//! An orientation suit that no link calibrates (no sensor on a runtime device) is calibrated
+//! from the body's kinematics instead ([`kinematic`]), reported with
+//! [`CalibrationMethod::Kinematics`]; links, once they calibrate it, take over, blended.
 
 pub mod baselines;
+pub mod kinematic;
 pub mod select;
 pub mod solve;
 pub mod store;
@@ -38,14 +43,15 @@ use std::collections::{HashMap, VecDeque};
 
 use nalgebra::{Isometry3, Matrix6, Vector3};
 
+use self::kinematic::KinematicAnswer;
 use self::select::{Pool, PoolConfig};
 use self::solve::{Pair, SolveOptions, XPrior};
 use self::store::StoredCalibration;
 use crate::history::Lookup;
-use crate::math::se3;
+use crate::math::{se3, so3};
 use crate::pipeline::{
-    CalibrationStage, CalibrationState, LatencyEstimate, Link, LinkCalibration, StepContext,
-    StoreUse, Streams, SystemCalibration,
+    CalibrationMethod, CalibrationStage, CalibrationState, LatencyEstimate, Link, LinkCalibration,
+    StepContext, StoreUse, Streams, SystemCalibration,
 };
 use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
 use crate::time::{Duration, Timestamp};
@@ -90,6 +96,8 @@ pub struct CalibratorConfig {
     pub validate_s: f64,
     /// Pending external samples wait at most this long for their reference (s).
     pub max_wait_s: f64,
+    /// Kinematic calibration of orientation suits that no link calibrates.
+    pub kinematic: kinematic::KinematicConfig,
 }
 
 impl Default for CalibratorConfig {
@@ -117,6 +125,7 @@ impl Default for CalibratorConfig {
             shadow_free_after_s: 3.0,
             validate_s: 3.0,
             max_wait_s: 1.0,
+            kinematic: kinematic::KinematicConfig::default(),
         }
     }
 }
@@ -178,6 +187,12 @@ struct SystemTrack {
     /// Timing-noise variance (s²) fitted from the residuals (arrival jitter), fed back into the
     /// noise model along each pair's twist.
     tau2: f64,
+    /// Orientation systems: the kinematic calibration (the base from the torso against the
+    /// headset, served while no link calibrates the system).
+    kin: Option<Box<kinematic::KinematicCalibration>>,
+    /// The kinematic answer served (blended towards the newest one).
+    kin_served: Option<Isometry3<f64>>,
+    kin_last_step: Option<Timestamp>,
 }
 
 /// The calibration stage.
@@ -256,6 +271,11 @@ impl Calibrator {
                 store_since: None,
                 stored: None,
                 tau2: 0.0,
+                kin: (info.kind == StreamKind::Orientation).then(|| {
+                    Box::new(kinematic::KinematicCalibration::new(self.cfg.kinematic.clone(), id))
+                }),
+                kin_served: None,
+                kin_last_step: None,
             };
             if let Some(s) = stored {
                 t.est = Some(Estimate { y: s.stage_from_ext, y_cov: s.covariance, s2: s.s2 });
@@ -377,6 +397,7 @@ impl CalibrationStage for Calibrator {
             let lat = lat_of(self.systems[i].id);
             let cfg = self.cfg.clone();
             step_system(&cfg, &mut self.systems[i], ctx, lat, &others);
+            step_kinematic(&cfg, &mut self.systems[i], ctx, lat);
         }
         let mut out: Vec<SystemCalibration> = self.systems.iter().map(report).collect();
         out.sort_by_key(|c| c.system);
@@ -384,7 +405,75 @@ impl CalibrationStage for Calibrator {
     }
 }
 
+/// Whether a system is served by its kinematic calibration: no link calibrates it.
+fn by_kinematics(s: &SystemTrack) -> bool {
+    s.state == CalibrationState::Uncalibrated && s.kin_served.is_some()
+}
+
+/// Feeds an orientation system's kinematic calibration and blends its served answer (at the
+/// calibrator's blend limits, so a re-solve never snaps the avatar). Rigid links, when the
+/// system has any that calibrate it, take precedence.
+fn step_kinematic(
+    cfg: &CalibratorConfig,
+    s: &mut SystemTrack,
+    ctx: &StepContext<'_>,
+    lat: Duration,
+) {
+    let Some(kin) = s.kin.as_mut() else { return };
+    kin.step(ctx, lat);
+    let dt = s.kin_last_step.map_or(0.0, |l| (ctx.now - l).as_secs_f64().max(0.0));
+    s.kin_last_step = Some(ctx.now);
+    if s.state != CalibrationState::Uncalibrated {
+        // Links took over: their answer is blended in from the kinematic one, never snapped to.
+        if let (Some(k), Some(sv)) = (s.kin_served.take(), s.served.as_mut()) {
+            sv.rotation = k.rotation;
+        }
+        return;
+    }
+    let Some(answer) = kin.answer() else { return };
+    s.kin_served = Some(match s.kin_served {
+        None => answer.stage_from_ext,
+        Some(served) => blend_step(
+            &served,
+            &answer.stage_from_ext,
+            &Vector3::zeros(),
+            dt,
+            cfg.blend_speed,
+            cfg.blend_rate,
+            cfg.blend_tau_s,
+        ),
+    });
+}
+
 fn report(s: &SystemTrack) -> SystemCalibration {
+    if by_kinematics(s) {
+        let kin = s.kin.as_ref();
+        if let (Some(served), Some(kin), Some(answer)) =
+            (s.kin_served, kin, kin.and_then(|k| k.answer()))
+        {
+            let mut cov = answer.covariance;
+            // The served answer lags the estimate while blending: the gap is part of its error.
+            let gap = so3::minus(&answer.stage_from_ext.rotation, &served.rotation);
+            let mut rot = cov.fixed_view_mut::<3, 3>(3, 3);
+            rot += gap * gap.transpose();
+            let calibrated = kin.is_calibrated(&KinematicAnswer { covariance: cov, ..answer });
+            return SystemCalibration {
+                system: s.id,
+                state: if calibrated {
+                    CalibrationState::Calibrated
+                } else {
+                    CalibrationState::Refining
+                },
+                stage_from_ext: served,
+                covariance: cov,
+                fault: false,
+                degenerate: None,
+                links: Vec::new(),
+                store: None,
+                method: CalibrationMethod::Kinematics,
+            };
+        }
+    }
     let (y, mut cov) = match (&s.served, &s.est) {
         (Some(y), Some(e)) => (*y, e.y_cov),
         (Some(y), None) => (*y, Matrix6::identity()),
@@ -419,6 +508,7 @@ fn report(s: &SystemTrack) -> SystemCalibration {
             })
             .collect(),
         store: s.store,
+        method: CalibrationMethod::Links,
     }
 }
 

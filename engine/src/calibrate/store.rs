@@ -20,7 +20,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Matrix6, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::pipeline::{CalibrationState, SystemCalibration};
+use crate::pipeline::{CalibrationMethod, CalibrationState, SystemCalibration};
 use crate::stream::{StreamInfo, StreamKind, SystemInfo};
 
 pub const STORE_FORMAT: &str = "xrfusion-calibration";
@@ -154,7 +154,9 @@ pub fn file_name(system: &str, kind: StreamKind) -> String {
 }
 
 /// Builds store entries from a snapshot's calibrations (only calibrated systems not in a fault
-/// are kept); `systems` and `streams` are the registries, indexed by id.
+/// are kept, and only answers from links: a suit calibrated by kinematics loses its base yaw at
+/// every power-up and is found again within a second, while a stored one could never be
+/// validated without links); `systems` and `streams` are the registries, indexed by id.
 pub fn entries_from_snapshot(
     calibrations: &[SystemCalibration],
     systems: &[SystemInfo],
@@ -164,6 +166,7 @@ pub fn entries_from_snapshot(
     calibrations
         .iter()
         .filter(|c| c.state == CalibrationState::Calibrated && !c.fault)
+        .filter(|c| c.method == CalibrationMethod::Links)
         .filter_map(|c| {
             let info = systems.get(c.system.0 as usize)?;
             let name =

@@ -772,3 +772,126 @@ fn orientation_only_system_follows_yaw_drift() {
         assert!(c.translation_sigma_mm.unwrap() > 1e5, "translation reported unknown: {c:?}");
     }
 }
+
+/// An IMU suit on the playground clip (jumps and turns; not a shared scenario's suit), orientation only, with no sensor on a
+/// runtime device; `{SENSORS}` is replaced by the sensor tables.
+const SUIT: &str = r#"
+name = "suit-walk"
+duration_s = 40.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_01_01.bvh"
+units_to_m = 0.0564
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "suit"
+kind = "orientations"
+rate_hz = 60.0
+latency_ms = 20.0
+rotation_noise_deg = 1.0
+drift_deg_per_min = 2.0
+base = { random = true }
+{SENSORS}
+"#;
+
+fn suit(sensors: &[&str]) -> Scenario {
+    let tables: String = sensors
+        .iter()
+        .map(|s| {
+            format!("[[systems.sensors]]\nname = \"{s}\"\nsegment = \"{s}\"\noffset = {{ random_deg = 15.0 }}\n")
+        })
+        .collect();
+    Scenario::parse(&SUIT.replace("{SENSORS}", &tables), &shared().join("suit-walk.toml")).unwrap()
+}
+
+/// When the calibration was first served by kinematics (s).
+#[derive(Default)]
+struct FirstKinematic(Option<f64>);
+
+impl crate::sim::RunHooks for FirstKinematic {
+    fn frame_end(&mut self, snap: &crate::pipeline::Snapshot) {
+        let served = snap.calibrations.iter().any(|c| {
+            c.method == CalibrationMethod::Kinematics && c.state != CalibrationState::Uncalibrated
+        });
+        if served && self.0.is_none() {
+            self.0 = Some(snap.time.as_secs_f64());
+        }
+    }
+}
+
+#[test]
+fn an_imu_suit_without_links_is_calibrated_by_kinematics() {
+    // Torso and legs, no arm sensor, random base (any yaw, tilt up to 10°): the base comes from
+    // the torso against the headset within a second, to the straps' unobservable yaw.
+    let sc = suit(&["hips", "chest", "left_upper_leg", "right_upper_leg", "left_lower_leg"]);
+    for seed in [1, 2, 3] {
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+        st.calibration = Box::new(Calibrator::default());
+        st.fusion = Box::new(NullStage);
+        let mut first = FirstKinematic::default();
+        let r = sim.run(st, &mut first);
+        let c = cal(&r);
+        assert_eq!(c.method.as_deref(), Some("kinematics"), "seed {seed}: {c:?}");
+        assert_ne!(c.state.as_deref(), Some("uncalibrated"), "seed {seed}: {c:?}");
+        assert!(first.0.is_some_and(|t| t <= 1.5), "seed {seed}: served at {:?}", first.0);
+        // Straps up to 15° on two torso sensors: their mean yaw is the floor of the error.
+        assert!(c.rotation_error_deg.unwrap() <= 15.0, "seed {seed}: {c:?}");
+        // The error is within the reported uncertainty (3σ).
+        assert!(
+            c.rotation_error_deg.unwrap() <= 3.0 * c.rotation_sigma_deg.unwrap(),
+            "seed {seed}: {c:?}"
+        );
+    }
+}
+
+#[test]
+fn a_suit_without_torso_sensors_stays_uncalibrated() {
+    // Limbs alone give no heading to hold the base to: nothing is served, nothing is invented.
+    let sc = suit(&["left_lower_leg", "right_lower_leg"]);
+    let sim = Arc::new(Simulation::new(&sc, 1).unwrap());
+    let r = run_with(sim, Calibrator::default());
+    assert_eq!(cal(&r).state.as_deref(), Some("uncalibrated"), "{:?}", cal(&r));
+}
+
+#[test]
+fn the_kinematic_calibration_makes_the_suit_count_in_the_fusion() {
+    // The same suit fused with and without its kinematic calibration (disabled by never having
+    // enough data): with it the suit's orientations are fused and the body is closer to the
+    // truth.
+    let sc = suit(&[
+        "hips",
+        "chest",
+        "left_upper_leg",
+        "right_upper_leg",
+        "left_lower_leg",
+        "right_lower_leg",
+    ]);
+    let sim = Arc::new(Simulation::new(&sc, 2).unwrap());
+    let run = |cfg: CalibratorConfig| {
+        let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+        st.calibration = Box::new(Calibrator::new(cfg));
+        st.fusion = Box::new(crate::fusion::SkeletonFusion::default());
+        sim.run(st, &mut NoHooks).fusion.mean_error_mm.unwrap()
+    };
+    let with = run(CalibratorConfig::default());
+    let mut off = CalibratorConfig::default();
+    off.kinematic.min_span_s = f64::INFINITY;
+    let without = run(off);
+    assert!(with < without - 5.0, "with {with:.1} mm, without {without:.1} mm");
+}

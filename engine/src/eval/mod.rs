@@ -172,6 +172,7 @@ struct SystemTrack {
     final_error: Option<(f64, f64)>,
     final_sigma: Option<(f64, f64)>,
     final_state: Option<CalibrationState>,
+    final_method: Option<&'static str>,
     final_degenerate: Option<String>,
     final_latency: Option<(f64, f64)>,
     /// Max fused-joint jump per interval after a move ([`jump_beyond_motion`]).
@@ -406,6 +407,7 @@ impl Evaluator {
             if let Some(c) = cal {
                 tr.seen_calibration = true;
                 tr.final_state = Some(c.state);
+                tr.final_method = Some(c.method.name());
                 tr.final_degenerate = c.degenerate.clone();
                 // The 1σ of the same two quantities as the error: translation at the centroid.
                 let (ts, rs) = crate::calibrate::sigmas_at(
@@ -621,6 +623,7 @@ impl Evaluator {
                 CalibrationReport {
                     system: s.name.clone(),
                     state: tr.final_state.filter(|_| present).map(|x| x.name().to_string()),
+                    method: tr.final_method.filter(|_| present).map(str::to_string),
                     converged_s: tr.settling[0].since.filter(|_| present),
                     translation_error_mm: tr.final_error.map(|e| e.0 * 1e3),
                     rotation_error_deg: tr.final_error.map(|e| e.1.to_degrees()),

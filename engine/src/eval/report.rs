@@ -83,6 +83,10 @@ pub struct CalibrationReport {
     /// Extra: when a stored calibration was discarded (s).
     #[serde(default)]
     pub store_discarded_s: Option<f64>,
+    /// Extra: how the answer was found: `links` (rigid links to runtime devices) or
+    /// `kinematics` (an orientation suit's posture against the headset).
+    #[serde(default)]
+    pub method: Option<String>,
 }
 
 #[derive(Clone, PartialEq, Debug, Serialize, Deserialize)]

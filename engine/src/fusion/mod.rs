@@ -498,6 +498,10 @@ impl SkeletonFusion {
                 .iter()
                 .find(|c| c.system == src.system && c.state != CalibrationState::Uncalibrated)
             else {
+                // An orientation suit is calibrated from the body's own motion within about a
+                // second ([`crate::calibrate::kinematic`]); its orientations lay out the start
+                // pose, so the start waits for it (at most `start_wait_s`).
+                missing |= src.semantics == Semantics::NamedImu;
                 continue;
             };
             let lat = self.system_view.get(&src.system).map_or(Duration::ZERO, |v| v.1);

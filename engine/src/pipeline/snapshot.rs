@@ -117,6 +117,30 @@ pub struct SystemCalibration {
     /// Whether this answer came from a calibration store, and what validation made of it.
     #[serde(default)]
     pub store: Option<StoreUse>,
+    /// How the answer was found.
+    #[serde(default)]
+    pub method: CalibrationMethod,
+}
+
+/// How a system's calibration was found.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CalibrationMethod {
+    /// From rigid links to runtime devices (AX = YB).
+    #[default]
+    Links,
+    /// From the body's kinematics: an orientation suit's posture against the headset
+    /// ([`crate::calibrate::kinematic`]).
+    Kinematics,
+}
+
+impl CalibrationMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            CalibrationMethod::Links => "links",
+            CalibrationMethod::Kinematics => "kinematics",
+        }
+    }
 }
 
 /// One link's part of a system calibration.

@@ -9,7 +9,7 @@ use nalgebra::{Isometry3, Matrix6, Vector3};
 use super::Simulation;
 use crate::motion::Segment;
 use crate::pipeline::{
-    CalibrationStage, CalibrationState, EstimateState, FusedJoint, FusionStage,
+    CalibrationMethod, CalibrationStage, CalibrationState, EstimateState, FusedJoint, FusionStage,
     IdentificationStage, JointId, JointSource, LatencyEstimate, LatencyStage, Link, LinkState,
     Skeleton, Stages, StepContext, SystemCalibration,
 };
@@ -108,6 +108,7 @@ impl CalibrationStage for Oracle {
                     degenerate: None,
                     links: Vec::new(),
                     store: None,
+                    method: CalibrationMethod::Links,
                 }
             })
             .collect()
