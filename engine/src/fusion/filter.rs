@@ -149,47 +149,32 @@ impl Body {
 
     /// Propagates every bone and the root over `dt` seconds (no-op for `dt <= 0`).
     pub fn predict(&mut self, dt: f64) {
-        self.propagate(dt, true);
-    }
-
-    /// [`Body::predict`] of the mean only (the covariances are left as they are): the motion
-    /// the filter expects, for the output's blending.
-    pub fn predict_mean(&mut self, dt: f64) {
-        self.propagate(dt, false);
-    }
-
-    fn propagate(&mut self, dt: f64, with_cov: bool) {
         if dt <= 0.0 {
             return;
         }
         for b in &mut self.bones {
-            let transition = with_cov.then(|| bone_transition(&b.w, dt, b.q_c, b.tau));
+            let (mut f, q) = bone_transition(&b.w, dt, b.q_c, b.tau);
             b.q = so3::plus(&b.q, &(b.w * dt));
-            let mut pull = 1.0;
             if b.parent.is_some() && b.rest_tau < 20.0 {
                 // Mean reversion towards the rest pose (an Ornstein-Uhlenbeck drift): an
                 // unobserved joint relaxes instead of wandering; it adds no information.
-                pull = (-dt / b.rest_tau).exp();
-                b.q = so3::plus(&b.rest, &(so3::minus(&b.q, &b.rest) * pull));
+                let a = (-dt / b.rest_tau).exp();
+                b.q = so3::plus(&b.rest, &(so3::minus(&b.q, &b.rest) * a));
+                let mut top = f.fixed_view_mut::<3, 6>(0, 0);
+                top *= a;
             }
             b.w *= (-dt / b.tau).exp();
-            if let Some((mut f, q)) = transition {
-                let mut top = f.fixed_view_mut::<3, 6>(0, 0);
-                top *= pull;
-                b.cov = f * b.cov * f.transpose() + q;
-            }
+            b.cov = f * b.cov * f.transpose() + q;
         }
         let a = (-dt / self.root_tau).exp();
+        let mut f = Matrix6::identity();
+        for i in 0..3 {
+            f[(i, i + 3)] = dt;
+            f[(i + 3, i + 3)] = a;
+        }
         self.p += self.v * dt;
         self.v *= a;
-        if with_cov {
-            let mut f = Matrix6::identity();
-            for i in 0..3 {
-                f[(i, i + 3)] = dt;
-                f[(i + 3, i + 3)] = a;
-            }
-            self.root_cov = f * self.root_cov * f.transpose() + white_accel_noise(dt, self.root_q);
-        }
+        self.root_cov = f * self.root_cov * f.transpose() + white_accel_noise(dt, self.root_q);
         self.forward();
     }
 

@@ -1358,8 +1358,6 @@ impl SkeletonFusion {
             self.pending.retain(|p| ctx.now - p.t < Duration::from_millis(500));
             return None;
         }
-        // The output as it would be without this step's information, to blend the step's
-        // corrections in (`smooth`).
         // How far the filter may advance: behind every active system's latency.
         let mut lag = Duration::ZERO;
         for (sys, arr) in &self.last_arrival {
@@ -1370,14 +1368,11 @@ impl SkeletonFusion {
             }
         }
         let t_adv = (ctx.now - lag).max(self.t_f);
-        // "Before" includes the motion the filter itself predicts over this step (its mean
-        // advanced to `t_adv`): that is motion, not a correction, and a joint seen only by an
-        // external tracker (a foot) would otherwise reach the output only at the blend's
-        // correction speed.
-        let before = self.body.clone().and_then(|mut b| {
-            b.predict_mean((t_adv - self.t_f).as_secs_f64());
-            self.output_body_from(b, t_adv, ctx, t_out).map(|b| b.world)
-        });
+        // The output as it would be without this step's information, to blend the step's
+        // corrections in (`smooth`). Not advanced by the filter's own predicted motion over the
+        // step: that let a coasting velocity (after a gated or reset stretch) reach the output
+        // unlimited, 50 mm steps on every torso joint and 0.47 m on a foot on kinect-bumped.
+        let before = self.output_body(ctx, t_out).map(|b| b.world);
         self.pending.sort_by_key(|p| p.t);
         let mut keep = Vec::new();
         let pending = std::mem::take(&mut self.pending);
