@@ -31,7 +31,7 @@ const VALIDATION: sys::Result = sys::Result::ERROR_VALIDATION_FAILURE;
 const HANDLE: sys::Result = sys::Result::ERROR_HANDLE_INVALID;
 /// `XR_BODY_JOINT_SET_FULL_BODY_META` (openxr-sys 0.13.1 names it `FULL_BODY_M`, a generator
 /// bug; the raw value is unambiguous).
-const FULL_BODY_META: i32 = 1_000_274_000;
+pub(super) const FULL_BODY_META: i32 = 1_000_274_000;
 /// The BD joint set without arms has the first 16 joints.
 const BD_WITHOUT_ARM_COUNT: usize = 16;
 

@@ -172,53 +172,39 @@ unsafe fn feed_and_fuse(
     inst.hub.note_native_answer(fused);
 }
 
-/// `XR_BODY_JOINT_SET_FULL_BODY_META` (see `emulated::FULL_BODY_META`).
-const FULL_BODY_META: i32 = 1_000_274_000;
-
 unsafe extern "system" fn create_body_tracker_fb(
     session: sys::Session,
     info: *const sys::BodyTrackerCreateInfoFB,
     out: *mut sys::BodyTrackerFB,
 ) -> sys::Result {
     entry("xrCreateBodyTrackerFB", || {
-        let s = state::session(session);
-        let Some(inst) = s.as_ref().map(|s| s.instance.clone()).or_else(state::any_instance) else {
-            return sys::Result::ERROR_HANDLE_INVALID;
+        // SAFETY: the app's struct, read only when non-null.
+        let set = (!info.is_null()).then(|| unsafe { (*info).body_joint_set });
+        let set = match set {
+            Some(sys::BodyJointSetFB::DEFAULT) => Some(xrfusion_ipc::BodyJointSet::FbBody),
+            Some(s) if s.into_raw() == super::emulated::FULL_BODY_META => {
+                Some(xrfusion_ipc::BodyJointSet::MetaFullBody)
+            }
+            _ => None,
         };
-        let Some(f) = inst.next.create_body_tracker_fb else { return MISSING };
-        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
-        let r = unsafe { f(session, info, out) };
-        if let (sys::Result::SUCCESS, Some(s), false) = (r, s, info.is_null() || out.is_null()) {
-            catch(&inst, "xrCreateBodyTrackerFB", || {
-                // SAFETY: non-null; the runtime accepted the struct and wrote the handle.
-                let (set, raw) = unsafe { ((*info).body_joint_set, (*out).into_raw()) };
-                let set = match set {
-                    sys::BodyJointSetFB::DEFAULT => Some(xrfusion_ipc::BodyJointSet::FbBody),
-                    s if s.into_raw() == FULL_BODY_META => {
-                        Some(xrfusion_ipc::BodyJointSet::MetaFullBody)
-                    }
-                    _ => None,
-                };
-                if let Some(set) = set {
-                    state::add_native_body(raw, NativeBodyTracker { set, session: s });
-                }
-            });
-        }
-        r
+        let forward = |inst: &InstanceState| {
+            let f = inst.next.create_body_tracker_fb?;
+            // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+            let r = unsafe { f(session, info, out) };
+            // SAFETY: non-null (checked); the runtime wrote the handle on success.
+            let raw = (!out.is_null()).then(|| unsafe { (*out).into_raw() });
+            Some((r, raw))
+        };
+        created_body_tracker("xrCreateBodyTrackerFB", session, forward, set)
     })
 }
 
 unsafe extern "system" fn destroy_body_tracker_fb(t: sys::BodyTrackerFB) -> sys::Result {
     entry("xrDestroyBodyTrackerFB", || {
-        let ours = state::native_body(t.into_raw());
-        let inst = ours.as_ref().map(|o| o.session.instance.clone()).or_else(state::any_instance);
-        let Some(f) = inst.and_then(|i| i.next.destroy_body_tracker_fb) else { return MISSING };
-        // SAFETY: the app's handle, forwarded unchanged.
-        let r = unsafe { f(t) };
-        if r == sys::Result::SUCCESS {
-            state::remove_native_body(t.into_raw());
-        }
-        r
+        destroyed_body_tracker(t.into_raw(), |inst| {
+            // SAFETY: the app's handle, forwarded unchanged.
+            inst.next.destroy_body_tracker_fb.map(|f| unsafe { f(t) })
+        })
     })
 }
 
