@@ -1125,19 +1125,7 @@ impl SkeletonFusion {
     /// The filter brought to `t` (its velocities kept but not extrapolated, unless
     /// [`FusionConfig::extrapolate_output`]) and pulled onto the anchors at `t` (a copy).
     fn output_body(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Body> {
-        self.output_body_from(self.body.clone()?, self.t_f, ctx, t)
-    }
-
-    /// [`Self::output_body`] of `body`, a filter state at time `t_body`.
-    fn output_body_from(
-        &self,
-        mut body: Body,
-        t_body: Timestamp,
-        ctx: &StepContext<'_>,
-        t: Timestamp,
-    ) -> Option<Body> {
-        let kept = (!self.config.extrapolate_output)
-            .then(|| (body.bones.iter().map(|b| b.w).collect::<Vec<_>>(), body.v));
+        let mut body = self.body.clone()?;
         // The filter's velocities are not extrapolated over the latency: measured with the
         // whole pipeline, constant-velocity extrapolation of bones seen only by a 30 Hz,
         // 15 mm skeleton stream over its 65-75 ms latency raised the mean error (kinect-skeleton
@@ -1150,12 +1138,14 @@ impl SkeletonFusion {
             }
             body.v = Vector3::zeros();
         }
-        body.predict((t - t_body).as_secs_f64());
-        if let Some((w, v)) = kept {
-            for (b, w) in body.bones.iter_mut().zip(w) {
-                b.w = w;
+        body.predict((t - self.t_f).as_secs_f64());
+        if !self.config.extrapolate_output {
+            if let Some(src) = self.body.as_ref() {
+                for (b, s) in body.bones.iter_mut().zip(src.bones.iter()) {
+                    b.w = s.w;
+                }
+                body.v = src.v;
             }
-            body.v = v;
         }
         // Anchors on the copy only: the filter itself keeps its own time. The copy is not held
         // to the joint limits: a limit projects a bone pushed past π from its rest onto the
