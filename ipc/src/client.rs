@@ -192,6 +192,19 @@ impl Consumer {
         self.reader.read(out)
     }
 
+    /// [`Consumer::read`] skipping the copy when `out` already holds the newest snapshot (see
+    /// [`SnapshotReader::read_if_changed`]).
+    pub fn read_if_changed(
+        &mut self,
+        out: &mut SnapshotData,
+        mark: &mut crate::shm::ReadMark,
+    ) -> ReadStatus {
+        if self.shared.state.load(Ordering::Acquire) == 2 {
+            return ReadStatus::NoHub;
+        }
+        self.reader.read_if_changed(out, mark)
+    }
+
     pub fn is_connected(&self) -> bool {
         self.shared.state.load(Ordering::Acquire) == 1
     }

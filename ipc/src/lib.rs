@@ -42,7 +42,7 @@ pub use control::{
     NativeHand, NativeHandJoint, Role,
 };
 pub use layout::SnapshotData;
-pub use shm::{ReadStatus, SnapshotReader, SnapshotWriter};
+pub use shm::{ReadMark, ReadStatus, SnapshotReader, SnapshotWriter};
 
 /// Sleeps until host time `due_ns` ([`host_now_ns`]'s clock): a coarse sleep, then yields for
 /// sub-millisecond accuracy. For players and harnesses that pace real time on the host clock.

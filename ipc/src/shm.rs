@@ -123,8 +123,18 @@ pub struct SnapshotReader {
     map: Option<SharedWords>,
     hub_start_ns: i64,
     next_reopen_ns: i64,
+    /// Bumped whenever a (new) file is mapped: a [`ReadMark`] of an older mapping never matches.
+    map_generation: u64,
     /// Reads that hit a write in progress and retried.
     pub retries: u64,
+}
+
+/// Which snapshot a [`SnapshotReader::read_if_changed`] left in its `out`: the mapping and the
+/// sequence number it was copied at. The default names no snapshot.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Default)]
+pub struct ReadMark {
+    map_generation: u64,
+    seq: u64,
 }
 
 pub const MAX_RETRIES: usize = 64;
@@ -139,6 +149,7 @@ impl SnapshotReader {
             map: None,
             hub_start_ns: 0,
             next_reopen_ns: 0,
+            map_generation: 0,
             retries: 0,
         }
     }
@@ -178,6 +189,14 @@ impl SnapshotReader {
 
     /// Copies the newest snapshot into `out`.
     pub fn read(&mut self, out: &mut SnapshotData) -> ReadStatus {
+        self.read_if_changed(out, &mut ReadMark::default())
+    }
+
+    /// [`SnapshotReader::read`] for a caller that keeps its copy: when `mark` says `out` already
+    /// holds the snapshot the hub has now (same mapping, same even sequence number: no write
+    /// since), nothing is copied. `mark` must be the one this reader left with this `out` (or
+    /// the default); it is updated to what `out` holds after the call.
+    pub fn read_if_changed(&mut self, out: &mut SnapshotData, mark: &mut ReadMark) -> ReadStatus {
         let now = host_now_ns();
         let alive = |m: &SharedWords| {
             let hb = m.words()[HEARTBEAT_WORD].load(Ordering::Acquire) as i64;
@@ -191,6 +210,7 @@ impl SnapshotReader {
                 if self.map.is_none() || start != self.hub_start_ns || alive(&m) {
                     self.map = Some(m);
                     self.hub_start_ns = start;
+                    self.map_generation += 1;
                 }
             }
         }
@@ -214,6 +234,13 @@ impl SnapshotReader {
                 std::hint::spin_loop();
                 continue;
             }
+            let here = ReadMark { map_generation: self.map_generation, seq: s1 };
+            if *mark == here {
+                // `out` holds exactly this snapshot: a write would have moved `seq` on.
+                return if fresh { ReadStatus::Fresh } else { ReadStatus::Stale };
+            }
+            // From here `out` is being overwritten: it names no snapshot until the copy checks.
+            *mark = ReadMark::default();
             for i in 0..PREFIX_WORDS {
                 dst[i] = src[i].load(Ordering::Relaxed);
             }
@@ -230,6 +257,7 @@ impl SnapshotReader {
             }
             fence(Ordering::Acquire);
             if seq.load(Ordering::Relaxed) == s1 {
+                *mark = here;
                 out.joint_count = out.joint_count.min(MAX_JOINTS as u32);
                 out.calibration_count = out.calibration_count.min(MAX_SYSTEMS as u32);
                 return if fresh { ReadStatus::Fresh } else { ReadStatus::Stale };

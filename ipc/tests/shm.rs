@@ -7,7 +7,7 @@ use std::time::Duration;
 use xrfusion_ipc::layout::*;
 use xrfusion_ipc::transport::{self, Conn, Listener};
 use xrfusion_ipc::{
-    ConsumerConfig, ConsumerKind, ConsumerState, Message, ReadStatus, SnapshotReader,
+    ConsumerConfig, ConsumerKind, ConsumerState, Message, ReadMark, ReadStatus, SnapshotReader,
     SnapshotWriter,
 };
 
@@ -63,6 +63,39 @@ fn round_trip_and_private() {
 }
 
 #[test]
+fn an_unchanged_snapshot_is_not_copied_again() {
+    let d = dir("mark");
+    let path = transport::snapshot_path(&d);
+    let mut w = SnapshotWriter::create(&path).unwrap();
+    w.publish(&data(3));
+    let mut r = SnapshotReader::new(&path);
+    let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
+    let mut mark = ReadMark::default();
+    assert_eq!(r.read_if_changed(&mut out, &mut mark), ReadStatus::Fresh);
+    assert_eq!(out.snapshot_time_ns, 3);
+    // Scribble on the copy: a read with the same mark must leave it (nothing was published).
+    out.snapshot_time_ns = -1;
+    assert_eq!(r.read_if_changed(&mut out, &mut mark), ReadStatus::Fresh);
+    assert_eq!(out.snapshot_time_ns, -1, "copied again without a publish");
+    // Without the mark (a plain read), or after a publish, it is copied.
+    assert_eq!(r.read_if_changed(&mut out, &mut ReadMark::default()), ReadStatus::Fresh);
+    assert_eq!(out.snapshot_time_ns, 3);
+    out.snapshot_time_ns = -1;
+    w.publish(&data(4));
+    assert_eq!(r.read_if_changed(&mut out, &mut mark), ReadStatus::Fresh);
+    assert_eq!(out.snapshot_time_ns, 4);
+    // A replacing hub with the same number of publishes (the same sequence number) is a new
+    // snapshot all the same.
+    drop(w);
+    let mut w2 = SnapshotWriter::create(&path).unwrap();
+    w2.publish(&data(8));
+    w2.publish(&data(9));
+    std::thread::sleep(Duration::from_millis(300));
+    assert_eq!(r.read_if_changed(&mut out, &mut mark), ReadStatus::Fresh);
+    assert_eq!(out.snapshot_time_ns, 9);
+}
+
+#[test]
 fn no_torn_reads() {
     let d = dir("torn");
     let path = transport::snapshot_path(&d);
@@ -80,8 +113,16 @@ fn no_torn_reads() {
     let mut r = SnapshotReader::new(&path);
     let mut out: SnapshotData = bytemuck::Zeroable::zeroed();
     let mut fresh = 0;
-    for _ in 0..200_000 {
-        if r.read(&mut out) == ReadStatus::Fresh {
+    let mut mark = ReadMark::default();
+    for i in 0..200_000 {
+        // Half the reads keep their copy between calls (the layer's way), half copy every time.
+        let status = if i % 2 == 0 {
+            r.read_if_changed(&mut out, &mut mark)
+        } else {
+            mark = ReadMark::default();
+            r.read(&mut out)
+        };
+        if status == ReadStatus::Fresh {
             fresh += 1;
             let k = out.snapshot_time_ns as f64;
             for j in out.joints() {
