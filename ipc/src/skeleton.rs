@@ -315,21 +315,78 @@ fn decode(j: &Joint) -> Option<FusedJoint> {
 /// held rather than flung along its last velocity.
 pub const MAX_PREDICTION_NS: i64 = 100_000_000;
 
+/// The horizon [`predict`] extrapolates a skeleton true at `from` to `to`: seconds, clamped to
+/// ±[`MAX_PREDICTION_NS`].
+pub fn prediction_dt(from: Timestamp, to: Timestamp) -> f64 {
+    (to.nanos() - from.nanos()).clamp(-MAX_PREDICTION_NS, MAX_PREDICTION_NS) as f64 * 1e-9
+}
+
+/// One stage-space pose moved `dt` seconds along constant stage-frame velocities: what
+/// [`predict`] does to every joint (consumers predicting only the joints they need use it too).
+#[inline]
+pub fn predict_pose(
+    pose: &Isometry3<f64>,
+    linear_velocity: &Vector3<f64>,
+    angular_velocity: &Vector3<f64>,
+    dt: f64,
+) -> Isometry3<f64> {
+    let r = rotation_of(&(angular_velocity * dt)) * pose.rotation;
+    let t = pose.translation.vector + linear_velocity * dt;
+    Isometry3::from_parts(Translation3::from(t), r)
+}
+
+/// The rotation of a scaled axis `v` (axis times angle, radians), as
+/// [`UnitQuaternion::from_scaled_axis`] but without its square root, division and `sincos` for
+/// angles up to 90° (every prediction of a frame or two): `(cos h, v sin(h) / 2h)` with
+/// `h = |v| / 2`, both series in `h²` cut where the next term is below 1e-16.
+#[inline]
+pub fn rotation_of(v: &Vector3<f64>) -> UnitQuaternion<f64> {
+    let x = v.norm_squared() * 0.25; // h²
+    if x > std::f64::consts::FRAC_PI_4 * std::f64::consts::FRAC_PI_4 {
+        return UnitQuaternion::from_scaled_axis(*v);
+    }
+    // cos h = Σ (-x)^k / (2k)!, sin(h) / h = Σ (-x)^k / (2k + 1)!, Horner from the last term.
+    const COS: [f64; 9] = [
+        1.0,
+        -1.0 / 2.0,
+        1.0 / 24.0,
+        -1.0 / 720.0,
+        1.0 / 40_320.0,
+        -1.0 / 3_628_800.0,
+        1.0 / 479_001_600.0,
+        -1.0 / 87_178_291_200.0,
+        1.0 / 20_922_789_888_000.0,
+    ];
+    const SINC: [f64; 8] = [
+        1.0,
+        -1.0 / 6.0,
+        1.0 / 120.0,
+        -1.0 / 5_040.0,
+        1.0 / 362_880.0,
+        -1.0 / 39_916_800.0,
+        1.0 / 6_227_020_800.0,
+        -1.0 / 1_307_674_368_000.0,
+    ];
+    let c = COS.iter().rev().fold(0.0, |acc, k| acc * x + k);
+    let s = SINC.iter().rev().fold(0.0, |acc, k| acc * x + k) * 0.5;
+    UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(c, v.x * s, v.y * s, v.z * s))
+}
+
 /// `sk` predicted to `to` (host ns) at constant stage-frame velocities, the horizon clamped to
 /// ±[`MAX_PREDICTION_NS`]. Velocities, flags and uncertainties are carried unchanged.
 pub fn predict(sk: &Skeleton, to: Timestamp) -> Skeleton {
-    let dt =
-        (to.nanos() - sk.time.nanos()).clamp(-MAX_PREDICTION_NS, MAX_PREDICTION_NS) as f64 * 1e-9;
+    let dt = prediction_dt(sk.time, to);
     let joints = sk
         .joints
         .iter()
-        .map(|j| {
-            let mut p = *j;
-            let r = UnitQuaternion::from_scaled_axis(j.angular_velocity * dt)
-                * j.stage_from_joint.rotation;
-            let t = j.stage_from_joint.translation.vector + j.linear_velocity * dt;
-            p.stage_from_joint = Isometry3::from_parts(Translation3::from(t), r);
-            p
+        .map(|j| FusedJoint {
+            stage_from_joint: predict_pose(
+                &j.stage_from_joint,
+                &j.linear_velocity,
+                &j.angular_velocity,
+                dt,
+            ),
+            ..*j
         })
         .collect();
     Skeleton { time: Timestamp(sk.time.nanos() + (dt * 1e9).round() as i64), joints }
@@ -338,6 +395,35 @@ pub fn predict(sk: &Skeleton, to: Timestamp) -> Skeleton {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rotation_of_a_scaled_axis_matches_nalgebras_to_rounding() {
+        let mut state = 7u64;
+        let mut rnd = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 52) as f64 - 1.0
+        };
+        let mut worst: f64 = 0.0;
+        for i in 0..20_000 {
+            let axis = Vector3::new(rnd(), rnd(), rnd());
+            if axis.norm() < 1e-3 {
+                continue;
+            }
+            // Angles from nothing through the series' limit (π/2) to a full turn and beyond.
+            let angle = match i % 4 {
+                0 => rnd().abs() * 1e-6,
+                1 => rnd().abs() * 0.2,
+                2 => std::f64::consts::FRAC_PI_2 * (1.0 + 0.02 * rnd()),
+                _ => rnd() * 7.0,
+            };
+            let v = axis.normalize() * angle;
+            let (a, b) = (rotation_of(&v), UnitQuaternion::from_scaled_axis(v));
+            let d = (a.coords - b.coords).amax();
+            worst = worst.max(d);
+            assert!((a.coords.norm() - 1.0).abs() < 1e-15, "{v:?}: not unit");
+        }
+        assert!(worst < 1e-15, "worst difference {worst}");
+    }
 
     fn joint(id: JointId, x: f64) -> FusedJoint {
         FusedJoint {
