@@ -24,6 +24,7 @@ pub fn pose_from_xr(p: &sys::Posef) -> Option<Isometry3<f64>> {
 }
 
 /// Isometry → `XrPosef`.
+#[inline]
 pub fn pose_to_xr(p: &Isometry3<f64>) -> sys::Posef {
     let q = p.rotation.quaternion();
     sys::Posef {
@@ -37,6 +38,7 @@ pub fn pose_to_xr(p: &Isometry3<f64>) -> sys::Posef {
     }
 }
 
+#[inline]
 pub fn vec_to_xr(v: &Vector3<f64>) -> sys::Vector3f {
     sys::Vector3f { x: v.x as f32, y: v.y as f32, z: v.z as f32 }
 }

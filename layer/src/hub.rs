@@ -13,8 +13,10 @@ use xrfusion_engine::pipeline::Skeleton;
 use xrfusion_engine::time::Timestamp;
 use xrfusion_ipc::{
     skeleton, Consumer, ConsumerConfig, ConsumerKind, ConsumerState, DevicePose, NativeHand,
-    ReadStatus, SnapshotData,
+    ReadMark, ReadStatus, SnapshotData,
 };
+
+use crate::prepared::{JointsAt, Prepared};
 
 /// Environment variable naming the hub's directory (tests); unset = the IPC's default
 /// (`XRFUSION_RUNTIME_DIR`, then `$XDG_RUNTIME_DIR/xrfusion`).
@@ -24,9 +26,13 @@ pub const HUB_DIR_ENV: &str = "XRFUSION_HUB_DIR";
 struct Cache {
     consumer: Consumer,
     data: Box<SnapshotData>,
+    /// Which snapshot `data` holds (an unchanged one is not copied again).
+    mark: ReadMark,
     /// `(hub start, publish count)` of the decoded skeleton.
     key: (i64, u64),
     skeleton: Option<Skeleton>,
+    /// The decoded skeleton's output sets, located once per snapshot as queries ask for them.
+    prepared: Prepared,
     /// The decoded skeleton predicted to `predicted_ns` (an app asks for both hands and the
     /// body at the same display time: one prediction serves them all).
     predicted: Option<Skeleton>,
@@ -59,8 +65,10 @@ impl HubLink {
             cache: Mutex::new(Cache {
                 consumer: Consumer::start(cfg),
                 data: Box::new(bytemuck_zeroed()),
+                mark: ReadMark::default(),
                 key: (0, 0),
                 skeleton: None,
+                prepared: Prepared::default(),
                 predicted: None,
                 predicted_ns: 0,
             }),
@@ -81,31 +89,52 @@ impl HubLink {
     pub fn with_skeleton_at<R>(&self, host_ns: i64, f: impl FnOnce(Option<&Skeleton>) -> R) -> R {
         let mut c = self.cache.lock().unwrap_or_else(|p| p.into_inner());
         let c = &mut *c;
-        let status = c.consumer.read(&mut c.data);
+        let ok = self.refresh(c);
+        if ok {
+            if let Some(sk) = &c.skeleton {
+                if c.predicted.is_none() || c.predicted_ns != host_ns {
+                    c.predicted = Some(skeleton::predict(sk, Timestamp(host_ns)));
+                    c.predicted_ns = host_ns;
+                }
+            }
+        }
+        f(if ok { c.predicted.as_ref() } else { None })
+    }
+
+    /// Runs `f` on the newest snapshot's joints at `host_ns` (`None`: no live hub, or no
+    /// skeleton): the fast path of the joint queries, which predicts only the joints a query
+    /// reads (see [`crate::prepared`]).
+    pub fn with_joints_at<R>(&self, host_ns: i64, f: impl FnOnce(Option<JointsAt>) -> R) -> R {
+        let mut c = self.cache.lock().unwrap_or_else(|p| p.into_inner());
+        let c = &mut *c;
+        let ok = self.refresh(c);
+        match (ok, &c.skeleton) {
+            (true, Some(sk)) => f(Some(JointsAt::new(sk, &mut c.prepared, host_ns))),
+            _ => f(None),
+        }
+    }
+
+    /// Reads the newest snapshot into the cache, decoding its skeleton when it is a new one;
+    /// `true` when there is a live hub with a skeleton. Notes availability changes.
+    fn refresh(&self, c: &mut Cache) -> bool {
+        let status = c.consumer.read_if_changed(&mut c.data, &mut c.mark);
         let ok = if status == ReadStatus::Fresh {
             let key = (c.data.snapshot_time_ns ^ c.data.publish_ns, c.data.publish_count);
             if key != c.key || c.skeleton.is_none() {
                 c.key = key;
                 c.skeleton = skeleton::read_skeleton(&c.data).map(|r| r.skeleton);
                 c.predicted = None;
+                c.prepared.clear();
             }
-            match &c.skeleton {
-                Some(sk) => {
-                    if c.predicted.is_none() || c.predicted_ns != host_ns {
-                        c.predicted = Some(skeleton::predict(sk, Timestamp(host_ns)));
-                        c.predicted_ns = host_ns;
-                    }
-                    true
-                }
-                None => false,
-            }
+            c.skeleton.is_some()
         } else {
             c.skeleton = None;
             c.predicted = None;
+            c.prepared.clear();
             false
         };
         self.note(ok, status, &c.consumer);
-        f(if ok { c.predicted.as_ref() } else { None })
+        ok
     }
 
     /// Queues native poses for the hub; never blocks (dropped and counted when disconnected).

@@ -1,14 +1,16 @@
 //! Filling the emulated extensions' joint arrays from the fused skeleton (safe code: the ABI
 //! module turns the app's pointers into slices and calls these).
 //!
-//! The skeleton arrives already predicted to the query's time and in stage space (metres); each
-//! pose is moved into the app's base space with `base_from_stage` (from `xrLocateSpace(stage,
-//! base)` at the same time), velocities rotated with it (the base space's own motion is not
-//! added). Mapping from the skeleton and the flags come from
-//! [`xrfusion_engine::skeleton::joint_sets`]: while a set is active every joint has both VALID
-//! bits and TRACKED only where the fused joint is tracked; while inactive every flag is clear.
+//! The `_at` functions read a snapshot's joints at the query's time ([`JointsAt`]: each set
+//! located once per snapshot, only its joints predicted per query); the others take a skeleton
+//! already predicted to the query's time. Both are in stage space (metres); each pose is moved
+//! into the app's base space with `base_from_stage` (from `xrLocateSpace(stage, base)` at the
+//! same time), velocities rotated with it (the base space's own motion is not added). Mapping
+//! from the skeleton and the flags come from [`xrfusion_engine::skeleton::joint_sets`]: while a
+//! set is active every joint has both VALID bits and TRACKED only where the fused joint is
+//! tracked; while inactive every flag is clear.
 
-use std::cell::RefCell;
+use std::sync::OnceLock;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use openxr_sys as sys;
@@ -16,9 +18,7 @@ use openxr_sys as sys;
 use sys::Handle as _;
 use xrfusion_engine::motion::{Segment, SEGMENT_COUNT};
 use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
-use xrfusion_engine::skeleton::joint_sets::{
-    locate_body, locate_hand, locate_joint, JointLocation, JointSet, BD_BODY,
-};
+use xrfusion_engine::skeleton::joint_sets::{JointLocation, JointSet};
 use xrfusion_engine::skeleton::{
     hand_segment_from_xr_wrist, relaxed_hand, BodyTemplate, HandJoint, Side, HAND_JOINT_COUNT,
     HAND_JOINT_RADII_M, TEMPLATE_EYE_HEIGHT_M,
@@ -26,17 +26,28 @@ use xrfusion_engine::skeleton::{
 use xrfusion_engine::time::Timestamp;
 
 use crate::convert::{pose_to_xr, vec_to_xr, IDENTITY};
+use crate::prepared::{JointsAt, Output, Prepared};
 
-thread_local! {
-    static SCRATCH: RefCell<Vec<JointLocation>> = const { RefCell::new(Vec::new()) };
-}
-
+#[inline]
 fn in_base(l: &JointLocation, base_from_stage: &Isometry3<f64>) -> sys::Posef {
     pose_to_xr(&(base_from_stage * l.pose))
 }
 
+#[inline]
 fn flags(l: &JointLocation) -> sys::SpaceLocationFlags {
     sys::SpaceLocationFlags::from_raw(l.location_flags())
+}
+
+/// Runs `f` on an already predicted skeleton as a query at its own time (no further
+/// prediction).
+fn at_own_time<R>(sk: Option<&Skeleton>, f: impl FnOnce(Option<&mut JointsAt>) -> R) -> R {
+    match sk {
+        Some(sk) => {
+            let mut p = Prepared::default();
+            f(Some(&mut JointsAt::new(sk, &mut p, sk.time.nanos())))
+        }
+        None => f(None),
+    }
 }
 
 /// What a hand query found.
@@ -58,102 +69,98 @@ pub fn fill_hand(
     out: &mut [sys::HandJointLocationEXT],
     vel: Option<&mut [sys::HandJointVelocityEXT]>,
 ) -> HandResult {
+    at_own_time(sk, |j| fill_hand_at(j, side, base_from_stage, allowed, out, vel))
+}
+
+/// [`fill_hand`] from a snapshot's joints at the query's time.
+pub fn fill_hand_at(
+    joints: Option<&mut JointsAt>,
+    side: Side,
+    base_from_stage: Option<&Isometry3<f64>>,
+    allowed: Option<&[i32]>,
+    out: &mut [sys::HandJointLocationEXT],
+    mut vel: Option<&mut [sys::HandJointVelocityEXT]>,
+) -> HandResult {
     debug_assert_eq!(out.len(), HAND_JOINT_COUNT);
-    let (mut active, locs) = match base_from_stage {
-        Some(_) => locate_hand(sk, side),
-        None => (false, [JointLocation::inactive(); HAND_JOINT_COUNT]),
-    };
+    let joints = if base_from_stage.is_some() { joints } else { None };
+    let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
+    let mut active = false;
     // A hand modelled from a held controller is "controller" data; anything else is the fused,
     // unobstructed hand.
-    let source = if locs[HandJoint::Wrist.index()].source == JointSource::Controller {
-        sys::HandTrackingDataSourceEXT::CONTROLLER
-    } else {
-        sys::HandTrackingDataSourceEXT::UNOBSTRUCTED
-    };
-    if let Some(allowed) = allowed {
-        active &= allowed.contains(&source.into_raw());
-    }
-    let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
-    for (o, l) in out.iter_mut().zip(&locs) {
+    let mut source = sys::HandTrackingDataSourceEXT::UNOBSTRUCTED;
+    if let Some(j) = joints {
+        if let Some(wrist) = j.hand_source(side) {
+            if wrist == JointSource::Controller {
+                source = sys::HandTrackingDataSourceEXT::CONTROLLER;
+            }
+            active = allowed.is_none_or(|a| a.contains(&source.into_raw()));
+        }
         if active {
-            *o = sys::HandJointLocationEXT {
-                location_flags: flags(l),
-                pose: in_base(l, &b),
-                radius: l.radius as f32,
-            };
-        } else {
-            *o = sys::HandJointLocationEXT {
-                location_flags: sys::SpaceLocationFlags::EMPTY,
-                pose: IDENTITY,
-                radius: 0.0,
-            };
+            j.locate(Output::Hand(side), HAND_JOINT_COUNT, |i, l| {
+                out[i] = sys::HandJointLocationEXT {
+                    location_flags: flags(l),
+                    pose: in_base(l, &b),
+                    radius: l.radius as f32,
+                };
+                if let Some(v) = vel.as_deref_mut().and_then(|v| v.get_mut(i)) {
+                    *v = if l.velocity_valid {
+                        sys::HandJointVelocityEXT {
+                            velocity_flags: sys::SpaceVelocityFlags::LINEAR_VALID
+                                | sys::SpaceVelocityFlags::ANGULAR_VALID,
+                            linear_velocity: vec_to_xr(&(b.rotation * l.linear_velocity)),
+                            angular_velocity: vec_to_xr(&(b.rotation * l.angular_velocity)),
+                        }
+                    } else {
+                        NO_VELOCITY
+                    };
+                }
+            });
         }
     }
-    if let Some(vel) = vel {
-        for (v, l) in vel.iter_mut().zip(&locs) {
-            let ok = active && l.velocity_valid;
-            *v = sys::HandJointVelocityEXT {
-                velocity_flags: if ok {
-                    sys::SpaceVelocityFlags::LINEAR_VALID | sys::SpaceVelocityFlags::ANGULAR_VALID
-                } else {
-                    sys::SpaceVelocityFlags::EMPTY
-                },
-                linear_velocity: vec_to_xr(&(b.rotation * l.linear_velocity)),
-                angular_velocity: vec_to_xr(&(b.rotation * l.angular_velocity)),
-            };
-            if !ok {
-                v.linear_velocity = sys::Vector3f::default();
-                v.angular_velocity = sys::Vector3f::default();
-            }
+    if !active {
+        out.fill(sys::HandJointLocationEXT {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: IDENTITY,
+            radius: 0.0,
+        });
+        if let Some(v) = vel {
+            v.fill(NO_VELOCITY);
         }
     }
     HandResult { active, data_source: source }
 }
 
-/// Locates a body set of `count` joints into the thread's scratch and hands each located joint
-/// (or the inactive placeholder) to `put`. Returns `(active, all joints tracked)`.
-fn body(
-    sk: Option<&Skeleton>,
+const NO_VELOCITY: sys::HandJointVelocityEXT = sys::HandJointVelocityEXT {
+    velocity_flags: sys::SpaceVelocityFlags::EMPTY,
+    linear_velocity: sys::Vector3f { x: 0.0, y: 0.0, z: 0.0 },
+    angular_velocity: sys::Vector3f { x: 0.0, y: 0.0, z: 0.0 },
+};
+
+/// Hands each of the first `count` joints of a body set (or the inactive placeholder) to `put`
+/// in order, from the snapshot's joints at the query's time. Returns `(active, all joints
+/// tracked)`.
+fn body_at(
+    joints: Option<&mut JointsAt>,
     set: JointSet,
     count: usize,
     base_from_stage: Option<&Isometry3<f64>>,
     mut put: impl FnMut(usize, sys::SpaceLocationFlags, sys::Posef),
 ) -> (bool, bool) {
-    SCRATCH.with(|s| {
-        let mut v = s.borrow_mut();
-        let sk = if base_from_stage.is_some() { sk } else { None };
-        let active = if count == set.count() {
-            locate_body(sk, set, &mut v)
-        } else {
-            // A prefix of a set (BD's 16-joint BODY_WITHOUT_ARM is the first 16 of its 24).
-            v.clear();
-            if let Some(sk) = sk {
-                for d in &BD_BODY[..count] {
-                    match locate_joint(sk, d.source) {
-                        Some(l) if l.orientation_valid => v.push(l),
-                        _ => break,
-                    }
-                }
-            }
-            let ok = v.len() == count;
-            if !ok {
-                v.clear();
-                v.resize(count, JointLocation::inactive());
-            }
-            ok
-        };
-        let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
-        let mut all_tracked = active;
-        for (i, l) in v.iter().take(count).enumerate() {
-            if active {
-                all_tracked &= l.orientation_tracked && l.position_tracked;
-                put(i, flags(l), in_base(l, &b));
-            } else {
-                put(i, sys::SpaceLocationFlags::EMPTY, IDENTITY);
-            }
+    let joints = if base_from_stage.is_some() { joints } else { None };
+    let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
+    let mut all_tracked = true;
+    let active = joints.is_some_and(|j| {
+        j.locate(Output::Body(set), count, |i, l| {
+            all_tracked &= l.orientation_tracked && l.position_tracked;
+            put(i, flags(l), in_base(l, &b));
+        })
+    });
+    if !active {
+        for i in 0..count {
+            put(i, sys::SpaceLocationFlags::EMPTY, IDENTITY);
         }
-        (active, all_tracked)
-    })
+    }
+    (active, active && all_tracked)
 }
 
 /// XR_FB_body_tracking / XR_META_body_tracking_full_body. Returns `active`.
@@ -163,7 +170,17 @@ pub fn fill_fb(
     base_from_stage: Option<&Isometry3<f64>>,
     out: &mut [sys::BodyJointLocationFB],
 ) -> bool {
-    body(sk, set, out.len(), base_from_stage, |i, f, p| {
+    at_own_time(sk, |j| fill_fb_at(j, set, base_from_stage, out))
+}
+
+/// [`fill_fb`] from a snapshot's joints at the query's time.
+pub fn fill_fb_at(
+    joints: Option<&mut JointsAt>,
+    set: JointSet,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationFB],
+) -> bool {
+    body_at(joints, set, out.len(), base_from_stage, |i, f, p| {
         out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
     })
     .0
@@ -178,12 +195,14 @@ pub fn fill_fb_if_active(
     out: &mut [sys::BodyJointLocationFB],
 ) -> bool {
     // An active joint is always valid: only an inactive body puts empty flags.
-    body(sk, set, out.len(), base_from_stage, |i, f, p| {
-        if f != sys::SpaceLocationFlags::EMPTY {
-            out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
-        }
+    at_own_time(sk, |j| {
+        body_at(j, set, out.len(), base_from_stage, |i, f, p| {
+            if f != sys::SpaceLocationFlags::EMPTY {
+                out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
+            }
+        })
+        .0
     })
-    .0
 }
 
 /// XR_HTC_body_tracking: returns `(active, combined flags, confidence)`.
@@ -192,9 +211,18 @@ pub fn fill_htc(
     base_from_stage: Option<&Isometry3<f64>>,
     out: &mut [sys::BodyJointLocationHTC],
 ) -> (bool, sys::SpaceLocationFlags, sys::BodyJointConfidenceHTC) {
+    at_own_time(sk, |j| fill_htc_at(j, base_from_stage, out))
+}
+
+/// [`fill_htc`] from a snapshot's joints at the query's time.
+pub fn fill_htc_at(
+    joints: Option<&mut JointsAt>,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationHTC],
+) -> (bool, sys::SpaceLocationFlags, sys::BodyJointConfidenceHTC) {
     let mut combined = 0u64;
     let (active, all_tracked) =
-        body(sk, JointSet::HtcBody, out.len(), base_from_stage, |i, f, p| {
+        body_at(joints, JointSet::HtcBody, out.len(), base_from_stage, |i, f, p| {
             combined |= f.into_raw();
             out[i] = sys::BodyJointLocationHTC { location_flags: f, pose: p };
         });
@@ -212,7 +240,16 @@ pub fn fill_bd(
     base_from_stage: Option<&Isometry3<f64>>,
     out: &mut [sys::BodyJointLocationBD],
 ) -> bool {
-    body(sk, JointSet::BdBody, out.len(), base_from_stage, |i, f, p| {
+    at_own_time(sk, |j| fill_bd_at(j, base_from_stage, out))
+}
+
+/// [`fill_bd`] from a snapshot's joints at the query's time.
+pub fn fill_bd_at(
+    joints: Option<&mut JointsAt>,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationBD],
+) -> bool {
+    body_at(joints, JointSet::BdBody, out.len(), base_from_stage, |i, f, p| {
         out[i] = sys::BodyJointLocationBD { location_flags: f, pose: p };
     })
     .1
@@ -261,13 +298,30 @@ const LEG_CHAINS: [[Segment; 3]; 2] = [
 /// height, so the skeleton an app reads does not shrink with them. `None` without a body.
 pub fn standing_eye_height(sk: Option<&Skeleton>) -> Option<f64> {
     let sk = sk?;
-    let pos = |s: Segment| sk.body(s).map(|j| j.stage_from_joint.translation.vector);
+    eye_height_from(|s| sk.body(s).map(|j| j.stage_from_joint.translation.vector))
+}
+
+/// [`standing_eye_height`] of a snapshot's joints at the query's time.
+pub fn standing_eye_height_at(joints: Option<&JointsAt>) -> Option<f64> {
+    let j = joints?;
+    eye_height_from(|s| j.body_position(s))
+}
+
+/// [`standing_eye_height`] given each body segment's joint position.
+fn eye_height_from(pos: impl Fn(Segment) -> Option<Vector3<f64>>) -> Option<f64> {
     let fused = chain_length(|s| Some((pos(s)? - pos(s.parent()?)?).norm()))?;
-    // The template's bone vectors run from each parent's joint to the segment's own.
-    let t = BodyTemplate::scaled(TEMPLATE_EYE_HEIGHT_M);
-    let template = chain_length(|s| Some(t.bones[s.index()].norm()))?;
-    let h = fused / template * TEMPLATE_EYE_HEIGHT_M;
+    let h = fused / template_chain_length()? * TEMPLATE_EYE_HEIGHT_M;
     h.is_finite().then_some(h)
+}
+
+/// The template's head-to-ankle length (its bone vectors run from each parent's joint to the
+/// segment's own), computed once.
+fn template_chain_length() -> Option<f64> {
+    static LENGTH: OnceLock<Option<f64>> = OnceLock::new();
+    *LENGTH.get_or_init(|| {
+        let t = BodyTemplate::scaled(TEMPLATE_EYE_HEIGHT_M);
+        chain_length(|s| Some(t.bones[s.index()].norm()))
+    })
 }
 
 /// The head-to-ankle length given each segment's bone length: the spine plus the mean of the
@@ -305,7 +359,13 @@ impl Default for Proportions {
 impl Proportions {
     /// Takes in the proportions of `sk` (if it has a body) and returns the current ones.
     pub fn observe(&mut self, sk: Option<&Skeleton>) -> Proportions {
-        if let Some(h) = standing_eye_height(sk) {
+        self.observe_height(standing_eye_height(sk))
+    }
+
+    /// Takes in a standing eye height ([`standing_eye_height`], if there is a body) and
+    /// returns the current proportions.
+    pub fn observe_height(&mut self, height: Option<f64>) -> Proportions {
+        if let Some(h) = height {
             if (h - self.eye_height_m).abs() > PROPORTIONS_STEP_M {
                 self.eye_height_m = h;
                 // Never 0: HTC's generation 0 is what an app passes before it has one.
@@ -385,8 +445,11 @@ pub fn t_pose(eye_height_m: f64) -> Skeleton {
 pub fn fill_fb_skeleton(eye_height_m: f64, set: JointSet, out: &mut [sys::BodySkeletonJointFB]) {
     let id = Isometry3::identity();
     let tp = t_pose(eye_height_m);
-    body(Some(&tp), set, out.len(), Some(&id), |i, _, p| {
-        out[i] = sys::BodySkeletonJointFB { joint: i as i32, parent_joint: fb_parent(i), pose: p };
+    at_own_time(Some(&tp), |j| {
+        body_at(j, set, out.len(), Some(&id), |i, _, p| {
+            out[i] =
+                sys::BodySkeletonJointFB { joint: i as i32, parent_joint: fb_parent(i), pose: p };
+        })
     });
 }
 
@@ -398,8 +461,10 @@ pub fn fill_htc_skeleton(
     out: &mut [sys::BodySkeletonJointHTC],
 ) {
     let tp = t_pose(eye_height_m);
-    body(Some(&tp), JointSet::HtcBody, out.len(), base_from_stage, |i, _, p| {
-        out[i] = sys::BodySkeletonJointHTC { pose: p };
+    at_own_time(Some(&tp), |j| {
+        body_at(j, JointSet::HtcBody, out.len(), base_from_stage, |i, _, p| {
+            out[i] = sys::BodySkeletonJointHTC { pose: p };
+        })
     });
 }
 

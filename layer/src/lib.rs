@@ -16,7 +16,7 @@
 //! nanoseconds through XR_KHR_convert_timespec_time when the runtime has it, else assumed equal.
 //!
 //! Layout: all `unsafe` is in [`abi`] (negotiation, dispatch, hooks, emulated functions);
-//! [`ext`], [`joints`], [`hub`], [`state`] and [`convert`] are safe. Only
+//! [`ext`], [`joints`], [`prepared`], [`hub`], [`state`] and [`convert`] are safe. Only
 //! `xrNegotiateLoaderApiLayerInterface` is exported from the shared library.
 
 pub mod abi;
@@ -25,6 +25,7 @@ pub mod ext;
 pub mod hub;
 pub mod joints;
 pub mod manifest;
+pub mod prepared;
 pub mod state;
 pub mod testing;
 

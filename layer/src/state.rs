@@ -175,6 +175,12 @@ impl TrackerState {
     pub fn proportions(&self, sk: Option<&xrfusion_engine::pipeline::Skeleton>) -> Proportions {
         self.proportions.lock().unwrap_or_else(|e| e.into_inner()).observe(sk)
     }
+
+    /// Takes in a standing eye height (`joints::standing_eye_height`, if there is a body) and
+    /// returns the tracker's current proportions.
+    pub fn proportions_of_height(&self, height: Option<f64>) -> Proportions {
+        self.proportions.lock().unwrap_or_else(|e| e.into_inner()).observe_height(height)
+    }
 }
 
 /// One of the runtime's own hand trackers (native XR_EXT_hand_tracking), keyed by its handle.

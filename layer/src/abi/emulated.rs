@@ -14,7 +14,6 @@ use openxr_sys as sys;
 use sys::pfn;
 #[allow(unused_imports)]
 use sys::Handle as _;
-use xrfusion_engine::pipeline::Skeleton;
 use xrfusion_engine::skeleton::joint_sets::{
     JointSet, BD_BODY_JOINT_COUNT, FB_BODY_JOINT_COUNT, HTC_BODY_JOINT_COUNT,
     META_FULL_BODY_JOINT_COUNT,
@@ -25,6 +24,7 @@ use super::hooks::{locate, xr_to_host};
 use super::{entry, find_in, find_out, hand_velocities};
 use crate::ext::Ext;
 use crate::joints;
+use crate::prepared::JointsAt;
 use crate::state::{self, InstanceState, SessionState, TrackerKind, TrackerState};
 
 const VALIDATION: sys::Result = sys::Result::ERROR_VALIDATION_FAILURE;
@@ -98,13 +98,13 @@ fn session_for(
     Ok(s)
 }
 
-/// Runs `f` on the skeleton at `time` and `base_from_stage`, each `None` when unavailable (no
-/// hub, bypass, a base space the runtime cannot locate now).
+/// Runs `f` on the snapshot's joints at `time` and `base_from_stage`, each `None` when
+/// unavailable (no hub, bypass, a base space the runtime cannot locate now).
 fn query<R>(
     t: &TrackerState,
     base: sys::Space,
     time: sys::Time,
-    f: impl FnOnce(Option<&Skeleton>, Option<&nalgebra::Isometry3<f64>>) -> R,
+    f: impl FnOnce(Option<&mut JointsAt>, Option<&nalgebra::Isometry3<f64>>) -> R,
 ) -> Result<R, sys::Result> {
     let inst = &t.session.instance;
     if time.as_nanos() <= 0 {
@@ -122,7 +122,9 @@ fn query<R>(
     let Some(base_from_stage) = locate(inst, t.session.stage, base, time)?.map(|(p, _)| p) else {
         return Ok(f(None, None));
     };
-    Ok(inst.hub.with_skeleton_at(xr_to_host(inst, time), |sk| f(sk, Some(&base_from_stage))))
+    Ok(inst
+        .hub
+        .with_joints_at(xr_to_host(inst, time), |mut j| f(j.as_mut(), Some(&base_from_stage))))
 }
 
 /// The current time as XrTime (for skeleton calls that take none).
@@ -244,8 +246,8 @@ unsafe extern "system" fn locate_hand_joints(
             let out =
                 unsafe { std::slice::from_raw_parts_mut(l.joint_locations, HAND_JOINT_COUNT) };
             let sources = t.data_sources.as_deref();
-            let r = match query(&t, i.base_space, i.time, |sk, base| {
-                joints::fill_hand(sk, side, base, sources, out, vel_slice)
+            let r = match query(&t, i.base_space, i.time, |j, base| {
+                joints::fill_hand_at(j, side, base, sources, out, vel_slice)
             }) {
                 Ok(r) => r,
                 Err(e) => return e,
@@ -337,8 +339,9 @@ unsafe extern "system" fn locate_body_joints_fb(
             }
             // SAFETY: the app's array of `n` joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
-            let fill = |sk: Option<&Skeleton>, b: Option<&nalgebra::Isometry3<f64>>| {
-                (joints::fill_fb(sk, set, b, out), t.proportions(sk))
+            let fill = |mut j: Option<&mut JointsAt>, b: Option<&nalgebra::Isometry3<f64>>| {
+                let height = joints::standing_eye_height_at(j.as_deref());
+                (joints::fill_fb_at(j.as_deref_mut(), set, b, out), t.proportions_of_height(height))
             };
             let (active, proportions) = match query(&t, i.base_space, i.time, fill) {
                 Ok(r) => r,
@@ -449,8 +452,9 @@ unsafe extern "system" fn locate_body_joints_htc(
             // SAFETY: the app's array of 26 joints (count checked).
             let out =
                 unsafe { std::slice::from_raw_parts_mut(l.joint_locations, HTC_BODY_JOINT_COUNT) };
-            let fill = |sk: Option<&Skeleton>, b: Option<&nalgebra::Isometry3<f64>>| {
-                (joints::fill_htc(sk, b, out), t.proportions(sk))
+            let fill = |mut j: Option<&mut JointsAt>, b: Option<&nalgebra::Isometry3<f64>>| {
+                let height = joints::standing_eye_height_at(j.as_deref());
+                (joints::fill_htc_at(j.as_deref_mut(), b, out), t.proportions_of_height(height))
             };
             let ((_, combined, confidence), proportions) =
                 match query(&t, i.base_space, i.time, fill) {
@@ -563,7 +567,7 @@ unsafe extern "system" fn locate_body_joints_bd(
             }
             // SAFETY: the app's array of `n` joints (count checked).
             let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
-            let all = match query(&t, i.base_space, i.time, |sk, b| joints::fill_bd(sk, b, out)) {
+            let all = match query(&t, i.base_space, i.time, |j, b| joints::fill_bd_at(j, b, out)) {
                 Ok(a) => a,
                 Err(e) => return e,
             };
