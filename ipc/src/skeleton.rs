@@ -345,7 +345,7 @@ pub fn rotation_of(v: &Vector3<f64>) -> UnitQuaternion<f64> {
     if x > std::f64::consts::FRAC_PI_4 * std::f64::consts::FRAC_PI_4 {
         return UnitQuaternion::from_scaled_axis(*v);
     }
-    // cos h = Σ (-x)^k / (2k)!, sin(h) / h = Σ (-x)^k / (2k + 1)!, Horner from the last term.
+    // cos h = Σ (-x)^k / (2k)!, sin(h) / h = Σ (-x)^k / (2k + 1)!, in powers of x = h².
     const COS: [f64; 9] = [
         1.0,
         -1.0 / 2.0,
@@ -367,9 +367,19 @@ pub fn rotation_of(v: &Vector3<f64>) -> UnitQuaternion<f64> {
         1.0 / 6_227_020_800.0,
         -1.0 / 1_307_674_368_000.0,
     ];
-    let c = COS.iter().rev().fold(0.0, |acc, k| acc * x + k);
-    let s = SINC.iter().rev().fold(0.0, |acc, k| acc * x + k) * 0.5;
+    let (x2, x4) = (x * x, x * x * x * x);
+    let c = series7(&COS, x, x2, x4) + COS[8] * x4 * x4;
+    let s = series7(&SINC, x, x2, x4) * 0.5;
     UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(c, v.x * s, v.y * s, v.z * s))
+}
+
+/// `k[0] + k[1] x + … + k[7] x⁷` given `x²` and `x⁴`, grouped in pairs (Estrin's scheme) so the
+/// multiplications do not wait on one another as Horner's chain of seven would.
+#[inline]
+fn series7(k: &[f64], x: f64, x2: f64, x4: f64) -> f64 {
+    let low = (k[0] + k[1] * x) + (k[2] + k[3] * x) * x2;
+    let high = (k[4] + k[5] * x) + (k[6] + k[7] * x) * x2;
+    low + high * x4
 }
 
 /// `sk` predicted to `to` (host ns) at constant stage-frame velocities, the horizon clamped to
