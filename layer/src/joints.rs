@@ -25,13 +25,8 @@ use xrfusion_engine::skeleton::{
 };
 use xrfusion_engine::time::Timestamp;
 
-use crate::convert::{pose_to_xr, vec_to_xr, IDENTITY};
+use crate::convert::{vec_to_xr, IDENTITY};
 use crate::prepared::{JointsAt, Output, Prepared};
-
-#[inline]
-fn in_base(l: &JointLocation, base_from_stage: &Isometry3<f64>) -> sys::Posef {
-    pose_to_xr(&(base_from_stage * l.pose))
-}
 
 #[inline]
 fn flags(l: &JointLocation) -> sys::SpaceLocationFlags {
@@ -95,14 +90,18 @@ pub fn fill_hand_at(
             }
             active = allowed.is_none_or(|a| a.contains(&source.into_raw()));
         }
-        if active {
-            j.locate(Output::Hand(side), HAND_JOINT_COUNT, |i, l| {
-                out[i] = sys::HandJointLocationEXT {
+        let mut poses = [IDENTITY; HAND_JOINT_COUNT];
+        let located = if active { j.locate_in(Output::Hand(side), &b, &mut poses) } else { None };
+        if let Some(locs) = located {
+            for ((o, l), pose) in out.iter_mut().zip(locs).zip(poses) {
+                *o = sys::HandJointLocationEXT {
                     location_flags: flags(l),
-                    pose: in_base(l, &b),
+                    pose,
                     radius: l.radius as f32,
                 };
-                if let Some(v) = vel.as_deref_mut().and_then(|v| v.get_mut(i)) {
+            }
+            if let Some(vel) = vel.as_deref_mut() {
+                for (v, l) in vel.iter_mut().zip(locs) {
                     *v = if l.velocity_valid {
                         sys::HandJointVelocityEXT {
                             velocity_flags: sys::SpaceVelocityFlags::LINEAR_VALID
@@ -114,7 +113,7 @@ pub fn fill_hand_at(
                         NO_VELOCITY
                     };
                 }
-            });
+            }
         }
     }
     if !active {
@@ -148,13 +147,19 @@ fn body_at(
 ) -> (bool, bool) {
     let joints = if base_from_stage.is_some() { joints } else { None };
     let b = base_from_stage.copied().unwrap_or_else(Isometry3::identity);
+    let mut poses = [IDENTITY; MAX_BODY_JOINTS];
+    let poses = poses.get_mut(..count);
     let mut all_tracked = true;
-    let active = joints.is_some_and(|j| {
-        j.locate(Output::Body(set), count, |i, l| {
-            all_tracked &= l.orientation_tracked && l.position_tracked;
-            put(i, flags(l), in_base(l, &b));
-        })
-    });
+    let mut active = false;
+    if let (Some(j), Some(poses)) = (joints, poses) {
+        if let Some(locs) = j.locate_in(Output::Body(set), &b, poses) {
+            active = true;
+            for (i, (l, p)) in locs.iter().zip(&*poses).enumerate() {
+                all_tracked &= l.orientation_tracked && l.position_tracked;
+                put(i, flags(l), *p);
+            }
+        }
+    }
     if !active {
         for i in 0..count {
             put(i, sys::SpaceLocationFlags::EMPTY, IDENTITY);
@@ -162,6 +167,9 @@ fn body_at(
     }
     (active, active && all_tracked)
 }
+
+/// The most joints a body set has (META's full body).
+const MAX_BODY_JOINTS: usize = xrfusion_engine::skeleton::joint_sets::META_FULL_BODY_JOINT_COUNT;
 
 /// XR_FB_body_tracking / XR_META_body_tracking_full_body. Returns `active`.
 pub fn fill_fb(

@@ -17,7 +17,8 @@
 //!
 //! Frames and units are the snapshot's: stage space, metres, host `CLOCK_MONOTONIC` ns.
 
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Vector3};
+use openxr_sys as sys;
 use xrfusion_engine::motion::Segment;
 use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
 use xrfusion_engine::skeleton::joint_sets::{
@@ -26,6 +27,8 @@ use xrfusion_engine::skeleton::joint_sets::{
 use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
 use xrfusion_engine::time::Timestamp;
 use xrfusion_ipc::skeleton::{predict_pose, prediction_dt};
+
+use crate::convert::pose_to_xr;
 
 /// What a query reads. FB's body set is the first 70 joints of META's and BD's 16-joint set the
 /// first 16 of its 24, so each is a prefix of one prepared set.
@@ -57,6 +60,9 @@ impl Output {
         }
     }
 }
+
+/// The most joints an output set has (META's full body).
+const MAX_SET_JOINTS: usize = xrfusion_engine::skeleton::joint_sets::META_FULL_BODY_JOINT_COUNT;
 
 /// One output set located at the snapshot's time.
 #[derive(Clone, Debug)]
@@ -177,22 +183,31 @@ impl<'a> JointsAt<'a> {
         Some(self.set(out).joints[HandJoint::Wrist.index()].source)
     }
 
-    /// Hands each of the first `count` joints of `out` (in order), predicted to the query's
-    /// time, to `put`, and returns `true`; returns `false` without calling `put` when they are
-    /// not all active.
-    pub fn locate(
+    /// Writes the first `poses.len()` joints of `out` predicted to the query's time and moved
+    /// into the base space into `poses`, and returns the same joints as the snapshot has them
+    /// (for what prediction does not change: flags, radii, velocities; their poses are the
+    /// snapshot's). `None`, with `poses` untouched, when they are not all active.
+    ///
+    /// All poses are computed before any other field is read: one tight loop, no per-joint
+    /// hand-off through memory.
+    pub fn locate_in(
         &mut self,
         out: Output,
-        count: usize,
-        mut put: impl FnMut(usize, &JointLocation),
-    ) -> bool {
-        if !self.active(out, count) {
-            return false;
+        base_from_stage: &Isometry3<f64>,
+        poses: &mut [sys::Posef],
+    ) -> Option<&[JointLocation]> {
+        let count = poses.len();
+        if count > MAX_SET_JOINTS || !self.active(out, count) {
+            return None;
         }
         let dt = self.dt;
         let PreparedSet { joints, root, root_base, root_at, .. } = self.set(out);
-        for (i, l) in joints[..count].iter().enumerate() {
-            if Some(i) == *root {
+        let joints = &joints[..count];
+        // Two passes (predict, then move into the base space) keep each loop short enough that
+        // the processor works on several joints at once.
+        let mut stage = [Isometry3::identity(); MAX_SET_JOINTS];
+        for ((l, s), i) in joints.iter().zip(&mut stage).zip(0..) {
+            *s = if Some(i) == *root {
                 for (at, base) in root_at.joints.iter_mut().zip(&*root_base) {
                     at.stage_from_joint = predict_pose(
                         &base.stage_from_joint,
@@ -202,15 +217,15 @@ impl<'a> JointsAt<'a> {
                     );
                 }
                 // Located at prepare time from the same hips: always there.
-                let r = locate_joint(root_at, JointSourceRef::Root).unwrap_or(*l);
-                put(i, &r);
+                locate_joint(root_at, JointSourceRef::Root).map_or(l.pose, |r| r.pose)
             } else {
-                let mut p = *l;
-                p.pose = predict_pose(&l.pose, &l.linear_velocity, &l.angular_velocity, dt);
-                put(i, &p);
-            }
+                predict_pose(&l.pose, &l.linear_velocity, &l.angular_velocity, dt)
+            };
         }
-        true
+        for (o, s) in poses.iter_mut().zip(&stage) {
+            *o = pose_to_xr(&(base_from_stage * s));
+        }
+        Some(joints)
     }
 
     /// Where `s`'s joint is at the query's time (its position predicted as
@@ -226,14 +241,12 @@ mod tests {
     //! The prepared path pinned to the straightforward one it replaces: the whole skeleton
     //! predicted ([`xrfusion_ipc::skeleton::predict`]), mapped by `joint_sets::locate_body` /
     //! `locate_hand`, then moved into the base space.
-    use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-    use openxr_sys as sys;
+    use nalgebra::{Translation3, UnitQuaternion};
     use xrfusion_engine::skeleton::joint_sets::{locate_body, locate_hand, BD_BODY};
     use xrfusion_engine::skeleton::TEMPLATE_EYE_HEIGHT_M;
     use xrfusion_ipc::skeleton::predict;
 
     use super::*;
-    use crate::convert::pose_to_xr;
     use crate::joints;
 
     /// A deterministic pseudo-random number in [-1, 1).
