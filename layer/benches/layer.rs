@@ -6,7 +6,8 @@
 //! `xrLocateHandJointsEXT` called directly vs through the layer, which pushes the joints to a
 //! stand-in hub and answers with the snapshot's hand (its joints marked as native).
 //!
-//! `cargo bench -p xrfusion-layer --bench layer`
+//! `cargo bench -p xrfusion-layer --bench layer`; with `XRFUSION_BENCH_CPU=1` the times are the
+//! benchmarking thread's CPU time instead of wall-clock time (see [`Clock`]).
 #![allow(unsafe_code)]
 
 #[path = "../tests/fake/mod.rs"]
@@ -17,6 +18,7 @@ use std::hint::black_box;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{criterion_group, criterion_main, Criterion};
 use fake::harness::App;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -73,7 +75,53 @@ fn skeleton(t: i64) -> Skeleton {
     Skeleton { time: Timestamp(t), joints }
 }
 
-fn bench(c: &mut Criterion) {
+/// What the benches time: wall-clock time (criterion's own measure), or with
+/// `XRFUSION_BENCH_CPU` set the benchmarking thread's CPU time, which leaves out the time the
+/// thread was preempted: on a machine shared with other work, wall time also counts theirs.
+struct Clock {
+    cpu: bool,
+}
+
+impl Clock {
+    fn from_env() -> Clock {
+        Clock { cpu: std::env::var_os("XRFUSION_BENCH_CPU").is_some_and(|v| !v.is_empty()) }
+    }
+
+    fn now_ns(&self) -> i64 {
+        let id = if self.cpu { libc::CLOCK_THREAD_CPUTIME_ID } else { libc::CLOCK_MONOTONIC };
+        let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+        // SAFETY: a valid clock id and out pointer.
+        unsafe { libc::clock_gettime(id, &mut ts) };
+        ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+    }
+}
+
+impl Measurement for Clock {
+    type Intermediate = i64;
+    type Value = i64;
+    fn start(&self) -> i64 {
+        self.now_ns()
+    }
+    fn end(&self, start: i64) -> i64 {
+        self.now_ns() - start
+    }
+    fn add(&self, a: &i64, b: &i64) -> i64 {
+        a + b
+    }
+    fn zero(&self) -> i64 {
+        0
+    }
+    fn to_f64(&self, v: &i64) -> f64 {
+        *v as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        // Nanoseconds, formatted as criterion formats its wall time.
+        const WALL: &WallTime = &WallTime;
+        WALL.formatter()
+    }
+}
+
+fn bench(c: &mut Criterion<Clock>) {
     let dir = tempfile::tempdir().unwrap();
     xrfusion_ipc::transport::ensure_private_dir(dir.path()).unwrap();
     let mut w =
@@ -93,7 +141,11 @@ fn bench(c: &mut Criterion) {
         })
     };
     std::env::set_var(xrfusion_layer::hub::HUB_DIR_ENV, dir.path());
-    let app = App::new(&["XR_EXT_hand_tracking", "XR_FB_body_tracking"]);
+    let app = App::new(&[
+        "XR_EXT_hand_tracking",
+        "XR_FB_body_tracking",
+        "XR_META_body_tracking_full_body",
+    ]);
     let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
     let view = app.reference_space(sys::ReferenceSpaceType::VIEW);
 
@@ -265,6 +317,30 @@ fn bench(c: &mut Criterion) {
         })
     });
 
+    // XR_META_body_tracking_full_body's 84 joints (the FB 70 and the legs).
+    let meta = sys::BodyTrackerCreateInfoFB {
+        // XR_BODY_JOINT_SET_FULL_BODY_META (openxr-sys misnames it).
+        body_joint_set: sys::BodyJointSetFB::from_raw(1_000_274_000),
+        ..ci
+    };
+    let mut mt = sys::BodyTrackerFB::NULL;
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { cfb(app.session, &meta, &mut mt) }, sys::Result::SUCCESS);
+    let mut mj = vec![bj[0]; 84];
+    let mut ml =
+        sys::BodyJointLocationsFB { joint_count: 84, joint_locations: mj.as_mut_ptr(), ..bl };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { lfb(mt, &bli, &mut ml) }, sys::Result::SUCCESS);
+    assert_eq!(ml.is_active, sys::TRUE);
+    let mut mlt = bli;
+    c.bench_function("xrLocateBodyJointsFB (84 META, new time each call)", |b| {
+        b.iter(|| {
+            mlt.time = sys::Time::from_nanos(mlt.time.as_nanos() + 1);
+            // SAFETY: valid pointers.
+            unsafe { lfb(mt, &mlt, black_box(&mut ml)) }
+        })
+    });
+
     // The runtime's own hand tracking: forwarded, pushed to the (stand-in) hub, answered fused.
     let (hub, hands, hub_stop) = fake::harness::stand_in_hub(dir.path());
     fake::set_runtime_extensions(&["XR_EXT_hand_tracking", "XR_KHR_convert_timespec_time"]);
@@ -342,7 +418,7 @@ fn joints_x(l: &sys::HandJointLocationsEXT) -> f32 {
 
 criterion_group! {
     name = benches;
-    config = Criterion::default().warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
+    config = Criterion::default().with_measurement(Clock::from_env()).warm_up_time(std::time::Duration::from_millis(500)).measurement_time(std::time::Duration::from_secs(2));
     targets = bench
 }
 criterion_main!(benches);
