@@ -202,15 +202,23 @@ pub fn fill_fb_if_active(
     base_from_stage: Option<&Isometry3<f64>>,
     out: &mut [sys::BodyJointLocationFB],
 ) -> bool {
+    at_own_time(sk, |j| fill_fb_if_active_at(j, set, base_from_stage, out))
+}
+
+/// [`fill_fb_if_active`] from a snapshot's joints at the query's time.
+pub fn fill_fb_if_active_at(
+    joints: Option<&mut JointsAt>,
+    set: JointSet,
+    base_from_stage: Option<&Isometry3<f64>>,
+    out: &mut [sys::BodyJointLocationFB],
+) -> bool {
     // An active joint is always valid: only an inactive body puts empty flags.
-    at_own_time(sk, |j| {
-        body_at(j, set, out.len(), base_from_stage, |i, f, p| {
-            if f != sys::SpaceLocationFlags::EMPTY {
-                out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
-            }
-        })
-        .0
+    body_at(joints, set, out.len(), base_from_stage, |i, f, p| {
+        if f != sys::SpaceLocationFlags::EMPTY {
+            out[i] = sys::BodyJointLocationFB { location_flags: f, pose: p };
+        }
     })
+    .0
 }
 
 /// XR_HTC_body_tracking: returns `(active, combined flags, confidence)`.
