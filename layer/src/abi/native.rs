@@ -160,9 +160,10 @@ unsafe fn feed_and_fuse(
     // SAFETY: the app's output chain (valid: the runtime walked it); one the runtime accepted
     // has no wrong count.
     let vel = unsafe { hand_velocities(l.next) }.ok().flatten();
-    let fused = inst.hub.with_skeleton_at(host, |sk| match sk {
-        Some(sk) if joints::has_native_hand(sk, t.side) => {
-            joints::fill_hand(Some(sk), t.side, Some(&base_from_stage), None, out, vel).active
+    let fused = inst.hub.with_joints_at(host, |j| match j {
+        Some(mut j) if joints::has_native_hand(j.skeleton(), t.side) => {
+            joints::fill_hand_at(Some(&mut j), t.side, Some(&base_from_stage), None, out, vel)
+                .active
         }
         _ => false,
     });
@@ -264,9 +265,9 @@ unsafe fn feed_and_fuse_body(
     if !s.focused.load(Ordering::Relaxed) {
         return;
     }
-    let fused = inst.hub.with_skeleton_at(host, |sk| match sk {
-        Some(sk) if joints::has_measured_body(sk) => {
-            joints::fill_fb_if_active(Some(sk), set, Some(&base_from_stage), out)
+    let fused = inst.hub.with_joints_at(host, |j| match j {
+        Some(mut j) if joints::has_measured_body(j.skeleton()) => {
+            joints::fill_fb_if_active_at(Some(&mut j), set, Some(&base_from_stage), out)
         }
         _ => false,
     });
