@@ -186,10 +186,8 @@ impl<'a> JointsAt<'a> {
     /// Writes the first `poses.len()` joints of `out` predicted to the query's time and moved
     /// into the base space into `poses`, and returns the same joints as the snapshot has them
     /// (for what prediction does not change: flags, radii, velocities; their poses are the
-    /// snapshot's). `None`, with `poses` untouched, when they are not all active.
-    ///
-    /// All poses are computed before any other field is read: one tight loop, no per-joint
-    /// hand-off through memory.
+    /// snapshot's). `None`, with `poses` untouched, when they are not all active. No
+    /// allocation: the set was prepared when first asked for.
     pub fn locate_in(
         &mut self,
         out: Output,
