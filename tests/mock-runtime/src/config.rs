@@ -10,6 +10,48 @@ pub fn native_body_rms_m(n: &NativeBodyNoise) -> f64 {
     (3.0 * (n.bias_m.powi(2) + n.white_m.powi(2))).sqrt()
 }
 
+/// Which body tracking extensions the runtime offers natively, all answering from one simulated
+/// estimator model ([`Config::native_body_noise`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NativeBodies {
+    /// XR_FB_body_tracking (70 joints).
+    pub fb: bool,
+    /// XR_META_body_tracking_full_body (84 joints through FB's entry points; offered with
+    /// XR_FB_body_tracking, which it depends on).
+    pub meta: bool,
+    /// XR_HTC_body_tracking (26 joints).
+    pub htc: bool,
+    /// XR_BD_body_tracking (both joint sets).
+    pub bd: bool,
+}
+
+impl NativeBodies {
+    /// `1` (or `true`, `yes`, `on`): FB only, as before the list existed; `0`, `off` or empty:
+    /// none; otherwise a comma-separated list of `fb`, `meta`, `htc`, `bd` (`meta` brings `fb`).
+    pub fn parse(v: &str) -> Result<NativeBodies, String> {
+        let mut b = NativeBodies::default();
+        match v.trim() {
+            "" | "0" | "false" | "no" | "off" => return Ok(b),
+            "1" | "true" | "yes" | "on" => {
+                b.fb = true;
+                return Ok(b);
+            }
+            list => {
+                for name in list.split(',').map(str::trim) {
+                    match name {
+                        "fb" => b.fb = true,
+                        "meta" => (b.fb, b.meta) = (true, true),
+                        "htc" => b.htc = true,
+                        "bd" => b.bd = true,
+                        _ => return Err(format!("{name:?} is none of fb, meta, htc, bd")),
+                    }
+                }
+            }
+        }
+        Ok(b)
+    }
+}
+
 /// Default frame rate of `xrWaitFrame`.
 pub const DEFAULT_RATE_HZ: f64 = 90.0;
 
@@ -29,8 +71,8 @@ pub struct Config {
     /// `XRFUSION_MOCK_NATIVE_FINGER_CURL=1`: the truth's fingers (and so the native joints) curl
     /// over time (`Truth::with_finger_curl`).
     pub finger_curl: bool,
-    /// `XRFUSION_MOCK_NATIVE_BODY_TRACKING=1`: offer XR_FB_body_tracking.
-    pub native_body_tracking: bool,
+    /// `XRFUSION_MOCK_NATIVE_BODY_TRACKING`: the body tracking extensions offered natively.
+    pub native_bodies: NativeBodies,
     /// The native body's error model: [`NativeBodyNoise::default`] (about 28 mm RMS per joint,
     /// inferred joints a few times a minute) scaled to `XRFUSION_MOCK_NATIVE_BODY_ERROR_MM` (RMS
     /// position error per joint; rotations scale alike; 0 = the truth), with
@@ -51,7 +93,7 @@ impl Default for Config {
             exit_after_frames: None,
             native_hand_tracking: false,
             finger_curl: false,
-            native_body_tracking: false,
+            native_bodies: NativeBodies::default(),
             native_body_noise: NativeBodyNoise::default(),
             report: None,
             rate_hz: DEFAULT_RATE_HZ,
@@ -87,7 +129,9 @@ impl Config {
             |k: &str| matches!(get(k).as_deref().map(str::trim), Some("1" | "true" | "yes" | "on"));
         c.native_hand_tracking = on("XRFUSION_MOCK_NATIVE_HAND_TRACKING");
         c.finger_curl = on("XRFUSION_MOCK_NATIVE_FINGER_CURL");
-        c.native_body_tracking = on("XRFUSION_MOCK_NATIVE_BODY_TRACKING");
+        let b = "XRFUSION_MOCK_NATIVE_BODY_TRACKING";
+        c.native_bodies = NativeBodies::parse(get(b).as_deref().unwrap_or(""))
+            .map_err(|e| format!("{b}: {e}"))?;
         let e = "XRFUSION_MOCK_NATIVE_BODY_ERROR_MM";
         if let Some(mm) = num::<f64>(e, get(e))? {
             if !(mm.is_finite() && (0.0..=500.0).contains(&mm)) {
@@ -150,12 +194,29 @@ mod tests {
             ("XRFUSION_MOCK_NATIVE_BODY_UNTRACKED_PER_MIN", "0"),
         ])
         .unwrap();
-        assert!(b.native_body_tracking);
+        assert_eq!(b.native_bodies, NativeBodies { fb: true, ..NativeBodies::default() });
         assert!((native_body_rms_m(&b.native_body_noise) - 0.05).abs() < 1e-12);
         assert_eq!(b.native_body_noise.untracked_per_min, 0.0);
         assert!(cfg(&[("XRFUSION_MOCK_NATIVE_BODY_ERROR_MM", "-1")]).is_err());
         assert_eq!(c.rate_hz, 120.0);
         assert!(!cfg(&[("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "0")]).unwrap().native_hand_tracking);
+    }
+
+    #[test]
+    fn native_bodies_are_1_for_fb_or_a_list() {
+        let get = |v: &str| cfg(&[("XRFUSION_MOCK_NATIVE_BODY_TRACKING", v)]);
+        let none = NativeBodies::default();
+        assert_eq!(get("0").unwrap().native_bodies, none);
+        assert_eq!(cfg(&[]).unwrap().native_bodies, none);
+        let all = get(" fb, meta,htc ,bd").unwrap().native_bodies;
+        assert_eq!(all, NativeBodies { fb: true, meta: true, htc: true, bd: true });
+        let meta = get("meta").unwrap().native_bodies;
+        assert!(meta.fb && meta.meta && !meta.htc && !meta.bd, "META depends on FB");
+        let htc = get("htc").unwrap().native_bodies;
+        assert!(htc.htc && !htc.fb && !htc.meta && !htc.bd);
+        let e = get("fb,kinect").unwrap_err();
+        assert!(e.contains("XRFUSION_MOCK_NATIVE_BODY_TRACKING") && e.contains("kinect"), "{e}");
+        assert!(get("fb,").is_err());
     }
 
     #[test]

@@ -11,8 +11,9 @@
 //!   The manifest comes from [`manifest`].
 //! - **Extensions:** `XR_KHR_vulkan_enable`, `XR_KHR_vulkan_enable2`, `XR_MND_headless`,
 //!   `XR_KHR_convert_timespec_time`, `XR_EXT_hand_tracking` when
-//!   `XRFUSION_MOCK_NATIVE_HAND_TRACKING=1` and `XR_FB_body_tracking` when
-//!   `XRFUSION_MOCK_NATIVE_BODY_TRACKING=1`.
+//!   `XRFUSION_MOCK_NATIVE_HAND_TRACKING=1`, and the body tracking extensions
+//!   `XRFUSION_MOCK_NATIVE_BODY_TRACKING` lists (`XR_FB_body_tracking`,
+//!   `XR_META_body_tracking_full_body`, `XR_HTC_body_tracking`, `XR_BD_body_tracking`).
 //! - **Validation:** handles (by type and parent), `type` fields, NULL pointers, the two-call
 //!   idiom, paths and names, call order (session states, frame loop, swapchain images, action
 //!   set attachment), with the XrResult codes the spec lists. Panics never cross the C boundary
@@ -49,7 +50,7 @@
 //! | `XRFUSION_MOCK_EPOCH_NS` | host CLOCK_MONOTONIC ns at which scenario time 0 is (share one clock with a scenario player) | instance creation |
 //! | `XRFUSION_MOCK_EXIT_AFTER_FRAMES` | after N `xrEndFrame`s the session goes to STOPPING, then EXITING | never |
 //! | `XRFUSION_MOCK_NATIVE_HAND_TRACKING` | `1`: offer `XR_EXT_hand_tracking`, joints from the truth (hand segment + the engine's relaxed hand) | off |
-//! | `XRFUSION_MOCK_NATIVE_BODY_TRACKING` | `1`: offer `XR_FB_body_tracking` (70 joints, `XR_BODY_JOINT_SET_DEFAULT_FB`): the truth's body through a simulated inside-out estimator (`engine::sim::native_body`: slow bias and jitter, joints now and then only inferred), mapped to the FB joints by `skeleton::joint_sets` | off |
+//! | `XRFUSION_MOCK_NATIVE_BODY_TRACKING` | `1`: offer `XR_FB_body_tracking` (70 joints, `XR_BODY_JOINT_SET_DEFAULT_FB`); or a list of `fb`, `meta` (`XR_META_body_tracking_full_body`: 84 joints through FB's entry points; brings `fb`), `htc` (`XR_HTC_body_tracking`, 26 joints, skeleton generation 1), `bd` (`XR_BD_body_tracking`, 24 joints or the 16 without arms), e.g. `meta,htc,bd`. Every tracker: the truth's body through a simulated inside-out estimator (`engine::sim::native_body`: slow bias and jitter, joints now and then only inferred), mapped to its set by `skeleton::joint_sets` | off |
 //! | `XRFUSION_MOCK_NATIVE_BODY_ERROR_MM` | RMS position error of a native body joint (rotation error scales alike; 0: the truth) | 28 |
 //! | `XRFUSION_MOCK_NATIVE_BODY_UNTRACKED_PER_MIN` | gaps per joint and minute in which a native body joint is only inferred (valid, not tracked; mean 0.4 s, twice the error) | 4 |
 //! | `XRFUSION_MOCK_NATIVE_FINGER_CURL` | `1`: the truth's fingers, and so the native joints, curl and open over time (`truth::curl_hand`) | off |

@@ -15,9 +15,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use openxr_sys as xr;
 use xrfusion_engine::motion::SEGMENT_COUNT;
 use xrfusion_engine::sim::native_body::NativeBodySim;
-use xrfusion_engine::skeleton::joint_sets::{
-    locate_body, JointSet, JointSourceRef, FB_BODY_JOINT_COUNT,
-};
+use xrfusion_engine::skeleton::joint_sets::{locate_body, JointSet, JointSourceRef};
 use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
 use xrfusion_engine::stream::DeviceRole;
 
@@ -65,6 +63,16 @@ pub const EXT_HEADLESS: &str = "XR_MND_headless";
 pub const EXT_TIMESPEC: &str = "XR_KHR_convert_timespec_time";
 pub const EXT_HAND: &str = "XR_EXT_hand_tracking";
 pub const EXT_FB_BODY: &str = "XR_FB_body_tracking";
+pub const EXT_META_BODY: &str = "XR_META_body_tracking_full_body";
+pub const EXT_HTC_BODY: &str = "XR_HTC_body_tracking";
+pub const EXT_BD_BODY: &str = "XR_BD_body_tracking";
+/// `XR_BODY_JOINT_SET_FULL_BODY_META` = 1000274000 (openxr-sys 0.13.1 names it `FULL_BODY_M`, a
+/// generator bug).
+pub const FULL_BODY_META: xr::BodyJointSetFB = xr::BodyJointSetFB::FULL_BODY_M;
+/// Joints of `XR_BODY_JOINT_SET_BODY_WITHOUT_ARM_BD`: the first 16 of the full BD set.
+pub const BD_WITHOUT_ARM_COUNT: usize = 16;
+/// The `skeletonGenerationId` of every HTC body (the mock's body never changes size).
+pub const HTC_SKELETON_GENERATION: u32 = 1;
 
 /// The instance extensions offered under `config` (hand tracking only when asked for).
 pub fn offered_extensions(config: &Config) -> Vec<Extension> {
@@ -77,8 +85,13 @@ pub fn offered_extensions(config: &Config) -> Vec<Extension> {
     if config.native_hand_tracking {
         v.push(Extension { name: EXT_HAND, version: 4 });
     }
-    if config.native_body_tracking {
-        v.push(Extension { name: EXT_FB_BODY, version: 1 });
+    let b = config.native_bodies;
+    for (on, name) in
+        [(b.fb, EXT_FB_BODY), (b.meta, EXT_META_BODY), (b.htc, EXT_HTC_BODY), (b.bd, EXT_BD_BODY)]
+    {
+        if on {
+            v.push(Extension { name, version: 1 });
+        }
     }
     v
 }
@@ -92,6 +105,9 @@ pub struct Enabled {
     pub timespec: bool,
     pub hand_tracking: bool,
     pub fb_body: bool,
+    pub meta_body: bool,
+    pub htc_body: bool,
+    pub bd_body: bool,
 }
 
 /// The decoded `XrInstanceCreateInfo`.
@@ -297,14 +313,27 @@ struct HandTracker {
     side: Side,
 }
 
-/// A native XR_FB_body_tracking tracker: the simulated estimator's state.
+/// The body tracking extension a native body tracker belongs to (its handle type).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BodyExt {
+    /// XR_FB_body_tracking, either joint set (XR_META_body_tracking_full_body's included).
+    Fb,
+    Htc,
+    Bd,
+}
+
+/// A native body tracker: its joint set (the first `count` joints of `set`) and the simulated
+/// estimator's state.
 #[derive(Debug)]
 struct BodyTracker {
     session: u64,
+    ext: BodyExt,
+    set: JointSet,
+    count: usize,
     estimator: NativeBodySim,
 }
 
-/// One joint of `xrLocateBodyJointsFB` (`pose` in the query's base space).
+/// One joint of a located native body (`pose` in the query's base space).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BodyJointOut {
     pub flags: u64,
@@ -447,6 +476,9 @@ impl Runtime {
                 EXT_TIMESPEC => enabled.timespec = true,
                 EXT_HAND => enabled.hand_tracking = true,
                 EXT_FB_BODY => enabled.fb_body = true,
+                EXT_META_BODY => enabled.meta_body = true,
+                EXT_HTC_BODY => enabled.htc_body = true,
+                EXT_BD_BODY => enabled.bd_body = true,
                 _ => {}
             }
         }
@@ -590,9 +622,21 @@ impl Runtime {
         Ok(vec![xr::EnvironmentBlendMode::OPAQUE])
     }
 
-    /// Whether the system supports body tracking (XrSystemBodyTrackingPropertiesFB).
-    pub fn supports_body_tracking(&self, instance: u64) -> XrResult<bool> {
-        Ok(self.inst(instance)?.enabled.fb_body)
+    /// Whether the system supports body tracking of `ext` (XrSystemBodyTrackingProperties
+    /// FB/HTC/BD): when the app enabled it.
+    pub fn supports_body_tracking(&self, instance: u64, ext: BodyExt) -> XrResult<bool> {
+        let e = self.inst(instance)?.enabled;
+        Ok(match ext {
+            BodyExt::Fb => e.fb_body,
+            BodyExt::Htc => e.htc_body,
+            BodyExt::Bd => e.bd_body,
+        })
+    }
+
+    /// Whether the system supports META's full body (XrSystemPropertiesBodyTrackingFullBodyMETA).
+    pub fn supports_full_body_tracking(&self, instance: u64) -> XrResult<bool> {
+        let e = self.inst(instance)?.enabled;
+        Ok(e.fb_body && e.meta_body)
     }
 
     /// Whether the system supports hand tracking (XrSystemHandTrackingPropertiesEXT).
@@ -1743,49 +1787,109 @@ impl Runtime {
         Ok(Some(out))
     }
 
-    // ---- XR_FB_body_tracking --------------------------------------------------------------
+    // ---- XR_FB_body_tracking, XR_META_body_tracking_full_body, XR_HTC_body_tracking,
+    // XR_BD_body_tracking ----------------------------------------------------------------------
 
-    /// `xrCreateBodyTrackerFB` (`XR_BODY_JOINT_SET_DEFAULT_FB` only). Each tracker runs its own
-    /// simulated estimator, seeded by the instance's seed.
+    /// `xrCreateBodyTrackerFB`: `XR_BODY_JOINT_SET_DEFAULT_FB`, or
+    /// `XR_BODY_JOINT_SET_FULL_BODY_META` when XR_META_body_tracking_full_body is enabled.
     pub fn create_body_tracker_fb(
         &mut self,
         session: u64,
         joint_set: xr::BodyJointSetFB,
     ) -> XrResult<u64> {
-        let s = self.sess(session)?;
-        let inst = self.inst(s.instance)?;
-        if !inst.enabled.fb_body {
+        let e = self.inst(self.sess(session)?.instance)?.enabled;
+        if !e.fb_body {
             return Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED);
         }
-        if joint_set != xr::BodyJointSetFB::DEFAULT {
+        let set = match joint_set {
+            xr::BodyJointSetFB::DEFAULT => JointSet::FbBody,
+            FULL_BODY_META if e.meta_body => JointSet::MetaFullBody,
+            _ => return Err(xr::Result::ERROR_VALIDATION_FAILURE),
+        };
+        self.add_body_tracker(session, BodyExt::Fb, set, set.count())
+    }
+
+    /// `xrCreateBodyTrackerHTC` (`XR_BODY_JOINT_SET_FULL_HTC`, the only set).
+    pub fn create_body_tracker_htc(
+        &mut self,
+        session: u64,
+        joint_set: xr::BodyJointSetHTC,
+    ) -> XrResult<u64> {
+        if !self.inst(self.sess(session)?.instance)?.enabled.htc_body {
+            return Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED);
+        }
+        if joint_set != xr::BodyJointSetHTC::FULL {
             return Err(xr::Result::ERROR_VALIDATION_FAILURE);
         }
+        self.add_body_tracker(session, BodyExt::Htc, JointSet::HtcBody, JointSet::HtcBody.count())
+    }
+
+    /// `xrCreateBodyTrackerBD`: the 24-joint full set or the 16 joints without arms.
+    pub fn create_body_tracker_bd(
+        &mut self,
+        session: u64,
+        joint_set: xr::BodyJointSetBD,
+    ) -> XrResult<u64> {
+        if !self.inst(self.sess(session)?.instance)?.enabled.bd_body {
+            return Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED);
+        }
+        let count = match joint_set {
+            xr::BodyJointSetBD::FULL_BODY_JOINTS => JointSet::BdBody.count(),
+            xr::BodyJointSetBD::BODY_WITHOUT_ARM => BD_WITHOUT_ARM_COUNT,
+            _ => return Err(xr::Result::ERROR_VALIDATION_FAILURE),
+        };
+        self.add_body_tracker(session, BodyExt::Bd, JointSet::BdBody, count)
+    }
+
+    /// A new tracker running its own simulated estimator, seeded by the instance's seed (so
+    /// trackers queried at the same times see the same estimated body, as one runtime
+    /// estimator would show it in every joint set).
+    fn add_body_tracker(
+        &mut self,
+        session: u64,
+        ext: BodyExt,
+        set: JointSet,
+        count: usize,
+    ) -> XrResult<u64> {
+        let inst = self.inst(self.sess(session)?.instance)?;
         let estimator = NativeBodySim::new(inst.config.native_body_noise, inst.config.seed);
         let h = self.handle();
-        self.body_trackers.insert(h, BodyTracker { session, estimator });
+        self.body_trackers.insert(h, BodyTracker { session, ext, set, count, estimator });
         Ok(h)
     }
 
-    /// `xrDestroyBodyTrackerFB`.
-    pub fn destroy_body_tracker_fb(&mut self, tracker: u64) -> XrResult<()> {
-        self.body_trackers.remove(&tracker).map(|_| ()).ok_or(xr::Result::ERROR_HANDLE_INVALID)
+    /// The tracker `tracker` of `ext`: a handle of another tracker type is invalid.
+    fn body_tracker(&self, ext: BodyExt, tracker: u64) -> XrResult<&BodyTracker> {
+        self.body_trackers
+            .get(&tracker)
+            .filter(|t| t.ext == ext)
+            .ok_or(xr::Result::ERROR_HANDLE_INVALID)
     }
 
-    /// `xrLocateBodyJointsFB`: `None` when inactive (the session is not focused). The truth's
-    /// body through the simulated estimator ([`NativeBodySim`]: a few cm off, joints now and
-    /// then only inferred), mapped to the FB joints as the engine maps its fused skeleton
-    /// (`skeleton::joint_sets`); the hand joints are the truth's.
-    pub fn locate_body_joints_fb(
+    /// `xrDestroyBodyTracker{FB,HTC,BD}`.
+    pub fn destroy_body_tracker(&mut self, ext: BodyExt, tracker: u64) -> XrResult<()> {
+        self.body_tracker(ext, tracker)?;
+        self.body_trackers.remove(&tracker);
+        Ok(())
+    }
+
+    /// `xrLocateBodyJoints{FB,HTC,BD}`: `None` when inactive (the session is not focused). The
+    /// truth's body through the tracker's simulated estimator ([`NativeBodySim`]: a few cm off,
+    /// joints now and then only inferred), mapped to the tracker's joints as the engine maps
+    /// its fused skeleton (`skeleton::joint_sets`); hand joints are the truth's. A
+    /// `joint_count` other than the set's is `XR_ERROR_VALIDATION_FAILURE`.
+    pub fn locate_body_joints(
         &mut self,
+        ext: BodyExt,
         tracker: u64,
         base: u64,
         time: i64,
         joint_count: u32,
     ) -> XrResult<Option<Vec<BodyJointOut>>> {
-        let bt = self.body_trackers.get(&tracker).ok_or(xr::Result::ERROR_HANDLE_INVALID)?;
-        let session = bt.session;
+        let bt = self.body_tracker(ext, tracker)?;
+        let (session, set, count) = (bt.session, bt.set, bt.count);
         self.check_space_of(session, base)?;
-        if joint_count as usize != FB_BODY_JOINT_COUNT {
+        if joint_count as usize != count {
             return Err(xr::Result::ERROR_VALIDATION_FAILURE);
         }
         if time <= 0 {
@@ -1806,35 +1910,28 @@ impl Runtime {
             j.stage_from_joint = e.stage_from_segment;
             j.tracked = e.tracked;
         }
-        let mut locs = Vec::with_capacity(FB_BODY_JOINT_COUNT);
-        if !locate_body(Some(&sk), JointSet::FbBody, &mut locs) {
+        let mut locs = Vec::with_capacity(set.count());
+        if !locate_body(Some(&sk), set, &mut locs) {
             return Ok(None);
         }
         let base_from_stage = b.inverse();
         Ok(Some(
             locs.iter()
+                .take(count)
                 .map(|l| BodyJointOut { flags: l.location_flags(), pose: base_from_stage * l.pose })
                 .collect(),
         ))
     }
 
-    /// `xrGetBodySkeletonFB`: the truth's body at scenario time 0 mapped to the FB joints (in
-    /// stage space), each joint's parent the FB joint of its segment's parent (an interpolated
-    /// joint's: its segment's; a hand joint's: its wrist; a wrist's: the forearm; the root: -1).
-    pub fn get_body_skeleton_fb(
-        &self,
-        tracker: u64,
-        joint_count: u32,
-    ) -> XrResult<Vec<(i32, Isometry3<f64>)>> {
-        let bt = self.body_trackers.get(&tracker).ok_or(xr::Result::ERROR_HANDLE_INVALID)?;
-        if joint_count as usize != FB_BODY_JOINT_COUNT {
-            return Err(xr::Result::ERROR_VALIDATION_FAILURE);
-        }
+    /// The truth's body at scenario time 0 mapped to the tracker's joints, in stage space, each
+    /// with its parent: the joint of its segment's parent (an interpolated joint's: its
+    /// segment's; a hand joint's: its wrist; a wrist's: the forearm; the root: -1).
+    fn body_at_epoch(&self, bt: &BodyTracker) -> XrResult<Vec<(i32, Isometry3<f64>)>> {
         let s = self.sess(bt.session)?;
         let truth = self.inst(s.instance)?.truth.clone();
-        let mut locs = Vec::with_capacity(FB_BODY_JOINT_COUNT);
-        locate_body(Some(&truth.skeleton(truth.epoch_ns())), JointSet::FbBody, &mut locs);
-        let defs = JointSet::FbBody.joints();
+        let mut locs = Vec::with_capacity(bt.set.count());
+        locate_body(Some(&truth.skeleton(truth.epoch_ns())), bt.set, &mut locs);
+        let defs = &bt.set.joints()[..bt.count];
         let index_of = |src: JointSourceRef| defs.iter().position(|d| d.source == src);
         let parent = |src: JointSourceRef| -> i32 {
             let p = match src {
@@ -1853,6 +1950,42 @@ impl Runtime {
             p.map_or(-1, |i| i as i32)
         };
         Ok(defs.iter().zip(&locs).map(|(d, l)| (parent(d.source), l.pose)).collect())
+    }
+
+    /// `xrGetBodySkeletonFB`: [`Runtime::body_at_epoch`] for the tracker's set (70 or 84
+    /// joints).
+    pub fn get_body_skeleton_fb(
+        &self,
+        tracker: u64,
+        joint_count: u32,
+    ) -> XrResult<Vec<(i32, Isometry3<f64>)>> {
+        let bt = self.body_tracker(BodyExt::Fb, tracker)?;
+        if joint_count as usize != bt.count {
+            return Err(xr::Result::ERROR_VALIDATION_FAILURE);
+        }
+        self.body_at_epoch(bt)
+    }
+
+    /// `xrGetBodySkeletonHTC`: [`Runtime::body_at_epoch`] in `base` (located at scenario time
+    /// 0), for [`HTC_SKELETON_GENERATION`] only (the only id a locate returns).
+    pub fn get_body_skeleton_htc(
+        &self,
+        tracker: u64,
+        base: u64,
+        generation: u32,
+        joint_count: u32,
+    ) -> XrResult<Vec<Isometry3<f64>>> {
+        let bt = self.body_tracker(BodyExt::Htc, tracker)?;
+        self.check_space_of(bt.session, base)?;
+        if generation != HTC_SKELETON_GENERATION || joint_count as usize != bt.count {
+            return Err(xr::Result::ERROR_VALIDATION_FAILURE);
+        }
+        let s = self.sess(bt.session)?;
+        let epoch = self.inst(s.instance)?.truth.epoch_ns();
+        let base_from_stage = self
+            .stage_from_space(base, epoch.max(1))?
+            .map_or_else(Isometry3::identity, |b| b.inverse());
+        Ok(self.body_at_epoch(bt)?.into_iter().map(|(_, p)| base_from_stage * p).collect())
     }
 }
 

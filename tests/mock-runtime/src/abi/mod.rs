@@ -21,9 +21,9 @@ use openxr_sys::Handle as _;
 
 use crate::config::Config;
 use crate::runtime::{
-    self, offered_extensions, pose_from_xr, pose_to_xr, with, Event, Graphics, InstanceInfo, Layer,
-    SubImage, SwapchainParams, XrResult, MAX_IMAGE_SIZE, MAX_LAYERS, RECOMMENDED_HEIGHT,
-    RECOMMENDED_WIDTH, RUNTIME_NAME, SYSTEM_NAME, VENDOR_ID,
+    self, offered_extensions, pose_from_xr, pose_to_xr, with, BodyExt, BodyJointOut, Event,
+    Graphics, InstanceInfo, Layer, SubImage, SwapchainParams, XrResult, MAX_IMAGE_SIZE, MAX_LAYERS,
+    RECOMMENDED_HEIGHT, RECOMMENDED_WIDTH, RUNTIME_NAME, SYSTEM_NAME, VENDOR_ID,
 };
 
 type R = XrResult<xr::Result>;
@@ -297,6 +297,8 @@ enum Needs {
     Timespec,
     Hand,
     FbBody,
+    HtcBody,
+    BdBody,
 }
 
 macro_rules! void {
@@ -463,6 +465,25 @@ fn lookup(name: &str) -> Option<(Needs, pfn::VoidFunction)> {
         }
         "xrLocateBodyJointsFB" => (FbBody, void!(locate_body_joints_fb as pfn::LocateBodyJointsFB)),
         "xrGetBodySkeletonFB" => (FbBody, void!(get_body_skeleton_fb as pfn::GetBodySkeletonFB)),
+        "xrCreateBodyTrackerHTC" => {
+            (HtcBody, void!(create_body_tracker_htc as pfn::CreateBodyTrackerHTC))
+        }
+        "xrDestroyBodyTrackerHTC" => {
+            (HtcBody, void!(destroy_body_tracker_htc as pfn::DestroyBodyTrackerHTC))
+        }
+        "xrLocateBodyJointsHTC" => {
+            (HtcBody, void!(locate_body_joints_htc as pfn::LocateBodyJointsHTC))
+        }
+        "xrGetBodySkeletonHTC" => {
+            (HtcBody, void!(get_body_skeleton_htc as pfn::GetBodySkeletonHTC))
+        }
+        "xrCreateBodyTrackerBD" => {
+            (BdBody, void!(create_body_tracker_bd as pfn::CreateBodyTrackerBD))
+        }
+        "xrDestroyBodyTrackerBD" => {
+            (BdBody, void!(destroy_body_tracker_bd as pfn::DestroyBodyTrackerBD))
+        }
+        "xrLocateBodyJointsBD" => (BdBody, void!(locate_body_joints_bd as pfn::LocateBodyJointsBD)),
         _ => return None,
     })
 }
@@ -498,6 +519,8 @@ unsafe extern "system" fn get_instance_proc_addr(
                 Needs::Timespec => enabled.timespec,
                 Needs::Hand => enabled.hand_tracking,
                 Needs::FbBody => enabled.fb_body,
+                Needs::HtcBody => enabled.htc_body,
+                Needs::BdBody => enabled.bd_body,
             };
             if !ok {
                 return Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED);
@@ -723,7 +746,9 @@ unsafe extern "system" fn get_system_properties(
         check_ty(p.ty, xr::StructureType::SYSTEM_PROPERTIES)?;
         with(|rt| rt.check_system(raw, system.into_raw()))?;
         let hands = with(|rt| rt.supports_hand_tracking(raw))?;
-        let body = with(|rt| rt.supports_body_tracking(raw))?;
+        let body = |ext| with(|rt| rt.supports_body_tracking(raw, ext));
+        let (fb, htc, bd) = (body(BodyExt::Fb)?, body(BodyExt::Htc)?, body(BodyExt::Bd)?);
+        let full_body = with(|rt| rt.supports_full_body_tracking(raw))?;
         p.system_id = system;
         p.vendor_id = VENDOR_ID;
         write_fixed(&mut p.system_name, SYSTEM_NAME);
@@ -752,7 +777,34 @@ unsafe extern "system" fn get_system_properties(
                 xr::StructureType::SYSTEM_BODY_TRACKING_PROPERTIES_FB,
             )
         } {
-            bt.supports_body_tracking = xr_bool(body);
+            bt.supports_body_tracking = xr_bool(fb);
+        }
+        // SAFETY: the app's output chain.
+        if let Some(m) = unsafe {
+            find_out::<xr::SystemPropertiesBodyTrackingFullBodyMETA>(
+                p.next,
+                xr::StructureType::SYSTEM_PROPERTIES_BODY_TRACKING_FULL_BODY_META,
+            )
+        } {
+            m.supports_full_body_tracking = xr_bool(full_body);
+        }
+        // SAFETY: the app's output chain.
+        if let Some(h) = unsafe {
+            find_out::<xr::SystemBodyTrackingPropertiesHTC>(
+                p.next,
+                xr::StructureType::SYSTEM_BODY_TRACKING_PROPERTIES_HTC,
+            )
+        } {
+            h.supports_body_tracking = xr_bool(htc);
+        }
+        // SAFETY: the app's output chain.
+        if let Some(b) = unsafe {
+            find_out::<xr::SystemBodyTrackingPropertiesBD>(
+                p.next,
+                xr::StructureType::SYSTEM_BODY_TRACKING_PROPERTIES_BD,
+            )
+        } {
+            b.supports_body_tracking = xr_bool(bd);
         }
         OK
     })
@@ -1844,7 +1896,7 @@ unsafe extern "system" fn create_body_tracker_fb(
 
 unsafe extern "system" fn destroy_body_tracker_fb(tracker: xr::BodyTrackerFB) -> xr::Result {
     guard("xrDestroyBodyTrackerFB", || {
-        with(|rt| rt.destroy_body_tracker_fb(h(tracker.into_raw())?))?;
+        with(|rt| rt.destroy_body_tracker(BodyExt::Fb, h(tracker.into_raw())?))?;
         OK
     })
 }
@@ -1865,14 +1917,15 @@ unsafe extern "system" fn locate_body_joints_fb(
             return Err(INVALID);
         }
         let joints = with(|rt| {
-            rt.locate_body_joints_fb(
+            rt.locate_body_joints(
+                BodyExt::Fb,
                 h(tracker.into_raw())?,
                 h(i.base_space.into_raw())?,
                 i.time.as_nanos(),
                 l.joint_count,
             )
         })?;
-        // SAFETY: `joint_count` (checked = 70) writable joint locations.
+        // SAFETY: `joint_count` (checked = the set's) writable joint locations.
         let out =
             unsafe { std::slice::from_raw_parts_mut(l.joint_locations, l.joint_count as usize) };
         l.time = i.time;
@@ -1909,7 +1962,7 @@ unsafe extern "system" fn get_body_skeleton_fb(
             return Err(INVALID);
         }
         let joints = with(|rt| rt.get_body_skeleton_fb(h(tracker.into_raw())?, s.joint_count))?;
-        // SAFETY: `joint_count` (checked = 70) writable joints.
+        // SAFETY: `joint_count` (checked = the set's) writable joints.
         let out = unsafe { std::slice::from_raw_parts_mut(s.joints, s.joint_count as usize) };
         for (k, (o, (parent, pose))) in out.iter_mut().zip(&joints).enumerate() {
             *o = xr::BodySkeletonJointFB {
@@ -1918,6 +1971,196 @@ unsafe extern "system" fn get_body_skeleton_fb(
                 pose: pose_to_xr(pose),
             };
         }
+        OK
+    })
+}
+
+// ---- XR_HTC_body_tracking ------------------------------------------------------------------
+
+unsafe extern "system" fn create_body_tracker_htc(
+    session: xr::Session,
+    info: *const xr::BodyTrackerCreateInfoHTC,
+    out: *mut xr::BodyTrackerHTC,
+) -> xr::Result {
+    guard("xrCreateBodyTrackerHTC", || {
+        // SAFETY: app-provided pointers, NULL-checked.
+        let i = unsafe { input(info) }?;
+        // SAFETY: as above.
+        let out = unsafe { output(out) }?;
+        check_ty(i.ty, xr::StructureType::BODY_TRACKER_CREATE_INFO_HTC)?;
+        let t = with(|rt| rt.create_body_tracker_htc(h(session.into_raw())?, i.body_joint_set))?;
+        *out = xr::BodyTrackerHTC::from_raw(t);
+        OK
+    })
+}
+
+unsafe extern "system" fn destroy_body_tracker_htc(tracker: xr::BodyTrackerHTC) -> xr::Result {
+    guard("xrDestroyBodyTrackerHTC", || {
+        with(|rt| rt.destroy_body_tracker(BodyExt::Htc, h(tracker.into_raw())?))?;
+        OK
+    })
+}
+
+/// The spec's HTC confidence of a located body: NONE when inactive, HIGH when every joint is
+/// tracked, LOW otherwise.
+fn htc_confidence(joints: Option<&[BodyJointOut]>) -> xr::BodyJointConfidenceHTC {
+    match joints {
+        None => xr::BodyJointConfidenceHTC::NONE,
+        Some(js) if js.iter().all(|j| j.flags & 0b1111 == 0b1111) => {
+            xr::BodyJointConfidenceHTC::HIGH
+        }
+        Some(_) => xr::BodyJointConfidenceHTC::LOW,
+    }
+}
+
+unsafe extern "system" fn locate_body_joints_htc(
+    tracker: xr::BodyTrackerHTC,
+    info: *const xr::BodyJointsLocateInfoHTC,
+    locations: *mut xr::BodyJointLocationsHTC,
+) -> xr::Result {
+    guard("xrLocateBodyJointsHTC", || {
+        // SAFETY: app-provided pointers, NULL-checked.
+        let i = unsafe { input(info) }?;
+        // SAFETY: as above.
+        let l = unsafe { output(locations) }?;
+        check_ty(i.ty, xr::StructureType::BODY_JOINTS_LOCATE_INFO_HTC)?;
+        check_ty(l.ty, xr::StructureType::BODY_JOINT_LOCATIONS_HTC)?;
+        if l.joint_locations.is_null() {
+            return Err(INVALID);
+        }
+        let joints = with(|rt| {
+            rt.locate_body_joints(
+                BodyExt::Htc,
+                h(tracker.into_raw())?,
+                h(i.base_space.into_raw())?,
+                i.time.as_nanos(),
+                l.joint_location_count,
+            )
+        })?;
+        // SAFETY: `joint_location_count` (checked = 26) writable joint locations.
+        let out = unsafe {
+            std::slice::from_raw_parts_mut(l.joint_locations, l.joint_location_count as usize)
+        };
+        let combined = write_body_joints(out, joints.as_deref(), |o, flags, pose| {
+            *o = xr::BodyJointLocationHTC { location_flags: flags, pose }
+        });
+        l.combined_location_flags = combined;
+        l.confidence_level = htc_confidence(joints.as_deref());
+        l.skeleton_generation_id = runtime::HTC_SKELETON_GENERATION;
+        OK
+    })
+}
+
+/// Writes a located body (`None`: inactive, every flag clear) through `put`; returns the OR
+/// of the written flags.
+fn write_body_joints<T>(
+    out: &mut [T],
+    joints: Option<&[BodyJointOut]>,
+    mut put: impl FnMut(&mut T, xr::SpaceLocationFlags, xr::Posef),
+) -> xr::SpaceLocationFlags {
+    let mut combined = 0;
+    for (k, o) in out.iter_mut().enumerate() {
+        match joints.and_then(|js| js.get(k)) {
+            Some(j) => {
+                combined |= j.flags;
+                put(o, xr::SpaceLocationFlags::from_raw(j.flags), pose_to_xr(&j.pose));
+            }
+            None => put(o, xr::SpaceLocationFlags::EMPTY, xr::Posef::IDENTITY),
+        }
+    }
+    xr::SpaceLocationFlags::from_raw(combined)
+}
+
+unsafe extern "system" fn get_body_skeleton_htc(
+    tracker: xr::BodyTrackerHTC,
+    base_space: xr::Space,
+    generation: u32,
+    skeleton: *mut xr::BodySkeletonHTC,
+) -> xr::Result {
+    guard("xrGetBodySkeletonHTC", || {
+        // SAFETY: app-provided pointer, NULL-checked.
+        let s = unsafe { output(skeleton) }?;
+        check_ty(s.ty, xr::StructureType::BODY_SKELETON_HTC)?;
+        if s.joints.is_null() {
+            return Err(INVALID);
+        }
+        let joints = with(|rt| {
+            rt.get_body_skeleton_htc(
+                h(tracker.into_raw())?,
+                h(base_space.into_raw())?,
+                generation,
+                s.joint_count,
+            )
+        })?;
+        // SAFETY: `joint_count` (checked = 26) writable joints.
+        let out = unsafe { std::slice::from_raw_parts_mut(s.joints, s.joint_count as usize) };
+        for (o, pose) in out.iter_mut().zip(&joints) {
+            o.pose = pose_to_xr(pose);
+        }
+        OK
+    })
+}
+
+// ---- XR_BD_body_tracking -------------------------------------------------------------------
+
+unsafe extern "system" fn create_body_tracker_bd(
+    session: xr::Session,
+    info: *const xr::BodyTrackerCreateInfoBD,
+    out: *mut xr::BodyTrackerBD,
+) -> xr::Result {
+    guard("xrCreateBodyTrackerBD", || {
+        // SAFETY: app-provided pointers, NULL-checked.
+        let i = unsafe { input(info) }?;
+        // SAFETY: as above.
+        let out = unsafe { output(out) }?;
+        check_ty(i.ty, xr::StructureType::BODY_TRACKER_CREATE_INFO_BD)?;
+        let t = with(|rt| rt.create_body_tracker_bd(h(session.into_raw())?, i.joint_set))?;
+        *out = xr::BodyTrackerBD::from_raw(t);
+        OK
+    })
+}
+
+unsafe extern "system" fn destroy_body_tracker_bd(tracker: xr::BodyTrackerBD) -> xr::Result {
+    guard("xrDestroyBodyTrackerBD", || {
+        with(|rt| rt.destroy_body_tracker(BodyExt::Bd, h(tracker.into_raw())?))?;
+        OK
+    })
+}
+
+unsafe extern "system" fn locate_body_joints_bd(
+    tracker: xr::BodyTrackerBD,
+    info: *const xr::BodyJointsLocateInfoBD,
+    locations: *mut xr::BodyJointLocationsBD,
+) -> xr::Result {
+    guard("xrLocateBodyJointsBD", || {
+        // SAFETY: app-provided pointers, NULL-checked.
+        let i = unsafe { input(info) }?;
+        // SAFETY: as above.
+        let l = unsafe { output(locations) }?;
+        check_ty(i.ty, xr::StructureType::BODY_JOINTS_LOCATE_INFO_BD)?;
+        check_ty(l.ty, xr::StructureType::BODY_JOINT_LOCATIONS_BD)?;
+        if l.joint_locations.is_null() {
+            return Err(INVALID);
+        }
+        let joints = with(|rt| {
+            rt.locate_body_joints(
+                BodyExt::Bd,
+                h(tracker.into_raw())?,
+                h(i.base_space.into_raw())?,
+                i.time.as_nanos(),
+                l.joint_location_count,
+            )
+        })?;
+        // SAFETY: `joint_location_count` (checked = the set's) writable joint locations.
+        let out = unsafe {
+            std::slice::from_raw_parts_mut(l.joint_locations, l.joint_location_count as usize)
+        };
+        write_body_joints(out, joints.as_deref(), |o, flags, pose| {
+            *o = xr::BodyJointLocationBD { location_flags: flags, pose }
+        });
+        // The spec: true only when every joint has all four bits.
+        let all = joints.as_deref().is_some_and(|js| js.iter().all(|j| j.flags & 0b1111 == 0b1111));
+        l.all_joint_poses_tracked = xr_bool(all);
         OK
     })
 }

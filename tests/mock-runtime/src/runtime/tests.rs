@@ -580,13 +580,15 @@ fn native_body_joints_are_the_truth_with_estimator_error_and_the_specs_errors() 
     use xrfusion_engine::skeleton::joint_sets::{locate_body, JointSet};
     let mean_error = |mm: f64, per_min: f64| {
         let mut rt = Runtime::default();
-        let mut cfg = Config { native_body_tracking: true, ..config() };
+        let fb = crate::config::NativeBodies { fb: true, ..Default::default() };
+        let mut cfg = Config { native_bodies: fb, ..config() };
         let k = mm * 1e-3 / crate::config::native_body_rms_m(&cfg.native_body_noise);
         let n = &mut cfg.native_body_noise;
         (n.bias_m, n.white_m, n.rotation_rad) = (n.bias_m * k, n.white_m * k, n.rotation_rad * k);
         n.untracked_per_min = per_min;
         let inst = rt.create_instance(&info(&[EXT_HEADLESS, EXT_FB_BODY]), cfg).unwrap();
-        assert!(rt.supports_body_tracking(inst).unwrap());
+        assert!(rt.supports_body_tracking(inst, BodyExt::Fb).unwrap());
+        assert!(!rt.supports_body_tracking(inst, BodyExt::Htc).unwrap());
         let truth = rt.truth(inst).unwrap();
         let s = rt.create_session(inst, SYSTEM_ID, None, None).unwrap();
         let stage = rt.create_reference_space(s, xr::ReferenceSpaceType::STAGE, &IDENTITY).unwrap();
@@ -597,21 +599,28 @@ fn native_body_joints_are_the_truth_with_estimator_error_and_the_specs_errors() 
         let bt = rt.create_body_tracker_fb(s, xr::BodyJointSetFB::DEFAULT).unwrap();
         let t0 = truth.epoch_ns() + 500_000_000;
         assert_eq!(
-            rt.locate_body_joints_fb(bt, stage, t0, 84),
+            rt.locate_body_joints(BodyExt::Fb, bt, stage, t0, 84),
             Err(xr::Result::ERROR_VALIDATION_FAILURE)
         );
-        assert_eq!(rt.locate_body_joints_fb(bt, stage, 0, 70), Err(xr::Result::ERROR_TIME_INVALID));
         assert_eq!(
-            rt.locate_body_joints_fb(bt + 1, stage, t0, 70),
+            rt.locate_body_joints(BodyExt::Fb, bt, stage, 0, 70),
+            Err(xr::Result::ERROR_TIME_INVALID)
+        );
+        assert_eq!(
+            rt.locate_body_joints(BodyExt::Fb, bt + 1, stage, t0, 70),
             Err(xr::Result::ERROR_HANDLE_INVALID)
         );
-        assert_eq!(rt.locate_body_joints_fb(bt, stage, t0, 70), Ok(None), "inactive before focus");
+        assert_eq!(
+            rt.locate_body_joints(BodyExt::Fb, bt, stage, t0, 70),
+            Ok(None),
+            "inactive before focus"
+        );
         rt.begin_session(s, xr::ViewConfigurationType::PRIMARY_STEREO).unwrap();
         let (mut sum, mut n, mut inferred) = (0.0, 0.0, 0);
         let mut want = Vec::new();
         for f in 0..(60 * 30) {
             let t = t0 + f * 33_333_333;
-            let joints = rt.locate_body_joints_fb(bt, stage, t, 70).unwrap().unwrap();
+            let joints = rt.locate_body_joints(BodyExt::Fb, bt, stage, t, 70).unwrap().unwrap();
             assert!(locate_body(Some(&truth.skeleton(t)), JointSet::FbBody, &mut want));
             // The body joints (0-17); the hands (18-69) are the truth's.
             for (j, w) in joints.iter().zip(&want).take(18) {
@@ -626,8 +635,8 @@ fn native_body_joints_are_the_truth_with_estimator_error_and_the_specs_errors() 
         assert_eq!(skel[0].0, -1, "ROOT has no parent");
         assert!(skel.iter().skip(1).all(|(p, _)| (0..70).contains(p)));
         assert_eq!(rt.get_body_skeleton_fb(bt, 69), Err(xr::Result::ERROR_VALIDATION_FAILURE));
-        rt.destroy_body_tracker_fb(bt).unwrap();
-        assert_eq!(rt.destroy_body_tracker_fb(bt), Err(xr::Result::ERROR_HANDLE_INVALID));
+        rt.destroy_body_tracker(BodyExt::Fb, bt).unwrap();
+        assert_eq!(rt.destroy_body_tracker(BodyExt::Fb, bt), Err(xr::Result::ERROR_HANDLE_INVALID));
         (sum / n, inferred)
     };
     let (exact, none) = mean_error(0.0, 0.0);
@@ -644,6 +653,117 @@ fn native_body_joints_are_the_truth_with_estimator_error_and_the_specs_errors() 
         rt.create_body_tracker_fb(s2, xr::BodyJointSetFB::DEFAULT),
         Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED)
     );
+}
+
+/// XR_META_body_tracking_full_body, XR_HTC_body_tracking and XR_BD_body_tracking offered
+/// natively: each tracker locates its set's joints of the same estimated body (the legs of
+/// META's and BD's sets too), with the spec's validation: a joint set the app did not enable
+/// or that does not exist, a wrong count, another extension's handle.
+#[test]
+fn native_meta_htc_and_bd_bodies_locate_their_sets_with_the_specs_errors() {
+    use crate::config::NativeBodies;
+    use xrfusion_engine::skeleton::joint_sets::{locate_body, JointSet};
+    let all = NativeBodies { fb: true, meta: true, htc: true, bd: true };
+    let names: Vec<&str> = offered_extensions(&Config { native_bodies: all, ..config() })
+        .iter()
+        .map(|e| e.name)
+        .collect();
+    for e in [EXT_FB_BODY, EXT_META_BODY, EXT_HTC_BODY, EXT_BD_BODY] {
+        assert!(names.contains(&e), "{e} offered: {names:?}");
+    }
+    let mut cfg = Config { native_bodies: all, ..config() };
+    cfg.native_body_noise.untracked_per_min = 0.0;
+    let mut rt = Runtime::default();
+    // FB without META: the META set is a validation error.
+    let fb_only = rt.create_instance(&info(&[EXT_HEADLESS, EXT_FB_BODY]), cfg.clone()).unwrap();
+    let s = rt.create_session(fb_only, SYSTEM_ID, None, None).unwrap();
+    assert!(!rt.supports_full_body_tracking(fb_only).unwrap());
+    assert_eq!(
+        rt.create_body_tracker_fb(s, FULL_BODY_META),
+        Err(xr::Result::ERROR_VALIDATION_FAILURE)
+    );
+    assert_eq!(
+        rt.create_body_tracker_htc(s, xr::BodyJointSetHTC::FULL),
+        Err(xr::Result::ERROR_FUNCTION_UNSUPPORTED)
+    );
+    rt.destroy_instance(fb_only).unwrap();
+
+    let exts = [EXT_HEADLESS, EXT_FB_BODY, EXT_META_BODY, EXT_HTC_BODY, EXT_BD_BODY];
+    let inst = rt.create_instance(&info(&exts), cfg).unwrap();
+    assert!(rt.supports_full_body_tracking(inst).unwrap());
+    for ext in [BodyExt::Fb, BodyExt::Htc, BodyExt::Bd] {
+        assert!(rt.supports_body_tracking(inst, ext).unwrap());
+    }
+    let truth = rt.truth(inst).unwrap();
+    let s = rt.create_session(inst, SYSTEM_ID, None, None).unwrap();
+    let stage = rt.create_reference_space(s, xr::ReferenceSpaceType::STAGE, &IDENTITY).unwrap();
+    assert_eq!(
+        rt.create_body_tracker_htc(s, xr::BodyJointSetHTC::from_raw(1)),
+        Err(xr::Result::ERROR_VALIDATION_FAILURE)
+    );
+    assert_eq!(
+        rt.create_body_tracker_bd(s, xr::BodyJointSetBD::from_raw(0)),
+        Err(xr::Result::ERROR_VALIDATION_FAILURE),
+        "BD has no set 0"
+    );
+    let meta = rt.create_body_tracker_fb(s, FULL_BODY_META).unwrap();
+    let htc = rt.create_body_tracker_htc(s, xr::BodyJointSetHTC::FULL).unwrap();
+    let bd = rt.create_body_tracker_bd(s, xr::BodyJointSetBD::FULL_BODY_JOINTS).unwrap();
+    let bd16 = rt.create_body_tracker_bd(s, xr::BodyJointSetBD::BODY_WITHOUT_ARM).unwrap();
+    let trackers = [
+        (BodyExt::Fb, meta, JointSet::MetaFullBody, 84),
+        (BodyExt::Htc, htc, JointSet::HtcBody, 26),
+        (BodyExt::Bd, bd, JointSet::BdBody, 24),
+        (BodyExt::Bd, bd16, JointSet::BdBody, 16),
+    ];
+    let t0 = truth.epoch_ns() + 500_000_000;
+    for (ext, t, _, n) in trackers {
+        assert_eq!(rt.locate_body_joints(ext, t, stage, t0, n), Ok(None), "inactive before focus");
+        assert_eq!(
+            rt.locate_body_joints(ext, t, stage, t0, n + 1),
+            Err(xr::Result::ERROR_VALIDATION_FAILURE)
+        );
+    }
+    assert_eq!(
+        rt.locate_body_joints(BodyExt::Htc, bd, stage, t0, 24),
+        Err(xr::Result::ERROR_HANDLE_INVALID),
+        "a BD handle is no HTC tracker"
+    );
+    assert_eq!(rt.destroy_body_tracker(BodyExt::Fb, htc), Err(xr::Result::ERROR_HANDLE_INVALID));
+    rt.begin_session(s, xr::ViewConfigurationType::PRIMARY_STEREO).unwrap();
+    let mut want = Vec::new();
+    for (ext, t, set, n) in trackers {
+        let (mut sum, mut count) = (0.0, 0.0);
+        for f in 0..300 {
+            let time = t0 + f * 33_333_333;
+            let joints = rt.locate_body_joints(ext, t, stage, time, n).unwrap().unwrap();
+            assert_eq!(joints.len(), n as usize);
+            assert!(locate_body(Some(&truth.skeleton(time)), set, &mut want));
+            for (j, w) in joints.iter().zip(&want) {
+                assert_eq!(j.flags, 0b1111, "{ext:?} {n}: valid and tracked (no gaps)");
+                sum += (j.pose.translation.vector - w.pose.translation.vector).norm();
+                count += 1.0;
+            }
+        }
+        // The configured ~28 mm RMS (hands, of the 84, are the truth's).
+        let mean = sum / count;
+        assert!((0.005..0.04).contains(&mean), "{ext:?} {n}: {mean}");
+    }
+    let skel = rt.get_body_skeleton_fb(meta, 84).unwrap();
+    assert_eq!(skel.len(), 84);
+    assert!(skel.iter().skip(1).all(|(p, _)| (0..84).contains(p)), "every joint but ROOT parented");
+    assert_eq!(rt.get_body_skeleton_fb(meta, 70), Err(xr::Result::ERROR_VALIDATION_FAILURE));
+    let gen = HTC_SKELETON_GENERATION;
+    assert_eq!(rt.get_body_skeleton_htc(htc, stage, gen, 26).unwrap().len(), 26);
+    assert_eq!(
+        rt.get_body_skeleton_htc(htc, stage, gen + 1, 26),
+        Err(xr::Result::ERROR_VALIDATION_FAILURE),
+        "an id never returned"
+    );
+    for (ext, t, _, _) in trackers {
+        rt.destroy_body_tracker(ext, t).unwrap();
+        assert_eq!(rt.destroy_body_tracker(ext, t), Err(xr::Result::ERROR_HANDLE_INVALID));
+    }
 }
 
 #[test]
