@@ -90,7 +90,7 @@ pub struct ExtPlan {
     /// The same for XR_FB_body_tracking (its trackers of either FB joint set).
     pub native_fb_body: bool,
     /// XR_HTC_body_tracking / XR_BD_body_tracking natively: forwarded, located bodies pushed to
-    /// the hub (the app keeps the runtime's answer).
+    /// the hub and answered with the fused body like FB's.
     pub native_htc_body: bool,
     pub native_bd_body: bool,
     /// XR_KHR_convert_timespec_time is enabled on the runtime (by the app or added by us).

@@ -1700,11 +1700,73 @@ fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
     app.destroy();
 }
 
+/// Locates the app's HTC body `t` (26 joints) into `joints`: the result, the combined flags,
+/// the confidence and the skeleton generation.
+fn locate_htc(
+    app: &App,
+    t: sys::BodyTrackerHTC,
+    base: sys::Space,
+    time: sys::Time,
+    joints: &mut [sys::BodyJointLocationHTC],
+) -> (sys::Result, sys::SpaceLocationFlags, sys::BodyJointConfidenceHTC, u32) {
+    let f: pfn::LocateBodyJointsHTC = app.f("xrLocateBodyJointsHTC");
+    let info = sys::BodyJointsLocateInfoHTC {
+        ty: sys::BodyJointsLocateInfoHTC::TYPE,
+        next: std::ptr::null(),
+        base_space: base,
+        time,
+    };
+    let mut l = sys::BodyJointLocationsHTC {
+        ty: sys::BodyJointLocationsHTC::TYPE,
+        next: std::ptr::null_mut(),
+        combined_location_flags: sys::SpaceLocationFlags::EMPTY,
+        confidence_level: sys::BodyJointConfidenceHTC::NONE,
+        joint_location_count: joints.len() as u32,
+        joint_locations: joints.as_mut_ptr(),
+        skeleton_generation_id: 77,
+    };
+    // SAFETY: valid pointers for this call.
+    let r = unsafe { f(t, &info, &mut l) };
+    (r, l.combined_location_flags, l.confidence_level, l.skeleton_generation_id)
+}
+
+/// Locates the app's BD body `t` (24 joints) into `joints`: the result and
+/// `allJointPosesTracked`.
+fn locate_bd(
+    app: &App,
+    t: sys::BodyTrackerBD,
+    base: sys::Space,
+    time: sys::Time,
+    joints: &mut [sys::BodyJointLocationBD],
+) -> (sys::Result, bool) {
+    let f: pfn::LocateBodyJointsBD = app.f("xrLocateBodyJointsBD");
+    let info = sys::BodyJointsLocateInfoBD {
+        ty: sys::BodyJointsLocateInfoBD::TYPE,
+        next: std::ptr::null(),
+        base_space: base,
+        time,
+    };
+    let mut l = sys::BodyJointLocationsBD {
+        ty: sys::BodyJointLocationsBD::TYPE,
+        next: std::ptr::null_mut(),
+        all_joint_poses_tracked: sys::TRUE,
+        joint_location_count: joints.len() as u32,
+        joint_locations: joints.as_mut_ptr(),
+    };
+    // SAFETY: valid pointers for this call.
+    let r = unsafe { f(t, &info, &mut l) };
+    (r, l.all_joint_poses_tracked == sys::TRUE)
+}
+
 /// A runtime with its own XR_HTC_body_tracking and XR_BD_body_tracking (24 joints): the app's
-/// trackers are the runtime's, its answers untouched, and every located body is pushed to the
-/// hub in STAGE with its set, the invalid joint without flags and the inferred one not tracked.
+/// trackers are the runtime's and every located body is pushed to the hub in STAGE with its
+/// set, the invalid joint without flags and the inferred one not tracked. Without a snapshot
+/// the app gets the runtime's answer untouched; while the hub's body is measured, the fused
+/// one (predicted to the query's time) with the spec's flags for it: HTC's combined flags and
+/// confidence, BD's allJointPosesTracked, HTC's skeleton generation still the runtime's; with
+/// the hub gone, the runtime's answer again.
 #[test]
-fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_keeps_the_runtimes_answer() {
+fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
     let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
     use xrfusion_ipc::BodyJointSet;
@@ -1715,10 +1777,9 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_keeps_the_runtimes_answer()
     let app = app_at(dir.path(), &["XR_HTC_body_tracking", "XR_BD_body_tracking"]);
     fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
     let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
     let chtc: pfn::CreateBodyTrackerHTC = app.f("xrCreateBodyTrackerHTC");
-    let lhtc: pfn::LocateBodyJointsHTC = app.f("xrLocateBodyJointsHTC");
     let cbd: pfn::CreateBodyTrackerBD = app.f("xrCreateBodyTrackerBD");
-    let lbd: pfn::LocateBodyJointsBD = app.f("xrLocateBodyJointsBD");
     let mut th = sys::BodyTrackerHTC::NULL;
     let ci = sys::BodyTrackerCreateInfoHTC {
         ty: sys::BodyTrackerCreateInfoHTC::TYPE,
@@ -1740,44 +1801,18 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_keeps_the_runtimes_answer()
     let flags = sys::SpaceLocationFlags::EMPTY;
     let mut hj = vec![sys::BodyJointLocationHTC { location_flags: flags, pose: id }; 26];
     let mut bj = vec![sys::BodyJointLocationBD { location_flags: flags, pose: id }; 24];
+    let all_bits = sys::SpaceLocationFlags::from_raw(0b1111);
+
+    // 1. No snapshot: the runtime's answers, and the pushed bodies.
     let (mut htc, mut bd) = (None, None);
     let start = std::time::Instant::now();
     while htc.is_none() || bd.is_none() {
         let time = now();
-        let hi = sys::BodyJointsLocateInfoHTC {
-            ty: sys::BodyJointsLocateInfoHTC::TYPE,
-            next: std::ptr::null(),
-            base_space: local,
-            time,
-        };
-        let mut hl = sys::BodyJointLocationsHTC {
-            ty: sys::BodyJointLocationsHTC::TYPE,
-            next: std::ptr::null_mut(),
-            combined_location_flags: flags,
-            confidence_level: sys::BodyJointConfidenceHTC::NONE,
-            joint_location_count: 26,
-            joint_locations: hj.as_mut_ptr(),
-            skeleton_generation_id: 0,
-        };
-        // SAFETY: valid pointers.
-        assert_eq!(unsafe { lhtc(th, &hi, &mut hl) }, sys::Result::SUCCESS);
-        assert_eq!(hl.confidence_level, sys::BodyJointConfidenceHTC::HIGH, "the runtime's");
-        let bi = sys::BodyJointsLocateInfoBD {
-            ty: sys::BodyJointsLocateInfoBD::TYPE,
-            next: std::ptr::null(),
-            base_space: local,
-            time,
-        };
-        let mut bl = sys::BodyJointLocationsBD {
-            ty: sys::BodyJointLocationsBD::TYPE,
-            next: std::ptr::null_mut(),
-            all_joint_poses_tracked: sys::TRUE,
-            joint_location_count: 24,
-            joint_locations: bj.as_mut_ptr(),
-        };
-        // SAFETY: valid pointers.
-        assert_eq!(unsafe { lbd(tb, &bi, &mut bl) }, sys::Result::SUCCESS);
-        assert_eq!(bl.all_joint_poses_tracked, sys::FALSE, "the runtime's");
+        let (r, combined, confidence, generation) = locate_htc(&app, th, local, time, &mut hj);
+        assert_eq!(r, sys::Result::SUCCESS);
+        assert_eq!((combined, confidence), (all_bits, sys::BodyJointConfidenceHTC::HIGH));
+        assert_eq!(generation, 77, "the fake leaves it");
+        assert_eq!(locate_bd(&app, tb, local, time, &mut bj), (sys::Result::SUCCESS, false));
         while let Ok(m) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
             if let xrfusion_ipc::Message::BodyJoints { body } = m {
                 match body.set {
@@ -1806,6 +1841,80 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_keeps_the_runtimes_answer()
             let e = (Vector3::from(j.position) - fake::native_body_joint_in_world(k)).norm();
             assert!(e < 1e-5, "{:?} joint {k} in stage: {e}", body.set);
         }
+    }
+
+    // 2. A measured body on the hub: the app's answers are the fused ones.
+    let mut hub = publish(dir.path(), &skeleton(xrfusion_ipc::host_now_ns()));
+    let native_first =
+        |p: &sys::Posef| (xyz(p) - fake::native_body_joint_in_world(0)).norm() < 1e-5;
+    let start = std::time::Instant::now();
+    loop {
+        let q = now();
+        locate_htc(&app, th, stage, q, &mut hj);
+        locate_bd(&app, tb, stage, q, &mut bj);
+        if !native_first(&hj[0].pose) && !native_first(&bj[0].pose) {
+            break;
+        }
+        // The reader picks the new file up within its reopen period.
+        assert!(start.elapsed().as_secs() < 3, "never fused");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // A fresh snapshot, so the query is within the prediction horizon.
+    let t0 = xrfusion_ipc::host_now_ns();
+    let sk = skeleton(t0);
+    let mut d: SnapshotData = bytemuck::Zeroable::zeroed();
+    write_skeleton(&sk, &mut d);
+    d.snapshot_time_ns = t0;
+    hub.publish(&d);
+    let q = now();
+    let (r, combined, confidence, generation) = locate_htc(&app, th, stage, q, &mut hj);
+    assert_eq!(r, sys::Result::SUCCESS);
+    // Every fused body joint is tracked (the skeleton's untracked right hand has no HTC joint):
+    // all four bits everywhere, high confidence, the runtime's invalid and inferred joints
+    // included.
+    assert_eq!((combined, confidence), (all_bits, sys::BodyJointConfidenceHTC::HIGH));
+    assert_eq!(generation, 77, "the runtime's skeleton generation stays");
+    assert!(hj.iter().all(|j| j.location_flags == all_bits));
+    // BD's 23 RIGHT_HAND is the (untracked) right palm: valid only, so not all tracked.
+    assert_eq!(locate_bd(&app, tb, stage, q, &mut bj), (sys::Result::SUCCESS, false));
+    assert_eq!(bj[23].location_flags, sys::SpaceLocationFlags::from_raw(0b0011));
+    assert!(bj[..23].iter().all(|j| j.location_flags == all_bits));
+    let dt = (q.as_nanos() - t0).min(xrfusion_ipc::skeleton::MAX_PREDICTION_NS) as f64 * 1e-9;
+    let want = |seg: Segment| {
+        sk.body(seg).unwrap().stage_from_joint.translation.vector + Vector3::new(0.5 * dt, 0.0, 0.0)
+    };
+    // HTC: 0 PELVIS, 15 HEAD, 19 LEFT_ELBOW; BD: 0 PELVIS, 15 HEAD, 18 LEFT_ELBOW.
+    for (k, seg) in [(0, Segment::Hips), (15, Segment::Head), (19, Segment::LeftLowerArm)] {
+        assert!((xyz(&hj[k].pose) - want(seg)).norm() < 1e-4, "fused HTC joint {k}");
+    }
+    for (k, seg) in [(0, Segment::Hips), (15, Segment::Head), (18, Segment::LeftLowerArm)] {
+        assert!((xyz(&bj[k].pose) - want(seg)).norm() < 1e-4, "fused BD joint {k}");
+    }
+
+    // 3. A dead hub: the runtime's answers, untouched.
+    drop(hub);
+    let start = std::time::Instant::now();
+    loop {
+        let q = now();
+        let (r, combined, confidence, _) = locate_htc(&app, th, stage, q, &mut hj);
+        assert_eq!(r, sys::Result::SUCCESS);
+        let (r, all) = locate_bd(&app, tb, stage, q, &mut bj);
+        assert_eq!(r, sys::Result::SUCCESS);
+        let native = |k: usize, p: &sys::Posef| {
+            k == fake::NATIVE_BODY_INVALID
+                || (xyz(p) - fake::native_body_joint_in_world(k)).norm() < 1e-5
+        };
+        if hj.iter().enumerate().all(|(k, j)| native(k, &j.pose))
+            && bj.iter().enumerate().all(|(k, j)| native(k, &j.pose))
+        {
+            assert_eq!((combined, confidence), (all_bits, sys::BodyJointConfidenceHTC::HIGH));
+            assert!(!all, "the runtime's allJointPosesTracked");
+            assert_eq!(hj[fake::NATIVE_BODY_INVALID].location_flags, flags);
+            assert_eq!(bj[fake::NATIVE_BODY_INVALID].location_flags, flags);
+            break;
+        }
+        assert!(start.elapsed().as_secs() < 3, "still fused");
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
     app.destroy();
 }

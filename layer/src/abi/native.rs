@@ -20,8 +20,13 @@
 //! fused ones, predicted to the query's time in its base space (the runtime's `confidence`,
 //! `skeletonChangedCount` and `time` stay, as `xrGetBodySkeletonFB` stays the runtime's).
 //!
-//! XR_HTC_body_tracking and XR_BD_body_tracking (its 24-joint set): forwarded and each located
-//! body pushed the same way; the app keeps the runtime's answer (not yet the fused one).
+//! XR_HTC_body_tracking and XR_BD_body_tracking (its 24-joint set) the same way, through the
+//! same policy ([`answer_fused`]): each located body pushed, and the fused joints answered under
+//! the same conditions, filled by the emulated extensions' own fillers
+//! ([`joints::fill_htc`], [`joints::fill_bd`]) so the spec's flags are theirs: HTC's
+//! `combinedLocationFlags` and `confidenceLevel` and BD's `allJointPosesTracked` then describe
+//! the fused joints (HTC's `skeletonGenerationId` stays the runtime's, as
+//! `xrGetBodySkeletonHTC` does). BD's 16-joint set is forwarded untouched.
 
 use std::sync::atomic::Ordering;
 
@@ -248,7 +253,6 @@ unsafe fn feed_and_fuse_body(
     i: &sys::BodyJointsLocateInfoFB,
     l: &mut sys::BodyJointLocationsFB,
 ) {
-    let s = &t.session;
     let set = xrfusion_ipc::skeleton::engine_set(t.set);
     if l.joint_count as usize != set.count() || l.joint_locations.is_null() {
         return;
@@ -257,22 +261,35 @@ unsafe fn feed_and_fuse_body(
     let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, set.count()) };
     let active = l.is_active == sys::TRUE;
     let located = out.iter().map(|j| (j.location_flags, j.pose));
-    let Some((base_from_stage, host)) = push_body(inst, t, i.base_space, i.time, active, located)
-    else {
-        return;
-    };
-    if !s.focused.load(Ordering::Relaxed) {
+    let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
+    answer_fused(inst, t, at, |sk, base_from_stage| {
+        let fused = joints::fill_fb_if_active(Some(sk), set, Some(base_from_stage), out);
+        if fused {
+            l.is_active = sys::TRUE;
+        }
+        fused
+    });
+}
+
+/// The fused answer to a native body query, the same for every body extension: while the
+/// session is FOCUSED and the hub's snapshot is fresh with a measured body
+/// ([`joints::has_measured_body`]) at `host` (the query's time), `fill` overwrites the app's
+/// answer from it (the skeleton predicted to that time; the layer's STAGE in the query's base
+/// space) and says whether it did (it leaves the runtime's answer when the fused body is
+/// inactive). Notes which answer the app got (one log line per change).
+fn answer_fused(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    (base_from_stage, host): (nalgebra::Isometry3<f64>, i64),
+    fill: impl FnOnce(&xrfusion_engine::pipeline::Skeleton, &nalgebra::Isometry3<f64>) -> bool,
+) {
+    if !t.session.focused.load(Ordering::Relaxed) {
         return;
     }
     let fused = inst.hub.with_skeleton_at(host, |sk| match sk {
-        Some(sk) if joints::has_measured_body(sk) => {
-            joints::fill_fb_if_active(Some(sk), set, Some(&base_from_stage), out)
-        }
+        Some(sk) if joints::has_measured_body(sk) => fill(sk, &base_from_stage),
         _ => false,
     });
-    if fused {
-        l.is_active = sys::TRUE;
-    }
     inst.hub.note_native_body_answer(fused);
 }
 
@@ -381,18 +398,9 @@ unsafe extern "system" fn locate_body_joints_htc(
         if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
             if !info.is_null() && !locations.is_null() && !inst.bypassed() {
                 catch(&inst, "xrLocateBodyJointsHTC", || {
+                    inst.maybe_test_panic("xrLocateBodyJointsHTC");
                     // SAFETY: non-null, and valid: the runtime just answered the same call.
-                    let (i, l) = unsafe { (&*info, &*locations) };
-                    let n = l.joint_location_count as usize;
-                    if n != HTC_BODY_JOINT_COUNT || l.joint_locations.is_null() {
-                        return;
-                    }
-                    // SAFETY: the app's array of 26 joints (count checked), just written.
-                    let js = unsafe { std::slice::from_raw_parts(l.joint_locations, n) };
-                    // HTC has no isActive: a body with no valid joint is not one.
-                    let active = !l.combined_location_flags.is_empty();
-                    let located = js.iter().map(|j| (j.location_flags, j.pose));
-                    push_body(&inst, &t, i.base_space, i.time, active, located);
+                    unsafe { feed_and_fuse_htc(&inst, &t, &*info, &mut *locations) }
                 });
             }
         }
@@ -450,21 +458,88 @@ unsafe extern "system" fn locate_body_joints_bd(
         if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
             if !info.is_null() && !locations.is_null() && !inst.bypassed() {
                 catch(&inst, "xrLocateBodyJointsBD", || {
+                    inst.maybe_test_panic("xrLocateBodyJointsBD");
                     // SAFETY: non-null, and valid: the runtime just answered the same call.
-                    let (i, l) = unsafe { (&*info, &*locations) };
-                    let n = l.joint_location_count as usize;
-                    if n != BD_BODY_JOINT_COUNT || l.joint_locations.is_null() {
-                        return;
-                    }
-                    // SAFETY: the app's array of 24 joints (count checked), just written.
-                    let js = unsafe { std::slice::from_raw_parts(l.joint_locations, n) };
-                    let located = js.iter().map(|j| (j.location_flags, j.pose));
-                    let valid = sys::SpaceLocationFlags::POSITION_VALID;
-                    let active = js.iter().any(|j| j.location_flags.contains(valid));
-                    push_body(&inst, &t, i.base_space, i.time, active, located);
+                    unsafe { feed_and_fuse_bd(&inst, &t, &*info, &mut *locations) }
                 });
             }
         }
         r
     })
+}
+
+/// [`feed_and_fuse_body`] for XR_HTC_body_tracking: the fused joints are filled into a copy
+/// first, so the runtime's answer stands whole when the fused body is inactive.
+///
+/// # Safety
+/// `l` is the app's output struct the runtime just filled successfully (its array valid for
+/// `joint_location_count` joints).
+unsafe fn feed_and_fuse_htc(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    i: &sys::BodyJointsLocateInfoHTC,
+    l: &mut sys::BodyJointLocationsHTC,
+) {
+    let n = l.joint_location_count as usize;
+    if n != HTC_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+        return;
+    }
+    // SAFETY: the app's array of 26 joints (count checked), just written by the runtime.
+    let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
+    // HTC has no isActive: a body with no valid joint is not one.
+    let active = !l.combined_location_flags.is_empty();
+    let located = out.iter().map(|j| (j.location_flags, j.pose));
+    let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
+    answer_fused(inst, t, at, |sk, base_from_stage| {
+        let mut fused = [sys::BodyJointLocationHTC {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: crate::convert::IDENTITY,
+        }; HTC_BODY_JOINT_COUNT];
+        let (ok, combined, confidence) =
+            joints::fill_htc(Some(sk), Some(base_from_stage), &mut fused);
+        if ok {
+            out.copy_from_slice(&fused);
+            l.combined_location_flags = combined;
+            l.confidence_level = confidence;
+        }
+        ok
+    });
+}
+
+/// [`feed_and_fuse_body`] for XR_BD_body_tracking's 24-joint set, like
+/// [`feed_and_fuse_htc`].
+///
+/// # Safety
+/// `l` is the app's output struct the runtime just filled successfully (its array valid for
+/// `joint_location_count` joints).
+unsafe fn feed_and_fuse_bd(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    i: &sys::BodyJointsLocateInfoBD,
+    l: &mut sys::BodyJointLocationsBD,
+) {
+    let n = l.joint_location_count as usize;
+    if n != BD_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+        return;
+    }
+    // SAFETY: the app's array of 24 joints (count checked), just written by the runtime.
+    let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
+    let valid = sys::SpaceLocationFlags::POSITION_VALID;
+    let active = out.iter().any(|j| j.location_flags.contains(valid));
+    let located = out.iter().map(|j| (j.location_flags, j.pose));
+    let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
+    answer_fused(inst, t, at, |sk, base_from_stage| {
+        let mut fused = [sys::BodyJointLocationBD {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: crate::convert::IDENTITY,
+        }; BD_BODY_JOINT_COUNT];
+        // Any valid joint: the filler leaves every flag clear when the fused body is inactive.
+        let all_tracked = joints::fill_bd(Some(sk), Some(base_from_stage), &mut fused);
+        let ok = fused[0].location_flags.contains(valid);
+        if ok {
+            out.copy_from_slice(&fused);
+            l.all_joint_poses_tracked = all_tracked.into();
+        }
+        ok
+    });
 }
