@@ -13,7 +13,6 @@ use std::sync::{Arc, LazyLock, Mutex};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use openxr_sys as xr;
-use xrfusion_engine::motion::SEGMENT_COUNT;
 use xrfusion_engine::sim::native_body::NativeBodySim;
 use xrfusion_engine::skeleton::joint_sets::{locate_body, JointSet, JointSourceRef};
 use xrfusion_engine::skeleton::{HandJoint, Side, HAND_JOINT_COUNT};
@@ -1901,15 +1900,8 @@ impl Runtime {
         }
         let truth = self.inst(s.instance)?.truth.clone();
         let Some(b) = self.stage_from_space(base, time)? else { return Ok(None) };
-        let mut sk = truth.skeleton(time);
-        let segments: [Isometry3<f64>; SEGMENT_COUNT] =
-            std::array::from_fn(|i| sk.joints[i].stage_from_joint);
         let bt = self.body_trackers.get_mut(&tracker).ok_or(xr::Result::ERROR_HANDLE_INVALID)?;
-        let est = bt.estimator.estimate(&segments, truth.scenario_s(time));
-        for (j, e) in sk.joints.iter_mut().zip(est) {
-            j.stage_from_joint = e.stage_from_segment;
-            j.tracked = e.tracked;
-        }
+        let sk = truth.estimated_skeleton(&mut bt.estimator, time);
         let mut locs = Vec::with_capacity(set.count());
         if !locate_body(Some(&sk), set, &mut locs) {
             return Ok(None);

@@ -22,9 +22,10 @@
 use std::path::Path;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use xrfusion_engine::motion::{Segment, SegmentPoses};
+use xrfusion_engine::motion::{Segment, SegmentPoses, SEGMENT_COUNT};
 use xrfusion_engine::pipeline::{FusedJoint, JointId, JointSource, Skeleton};
 use xrfusion_engine::scenario::Scenario;
+use xrfusion_engine::sim::native_body::NativeBodySim;
 use xrfusion_engine::sim::Simulation;
 use xrfusion_engine::skeleton::{
     hand_segment_from_xr_wrist, relaxed_hand, HandJoint, Side, HAND_JOINT_COUNT, HAND_JOINT_RADII_M,
@@ -189,6 +190,22 @@ impl Truth {
             }
         }
         Skeleton { time: Timestamp(t_ns - self.epoch_ns), joints }
+    }
+
+    /// What a native body tracker reports at `t_ns`: [`Truth::skeleton`] with every segment
+    /// replaced by `estimator`'s estimate of it (pose and tracked flag); the hands stay the
+    /// truth's. The runtime's native body trackers and the tests' offline references both go
+    /// through this.
+    pub fn estimated_skeleton(&self, estimator: &mut NativeBodySim, t_ns: i64) -> Skeleton {
+        let mut sk = self.skeleton(t_ns);
+        let segments: [Isometry3<f64>; SEGMENT_COUNT] =
+            std::array::from_fn(|i| sk.joints[i].stage_from_joint);
+        let est = estimator.estimate(&segments, self.scenario_s(t_ns));
+        for (j, e) in sk.joints.iter_mut().zip(est) {
+            j.stage_from_joint = e.stage_from_segment;
+            j.tracked = e.tracked;
+        }
+        sk
     }
 }
 
