@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use serde_json::Value;
+use xrfusion_engine::skeleton::joint_sets::JointSet;
 use xrfusion_harness::{cargo_build, profile_dir, workspace_root, XrEnv, DEBIAN_LOADER};
 
 const PROBE: &str = env!("CARGO_BIN_EXE_xrfusion-probe");
@@ -258,6 +259,8 @@ struct HubRun {
     json: Value,
     stderr: String,
     status: Value,
+    /// The mock runtime's counters (calls that reached it).
+    report: xrfusion_mock_runtime::report::Report,
 }
 
 /// Runs the probe through `loader` against the demo scenario with a hub fed by the scenario
@@ -342,7 +345,8 @@ fn probe_with_hub(
     assert!(j["fatal"].is_null(), "{}", j["fatal"]);
     let errors = env.validation_errors();
     assert!(errors.is_empty(), "validation errors:\n{}", env.validation_output());
-    HubRun { json: j, stderr: out.stderr, status }
+    let report = env.report().unwrap_or_else(|e| panic!("{loader}: {e}"));
+    HubRun { json: j, stderr: out.stderr, status, report }
 }
 
 /// `xrfusion simulate`'s fused-joint mean error on the demo scenario (mm) and its calibration
@@ -450,47 +454,135 @@ fn relaxed_model_error_mm(duration_s: f64) -> f64 {
 const NATIVE_HANDS: &[(&str, &str)] =
     &[("XRFUSION_MOCK_NATIVE_HAND_TRACKING", "1"), ("XRFUSION_MOCK_NATIVE_FINGER_CURL", "1")];
 
-/// The mock runtime with its own XR_FB_body_tracking: the truth through its simulated
-/// inside-out estimator (about 28 mm RMS per joint, joints now and then only inferred).
-const NATIVE_BODY: &[(&str, &str)] = &[("XRFUSION_MOCK_NATIVE_BODY_TRACKING", "1")];
+/// One native body extension of the mock runtime, for [`NATIVE_BODIES`].
+struct NativeBody {
+    /// The `XRFUSION_MOCK_NATIVE_BODY_TRACKING` value (`1` is FB alone; `meta` brings FB, which
+    /// it depends on).
+    mock: &'static str,
+    /// The probe's set that is then the runtime's own, and its runtime function.
+    set: &'static str,
+    locate: &'static str,
+    /// A set the layer emulates in that run from the same fused skeleton, sharing body joints.
+    emulated: &'static str,
+    emulated_set: JointSet,
+}
 
-/// A runtime with its own, imperfect, body tracking: through the layer with a hub the app's FB
-/// body joints are the hub's fused ones (the layer says so) with the runtime's body among the
-/// hub's sources (it counted the layer's bodies), active on every located frame, and within
-/// twice `simulate`'s error on the scenario. With the hub killed mid-run the app keeps an
-/// active body every frame: the runtime's own joints.
-#[test]
-fn a_native_body_tracker_is_fused_and_the_app_gets_the_fused_body() {
-    let (sim_err_mm, _) = simulate_reference();
-    for loader in ["static", DEBIAN_LOADER] {
-        let HubRun { json: j, stderr, status } = probe_with_hub(loader, 14.0, None, NATIVE_BODY);
-        assert!(
-            stderr.contains("answering with the hub's fused body"),
-            "{loader}: the fused answer was never used\n{stderr}"
-        );
-        assert!(status["native"]["bodies"]["accepted"].as_u64().unwrap() > 500, "{status}");
-        let s = &j["sets"]["fb_body"];
-        eprintln!(
-            "{loader}: fb_body with the native body fused: {s} (simulate {sim_err_mm:.1} mm)"
-        );
-        let located = s["frames_located"].as_u64().unwrap();
-        assert!(located > 500, "{loader}: {s}");
-        assert_eq!(s["frames_active"].as_u64().unwrap(), located, "{loader}: {s}");
-        let mean = s["mean_mm"].as_f64().unwrap();
-        assert!(mean <= 2.0 * sim_err_mm, "{loader}: FB body {mean:.1} mm vs {sim_err_mm:.1} mm");
+/// Every body extension a runtime may have natively; each is the truth through the mock's
+/// simulated inside-out estimator (about 28 mm RMS per joint, joints now and then inferred).
+const NATIVE_BODIES: [NativeBody; 4] = [
+    NativeBody {
+        mock: "1",
+        set: "fb_body",
+        locate: "xrLocateBodyJointsFB",
+        emulated: "htc_body",
+        emulated_set: JointSet::HtcBody,
+    },
+    NativeBody {
+        mock: "meta",
+        set: "meta_full_body",
+        locate: "xrLocateBodyJointsFB",
+        emulated: "htc_body",
+        emulated_set: JointSet::HtcBody,
+    },
+    NativeBody {
+        mock: "htc",
+        set: "htc_body",
+        locate: "xrLocateBodyJointsHTC",
+        emulated: "bd_body",
+        emulated_set: JointSet::BdBody,
+    },
+    NativeBody {
+        mock: "bd",
+        set: "bd_body",
+        locate: "xrLocateBodyJointsBD",
+        emulated: "htc_body",
+        emulated_set: JointSet::HtcBody,
+    },
+];
+
+/// The mean distance (mm) from the truth of what the mock runtime's native body tracker of
+/// `set` reports (its estimator, configured as the mock's default, through the same
+/// `Truth::estimated_skeleton`) over the run's scenario times at 90 Hz: the runtime's own
+/// answer, scored as the probe scores the app's joints.
+fn native_estimator_error_mm(set: JointSet, duration_s: f64) -> f64 {
+    use xrfusion_engine::skeleton::joint_sets::locate_body;
+    use xrfusion_mock_runtime::truth::{load_scenario, Truth};
+    let (_, path) = hub::scenario();
+    let sc = load_scenario(Some(&path)).unwrap();
+    let truth = Truth::new(&sc, sc.seed, 0).unwrap();
+    let noise = xrfusion_mock_runtime::config::Config::default().native_body_noise;
+    let mut estimator = xrfusion_engine::sim::native_body::NativeBodySim::new(noise, sc.seed);
+    let (mut got, mut want) = (Vec::new(), Vec::new());
+    let (mut sum, mut n) = (0.0, 0);
+    for k in 0..(duration_s * 90.0) as i64 {
+        let t = k * 1_000_000_000 / 90;
+        assert!(locate_body(Some(&truth.estimated_skeleton(&mut estimator, t)), set, &mut got));
+        assert!(locate_body(Some(&truth.skeleton(t)), set, &mut want));
+        for (g, w) in got.iter().zip(&want) {
+            sum += (g.pose.translation.vector - w.pose.translation.vector).norm();
+            n += 1;
+        }
     }
-    let HubRun { json: j, stderr, .. } =
-        probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), NATIVE_BODY);
-    let lines: Vec<&str> = stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
-    let fused = lines.iter().position(|l| l.contains("the hub's fused body"));
-    let own = lines.iter().rposition(|l| l.contains("the runtime's own body"));
-    assert!(
-        fused.zip(own).is_some_and(|(f, o)| o > f),
-        "fused, then the runtime's own once the hub died: {lines:#?}"
-    );
-    let s = &j["sets"]["fb_body"];
-    eprintln!("hub killed at 9 s: fb_body {s}");
-    assert_eq!(s["frames_active"], s["frames_located"], "never inactive: {s}");
+    sum / n as f64 * 1e3
+}
+
+/// A runtime with its own, imperfect, body tracking, for each body extension in turn
+/// ([`NATIVE_BODIES`]): through the layer with a hub, the app's tracker of that set is the
+/// runtime's (its locate calls reach the runtime), the hub counted the layer's bodies, and the
+/// app's joints are the hub's fused ones: the layer says so, and they are where the set the
+/// layer emulates from the same fused skeleton puts the same points (far closer than the
+/// runtime's own estimate, whose error is the reference), active on every located frame and
+/// within twice `simulate`'s error on the scenario. With the hub killed mid-run the app keeps
+/// an active body every frame: the runtime's own joints.
+#[test]
+fn a_native_body_tracker_is_fused_and_the_app_gets_the_fused_body_for_every_extension() {
+    let (sim_err_mm, _) = simulate_reference();
+    for NativeBody { mock: value, set: name, locate, emulated, emulated_set } in NATIVE_BODIES {
+        // The runtime's own body joints are this far from the truth, and so from the fused ones.
+        let native_mm = native_estimator_error_mm(emulated_set, 14.0);
+        let mock = [("XRFUSION_MOCK_NATIVE_BODY_TRACKING", value)];
+        for loader in ["static", DEBIAN_LOADER] {
+            let HubRun { json: j, stderr, status, report } =
+                probe_with_hub(loader, 14.0, None, &mock);
+            assert!(
+                stderr.contains("answering with the hub's fused body"),
+                "{loader}: {name}: the fused answer was never used\n{stderr}"
+            );
+            let s = &j["sets"][name];
+            eprintln!(
+                "{loader}: {name} with the native body fused: {s} (simulate {sim_err_mm:.1} mm, \
+                 the native estimator's {emulated} joints {native_mm:.1} mm)"
+            );
+            let located = s["frames_located"].as_u64().unwrap();
+            assert!(located > 500, "{loader}: {name}: {s}");
+            assert!(report.calls_to(locate) >= located, "{loader}: {name} is not the runtime's");
+            assert!(status["native"]["bodies"]["accepted"].as_u64().unwrap() > 500, "{status}");
+            assert_eq!(s["frames_active"].as_u64().unwrap(), located, "{loader}: {name}: {s}");
+            let mean = s["mean_mm"].as_f64().unwrap();
+            assert!(
+                mean <= 2.0 * sim_err_mm,
+                "{loader}: {name} {mean:.1} mm vs simulate's {sim_err_mm:.1} mm"
+            );
+            let agree = s["agreement_mm"][emulated].as_f64();
+            assert!(
+                agree.is_some_and(|a| a < 0.2 * native_mm),
+                "{loader}: {name} is {agree:?} mm from the emulated {emulated} (the runtime's \
+                 own body is {native_mm:.1} mm off): {s}"
+            );
+        }
+        let HubRun { json: j, stderr, .. } = probe_with_hub(DEBIAN_LOADER, 16.0, Some(9.0), &mock);
+        let lines: Vec<&str> =
+            stderr.lines().filter(|l| l.starts_with("[xrfusion layer]")).collect();
+        let fused = lines.iter().position(|l| l.contains("the hub's fused body"));
+        let own = lines.iter().rposition(|l| l.contains("the runtime's own body"));
+        assert!(
+            fused.zip(own).is_some_and(|(f, o)| o > f),
+            "{name}: fused, then the runtime's own once the hub died: {lines:#?}"
+        );
+        let s = &j["sets"][name];
+        eprintln!("hub killed at 9 s: {name} {s}");
+        assert_eq!(s["frames_active"], s["frames_located"], "{name}: never inactive: {s}");
+    }
 }
 
 /// A runtime with its own hand tracking whose fingers curl: through the layer with a hub the
@@ -502,7 +594,8 @@ fn a_native_body_tracker_is_fused_and_the_app_gets_the_fused_body() {
 fn a_native_hand_tracker_is_fused_and_the_app_gets_the_curled_fingers() {
     let relaxed_mm = relaxed_model_error_mm(14.0);
     for loader in ["static", DEBIAN_LOADER] {
-        let HubRun { json: j, stderr, status } = probe_with_hub(loader, 14.0, None, NATIVE_HANDS);
+        let HubRun { json: j, stderr, status, .. } =
+            probe_with_hub(loader, 14.0, None, NATIVE_HANDS);
         assert!(
             stderr.contains("answering with the hub's fused hands"),
             "{loader}: the fused answer was never used\n{stderr}"

@@ -24,7 +24,10 @@
 //!   space against the scenario's head device.
 //! - Output (JSON, stdout or `--out`): extensions offered and enabled, per-set first-active time
 //!   (seconds after the first frame, and in scenario time), per-set mean/p95/max position error
-//!   in mm of active joints, frames, session states, errors returned per function.
+//!   in mm of active joints, frames, session states, errors returned per function. Per pair of
+//!   body sets, `agreement_mm`: the mean distance between their joints that map the same point
+//!   of the skeleton (same `joint_sets` source), over the frames both were active, joints with
+//!   POSITION_VALID: near 0 when both answer from the same fused skeleton.
 //! - `--provoke-validation-error` makes one deliberately invalid `xrLocateSpace` call (a wrong
 //!   output struct type) so a test can check that the core validation layer reports it.
 //!
@@ -103,8 +106,14 @@ struct SetReport {
     mean_mm: Option<f64>,
     p95_mm: Option<f64>,
     max_mm: Option<f64>,
+    /// Per other body set: the mean distance (mm) of the joints both sets map from the same
+    /// skeleton point, over the frames both were active.
+    agreement_mm: BTreeMap<String, f64>,
     #[serde(skip)]
     errors_mm: Vec<f64>,
+    /// Per other body set: (sum of distances in mm, count), for `agreement_mm`.
+    #[serde(skip)]
+    agreement_sums: BTreeMap<String, (f64, u64)>,
 }
 
 impl SetReport {
@@ -118,6 +127,12 @@ impl SetReport {
         self.mean_mm = Some(e.iter().sum::<f64>() / e.len() as f64);
         self.p95_mm = Some(e[((e.len() as f64 * 0.95).ceil() as usize).clamp(1, e.len()) - 1]);
         self.max_mm = e.last().copied();
+        self.agreement_mm = self
+            .agreement_sums
+            .iter()
+            .filter(|(_, (_, n))| *n > 0)
+            .map(|(k, (sum, n))| (k.clone(), sum / *n as f64))
+            .collect();
     }
 }
 
@@ -300,6 +315,20 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
     let mut exit_requested = false;
     let deadline = Instant::now() + Duration::from_secs_f64(args.duration_s + 10.0);
     let mut body_out = Vec::new();
+    // Per ordered pair of body sets (a, b): the (index in a, index in b) of the joints both map
+    // from the same skeleton point.
+    type SharedJoints = (usize, usize, Vec<(usize, usize)>);
+    let shared: Vec<SharedJoints> = (0..bodies.len())
+        .flat_map(|a| (0..bodies.len()).filter(move |b| *b != a).map(move |b| (a, b)))
+        .map(|(a, b)| {
+            let (ja, jb) = (bodies[a].2.joints(), bodies[b].2.joints());
+            let pairs = (0..ja.len())
+                .filter_map(|i| jb.iter().position(|d| d.source == ja[i].source).map(|k| (i, k)))
+                .collect();
+            (a, b, pairs)
+        })
+        .collect();
+    let mut located: Vec<Option<Vec<(u64, xr::Posef)>>> = vec![None; bodies.len()];
     'main: loop {
         if Instant::now() > deadline {
             return Err("the session never reached EXITING".into());
@@ -384,7 +413,8 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
                 }
             }
         }
-        for (name, kind, jset, tracker) in &bodies {
+        for (b, (name, kind, jset, tracker)) in bodies.iter().enumerate() {
+            located[b] = None;
             let fn_name = match kind {
                 BodyKind::Fb | BodyKind::Meta => "xrLocateBodyJointsFB",
                 BodyKind::Htc => "xrLocateBodyJointsHTC",
@@ -408,6 +438,23 @@ fn run(args: &Args, rep: &mut ProbeReport) -> Result<(), String> {
                     set.errors_mm.push(position_error_mm(pose, &w.pose.translation.vector));
                 }
             }
+            located[b] = Some(joints);
+        }
+        for (a, b, pairs) in &shared {
+            let (Some(ja), Some(jb)) = (&located[*a], &located[*b]) else { continue };
+            let (mut sum, mut n) = (0.0, 0);
+            for &(i, k) in pairs {
+                let ((fa, pa), (fb, pb)) = (ja[i], jb[k]);
+                if fa & fb & POSITION_VALID != 0 {
+                    let p = &pb.position;
+                    let want = Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+                    sum += position_error_mm(&pa, &want);
+                    n += 1;
+                }
+            }
+            let set = rep.sets.get_mut(bodies[*a].0).expect("set");
+            let e = set.agreement_sums.entry(bodies[*b].0.to_string()).or_default();
+            (e.0, e.1) = (e.0 + sum, e.1 + n);
         }
         if rep.check("xrEndFrame", stream.end(t, xr::EnvironmentBlendMode::OPAQUE, &[])).is_some() {
             rep.frames += 1;
