@@ -10,6 +10,7 @@ use std::path::Path;
 use std::sync::Mutex;
 
 use fake::harness::{self, App};
+use fake::NativeTracker as Native;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use openxr_sys as sys;
 use sys::pfn;
@@ -41,10 +42,6 @@ fn private_dir() -> tempfile::TempDir {
 }
 
 /// An app whose layer instance reads the hub at `dir` (an empty directory = no hub).
-/// The native-tracking tests, one at a time: each runs a stand-in hub and times the layer's
-/// switch between the runtime's answer and the fused one.
-static NATIVE_TESTS: Mutex<()> = Mutex::new(());
-
 fn app_at(dir: &Path, exts: &[&str]) -> App {
     let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
     std::env::set_var(xrfusion_layer::hub::HUB_DIR_ENV, dir);
@@ -250,7 +247,7 @@ fn native_hand_tracking_passes_through_to_the_runtime() {
     );
     let (r, t) = app.hand_tracker(sys::HandEXT::LEFT);
     assert_eq!(r, sys::Result::SUCCESS);
-    assert_eq!(t.into_raw(), fake::NATIVE_HAND_TRACKER, "the runtime's own tracker, not ours");
+    assert!(fake::is_native_tracker(t.into_raw(), Native::Hand), "the runtime's own, not ours");
     app.destroy();
 }
 
@@ -1449,7 +1446,6 @@ fn xyz(p: &sys::Posef) -> Vector3<f64> {
 /// query the runtime just lost.
 #[test]
 fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
-    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = private_dir();
     // A stand-in hub: the control socket (collecting hands) and the snapshot.
     let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
@@ -1463,7 +1459,7 @@ fn native_hand_joints_feed_the_hub_and_the_app_gets_the_fused_hand() {
     let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
     let (r, t) = app.hand_tracker(sys::HandEXT::LEFT);
     assert_eq!(r, sys::Result::SUCCESS);
-    assert_eq!(t.into_raw(), fake::NATIVE_HAND_TRACKER);
+    assert!(fake::is_native_tracker(t.into_raw(), Native::Hand));
     let mut joints = harness::empty_hand_joints();
 
     // 1. The pushed hand: the runtime's joints in STAGE, at the query's host time.
@@ -1600,7 +1596,6 @@ fn locate_fb(
 /// kept; with a dead hub the runtime's answer is untouched.
 #[test]
 fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
-    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
     let dir = private_dir();
     let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
@@ -1620,7 +1615,7 @@ fn native_fb_body_joints_feed_the_hub_and_the_app_gets_the_fused_body() {
     let mut t = sys::BodyTrackerFB::NULL;
     // SAFETY: valid pointers.
     assert_eq!(unsafe { create(app.session, &ci, &mut t) }, sys::Result::SUCCESS);
-    assert_eq!(t.into_raw(), fake::NATIVE_BODY_TRACKER, "the runtime's own handle");
+    assert!(fake::is_native_tracker(t.into_raw(), Native::Fb), "the runtime's own handle");
     let empty = sys::BodyJointLocationFB {
         location_flags: sys::SpaceLocationFlags::EMPTY,
         pose: xrfusion_layer::convert::IDENTITY,
@@ -1767,7 +1762,6 @@ fn locate_bd(
 /// the hub gone, the runtime's answer again.
 #[test]
 fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
-    let _one = NATIVE_TESTS.lock().unwrap_or_else(|e| e.into_inner());
     use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
     use xrfusion_ipc::BodyJointSet;
     let dir = private_dir();
@@ -1788,7 +1782,7 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
     };
     // SAFETY: valid pointers.
     assert_eq!(unsafe { chtc(app.session, &ci, &mut th) }, sys::Result::SUCCESS);
-    assert_eq!(th.into_raw(), fake::NATIVE_BODY_TRACKER + 1, "the runtime's own handle");
+    assert!(fake::is_native_tracker(th.into_raw(), Native::Htc), "the runtime's own handle");
     let mut tb = sys::BodyTrackerBD::NULL;
     let ci = sys::BodyTrackerCreateInfoBD {
         ty: sys::BodyTrackerCreateInfoBD::TYPE,
@@ -1797,6 +1791,7 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
     };
     // SAFETY: valid pointers.
     assert_eq!(unsafe { cbd(app.session, &ci, &mut tb) }, sys::Result::SUCCESS);
+    assert!(fake::is_native_tracker(tb.into_raw(), Native::Bd), "the runtime's own handle");
     let id = xrfusion_layer::convert::IDENTITY;
     let flags = sys::SpaceLocationFlags::EMPTY;
     let mut hj = vec![sys::BodyJointLocationHTC { location_flags: flags, pose: id }; 26];

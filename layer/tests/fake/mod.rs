@@ -51,6 +51,41 @@ struct World {
     actions: HashMap<u64, u64>,
     /// Queued session state changes: (instance, session, state).
     events: Vec<(u64, u64, sys::SessionState)>,
+    /// The live native trackers, each with a handle of its own as a real runtime's: the layer
+    /// keeps its native trackers in process-wide maps keyed by handle, so one fixed handle
+    /// shared by the tests' instances let one test's tracker replace (and its destroy remove)
+    /// another's.
+    native_trackers: HashMap<u64, NativeTracker>,
+}
+
+/// What a native tracker of the fake is.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum NativeTracker {
+    Hand,
+    Fb,
+    Htc,
+    Bd,
+}
+
+fn new_native_tracker(kind: NativeTracker) -> u64 {
+    let h = HANDLES.fetch_add(1, Ordering::Relaxed);
+    world().native_trackers.insert(h, kind);
+    h
+}
+
+/// Whether `raw` is a live native tracker of `kind` the fake made.
+pub fn is_native_tracker(raw: u64, kind: NativeTracker) -> bool {
+    world().native_trackers.get(&raw) == Some(&kind)
+}
+
+fn destroy_native_tracker(raw: u64, kind: NativeTracker) -> sys::Result {
+    let mut w = world();
+    if w.native_trackers.get(&raw) == Some(&kind) {
+        w.native_trackers.remove(&raw);
+        sys::Result::SUCCESS
+    } else {
+        sys::Result::ERROR_HANDLE_INVALID
+    }
 }
 
 static WORLD: LazyLock<Mutex<World>> = LazyLock::new(Default::default);
@@ -709,25 +744,18 @@ unsafe extern "system" fn begin_frame(
     sys::Result::SUCCESS
 }
 
-/// The handle the fake's native hand tracking hands out.
-pub const NATIVE_HAND_TRACKER: u64 = 0xAAAA;
-
 unsafe extern "system" fn native_create_hand_tracker(
     _session: sys::Session,
     _info: *const sys::HandTrackerCreateInfoEXT,
     out: *mut sys::HandTrackerEXT,
 ) -> sys::Result {
     // SAFETY: valid out pointer.
-    unsafe { *out = sys::HandTrackerEXT::from_raw(NATIVE_HAND_TRACKER) };
+    unsafe { *out = sys::HandTrackerEXT::from_raw(new_native_tracker(NativeTracker::Hand)) };
     sys::Result::SUCCESS
 }
 
 unsafe extern "system" fn native_destroy_hand_tracker(t: sys::HandTrackerEXT) -> sys::Result {
-    if t.into_raw() == NATIVE_HAND_TRACKER {
-        sys::Result::SUCCESS
-    } else {
-        sys::Result::ERROR_HANDLE_INVALID
-    }
+    destroy_native_tracker(t.into_raw(), NativeTracker::Hand)
 }
 
 /// Where the fake's native hand joint `j` is, in the world (= STAGE) frame.
@@ -750,7 +778,7 @@ unsafe extern "system" fn native_locate_hand_joints(
     info: *const sys::HandJointsLocateInfoEXT,
     locations: *mut sys::HandJointLocationsEXT,
 ) -> sys::Result {
-    if t.into_raw() != NATIVE_HAND_TRACKER {
+    if !is_native_tracker(t.into_raw(), NativeTracker::Hand) {
         return sys::Result::ERROR_HANDLE_INVALID;
     }
     // SAFETY: the app's valid structs.
@@ -794,8 +822,6 @@ unsafe extern "system" fn native_locate_hand_joints(
     sys::Result::SUCCESS
 }
 
-/// The handle the fake's native body tracking hands out.
-pub const NATIVE_BODY_TRACKER: u64 = 0xBBBB;
 /// The fake's native body joint the runtime only infers (valid, not tracked).
 pub const NATIVE_BODY_INFERRED: usize = 5;
 /// The fake's native body joint the runtime does not locate at all (no flags).
@@ -807,16 +833,12 @@ unsafe extern "system" fn native_create_body_tracker(
     out: *mut sys::BodyTrackerFB,
 ) -> sys::Result {
     // SAFETY: valid out pointer.
-    unsafe { *out = sys::BodyTrackerFB::from_raw(NATIVE_BODY_TRACKER) };
+    unsafe { *out = sys::BodyTrackerFB::from_raw(new_native_tracker(NativeTracker::Fb)) };
     sys::Result::SUCCESS
 }
 
 unsafe extern "system" fn native_destroy_body_tracker(t: sys::BodyTrackerFB) -> sys::Result {
-    if t.into_raw() == NATIVE_BODY_TRACKER {
-        sys::Result::SUCCESS
-    } else {
-        sys::Result::ERROR_HANDLE_INVALID
-    }
+    destroy_native_tracker(t.into_raw(), NativeTracker::Fb)
 }
 
 /// Where the fake's native body joint `j` is, in the world (= STAGE) frame.
@@ -831,7 +853,7 @@ unsafe extern "system" fn native_locate_body_joints(
     info: *const sys::BodyJointsLocateInfoFB,
     locations: *mut sys::BodyJointLocationsFB,
 ) -> sys::Result {
-    if t.into_raw() != NATIVE_BODY_TRACKER {
+    if !is_native_tracker(t.into_raw(), NativeTracker::Fb) {
         return sys::Result::ERROR_HANDLE_INVALID;
     }
     // SAFETY: the app's valid structs.
@@ -858,7 +880,7 @@ unsafe extern "system" fn native_create_body_tracker_htc(
     out: *mut sys::BodyTrackerHTC,
 ) -> sys::Result {
     // SAFETY: valid out pointer.
-    unsafe { *out = sys::BodyTrackerHTC::from_raw(NATIVE_BODY_TRACKER + 1) };
+    unsafe { *out = sys::BodyTrackerHTC::from_raw(new_native_tracker(NativeTracker::Htc)) };
     sys::Result::SUCCESS
 }
 
@@ -868,7 +890,7 @@ unsafe extern "system" fn native_create_body_tracker_bd(
     out: *mut sys::BodyTrackerBD,
 ) -> sys::Result {
     // SAFETY: valid out pointer.
-    unsafe { *out = sys::BodyTrackerBD::from_raw(NATIVE_BODY_TRACKER + 2) };
+    unsafe { *out = sys::BodyTrackerBD::from_raw(new_native_tracker(NativeTracker::Bd)) };
     sys::Result::SUCCESS
 }
 
@@ -896,10 +918,13 @@ fn native_body_joint(base: &Isometry3<f64>, j: usize) -> (sys::SpaceLocationFlag
 
 /// The fake's native HTC body: the joints of [`native_body_joint`].
 unsafe extern "system" fn native_locate_body_joints_htc(
-    _t: sys::BodyTrackerHTC,
+    t: sys::BodyTrackerHTC,
     info: *const sys::BodyJointsLocateInfoHTC,
     locations: *mut sys::BodyJointLocationsHTC,
 ) -> sys::Result {
+    if !is_native_tracker(t.into_raw(), NativeTracker::Htc) {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    }
     // SAFETY: the app's valid structs.
     let (i, l) = unsafe { (&*info, &mut *locations) };
     let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
@@ -922,10 +947,13 @@ unsafe extern "system" fn native_locate_body_joints_htc(
 
 /// The fake's native BD body: the joints of [`native_body_joint`].
 unsafe extern "system" fn native_locate_body_joints_bd(
-    _t: sys::BodyTrackerBD,
+    t: sys::BodyTrackerBD,
     info: *const sys::BodyJointsLocateInfoBD,
     locations: *mut sys::BodyJointLocationsBD,
 ) -> sys::Result {
+    if !is_native_tracker(t.into_raw(), NativeTracker::Bd) {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    }
     // SAFETY: the app's valid structs.
     let (i, l) = unsafe { (&*info, &mut *locations) };
     let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
