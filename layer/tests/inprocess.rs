@@ -1913,3 +1913,88 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
     }
     app.destroy();
 }
+
+/// A runtime with its own XR_FB_body_tracking but without XR_META_body_tracking_full_body: the
+/// layer advertised META, so an app's META tracker is the layer's own (emulated from the hub's
+/// snapshot, with the spec's validation and skeleton) while its default FB tracker stays the
+/// runtime's; each call goes to the one that made the tracker.
+#[test]
+fn meta_on_a_runtime_with_only_fb_is_the_layers_own_tracker() {
+    let dir = private_dir();
+    fake::set_runtime_extensions(&["XR_FB_body_tracking", "XR_KHR_convert_timespec_time"]);
+    let app = app_at(dir.path(), &["XR_FB_body_tracking", "XR_META_body_tracking_full_body"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let create: pfn::CreateBodyTrackerFB = app.f("xrCreateBodyTrackerFB");
+    let destroy: pfn::DestroyBodyTrackerFB = app.f("xrDestroyBodyTrackerFB");
+    let skeleton_fb: pfn::GetBodySkeletonFB = app.f("xrGetBodySkeletonFB");
+    let tracker = |set: sys::BodyJointSetFB| {
+        let ci = sys::BodyTrackerCreateInfoFB {
+            ty: sys::BodyTrackerCreateInfoFB::TYPE,
+            next: std::ptr::null(),
+            body_joint_set: set,
+        };
+        let mut t = sys::BodyTrackerFB::NULL;
+        // SAFETY: valid pointers.
+        assert_eq!(unsafe { create(app.session, &ci, &mut t) }, sys::Result::SUCCESS);
+        t
+    };
+    let native = tracker(sys::BodyJointSetFB::DEFAULT);
+    assert!(fake::is_native_tracker(native.into_raw(), Native::Fb), "the runtime's own handle");
+    let meta = tracker(sys::BodyJointSetFB::from_raw(1_000_274_000));
+    assert!(!fake::is_native_tracker(meta.into_raw(), Native::Fb), "the layer's own");
+    let empty = sys::BodyJointLocationFB {
+        location_flags: sys::SpaceLocationFlags::EMPTY,
+        pose: xrfusion_layer::convert::IDENTITY,
+    };
+    let (mut j70, mut j84) = (vec![empty; 70], vec![empty; 84]);
+    // No hub: the layer's tracker is inactive, the runtime's answers.
+    assert_eq!(locate_fb(&app, meta, stage, now(), &mut j84).0, sys::Result::SUCCESS);
+    assert!(!locate_fb(&app, meta, stage, now(), &mut j84).1);
+    assert!(locate_fb(&app, native, stage, now(), &mut j70).1);
+    assert_eq!(
+        locate_fb(&app, meta, stage, now(), &mut j70).0,
+        sys::Result::ERROR_VALIDATION_FAILURE,
+        "84 joints for META's set"
+    );
+    // A measured body on the hub: the layer's tracker answers from it, legs included.
+    let t0 = xrfusion_ipc::host_now_ns();
+    let sk = skeleton(t0);
+    let _hub = publish(dir.path(), &sk);
+    let start = std::time::Instant::now();
+    while !locate_fb(&app, meta, stage, now(), &mut j84).1 {
+        assert!(start.elapsed().as_secs() < 3, "never active");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    // 73 LEFT_FOOT_ANKLE is the left foot segment; predicted at most 0.1 s at 0.5 m/s along x.
+    let foot = sk.body(Segment::LeftFoot).unwrap().stage_from_joint.translation.vector;
+    let d = xyz(&j84[73].pose) - foot;
+    assert!(d.x >= -1e-4 && d.x <= 0.05 + 1e-4 && d.y.abs() < 1e-4 && d.z.abs() < 1e-4, "{d:?}");
+    let mut joints = vec![
+        sys::BodySkeletonJointFB {
+            joint: 0,
+            parent_joint: 0,
+            pose: xrfusion_layer::convert::IDENTITY
+        };
+        84
+    ];
+    let mut s = sys::BodySkeletonFB {
+        ty: sys::BodySkeletonFB::TYPE,
+        next: std::ptr::null_mut(),
+        joint_count: 84,
+        joints: joints.as_mut_ptr(),
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { skeleton_fb(meta, &mut s) }, sys::Result::SUCCESS);
+    assert_eq!((joints[83].joint, joints[73].parent_joint), (83, 72));
+    // SAFETY: the handles, destroyed once each; then stale.
+    unsafe {
+        assert_eq!(destroy(meta), sys::Result::SUCCESS);
+        assert_eq!(destroy(native), sys::Result::SUCCESS);
+        // No longer the layer's: it goes down (to whichever instance the layer has, when it
+        // knows no tracker of that handle), and is refused.
+        assert_ne!(destroy(meta), sys::Result::SUCCESS);
+    }
+    assert_ne!(locate_fb(&app, meta, stage, now(), &mut j84).0, sys::Result::SUCCESS);
+    app.destroy();
+}

@@ -269,37 +269,54 @@ unsafe extern "system" fn create_body_tracker_fb(
     info: *const sys::BodyTrackerCreateInfoFB,
     out: *mut sys::BodyTrackerFB,
 ) -> sys::Result {
-    entry("xrCreateBodyTrackerFB", || {
-        let s = match session_for(session, Ext::FbBody) {
-            Ok(s) => s,
-            Err(e) => return e,
-        };
-        let inst = s.instance.clone();
-        guarded(&inst, "xrCreateBodyTrackerFB", || {
-            if info.is_null() || out.is_null() {
-                return VALIDATION;
-            }
-            // SAFETY: non-null; the app's struct for this call.
-            let i = unsafe { &*info };
-            if i.ty != sys::BodyTrackerCreateInfoFB::TYPE {
-                return VALIDATION;
-            }
-            let set = match i.body_joint_set {
-                sys::BodyJointSetFB::DEFAULT => JointSet::FbBody,
-                s if s.into_raw() == FULL_BODY_META && inst.ext_enabled(Ext::MetaFullBody) => {
-                    JointSet::MetaFullBody
-                }
-                _ => return VALIDATION,
-            };
-            let h = state::add_tracker(TrackerState::new(TrackerKind::Fb(set), s.clone(), None));
-            // SAFETY: non-null (checked).
-            unsafe { *out = sys::BodyTrackerFB::from_raw(h) };
-            sys::Result::SUCCESS
-        })
+    entry("xrCreateBodyTrackerFB", || match session_for(session, Ext::FbBody) {
+        // SAFETY: the app's pointers for this call.
+        Ok(s) => unsafe { create_fb_tracker(s, info, out) },
+        Err(e) => e,
     })
 }
 
-unsafe extern "system" fn destroy_body_tracker_fb(t: sys::BodyTrackerFB) -> sys::Result {
+/// The layer's own FB body tracker on `s` (the app's create call, validated): for an emulated
+/// XR_FB_body_tracking, and for XR_META_body_tracking_full_body's set the layer emulates on a
+/// runtime whose own FB trackers lack it (`abi::native`).
+///
+/// # Safety
+/// `info` and `out` are the app's pointers of an `xrCreateBodyTrackerFB` call (NULL or valid).
+pub(super) unsafe fn create_fb_tracker(
+    s: std::sync::Arc<SessionState>,
+    info: *const sys::BodyTrackerCreateInfoFB,
+    out: *mut sys::BodyTrackerFB,
+) -> sys::Result {
+    let inst = s.instance.clone();
+    guarded(&inst, "xrCreateBodyTrackerFB", || {
+        if info.is_null() || out.is_null() {
+            return VALIDATION;
+        }
+        // SAFETY: non-null; the app's struct for this call.
+        let i = unsafe { &*info };
+        if i.ty != sys::BodyTrackerCreateInfoFB::TYPE {
+            return VALIDATION;
+        }
+        let set = match i.body_joint_set {
+            sys::BodyJointSetFB::DEFAULT => JointSet::FbBody,
+            s if s.into_raw() == FULL_BODY_META && inst.ext_enabled(Ext::MetaFullBody) => {
+                JointSet::MetaFullBody
+            }
+            _ => return VALIDATION,
+        };
+        let h = state::add_tracker(TrackerState::new(TrackerKind::Fb(set), s.clone(), None));
+        // SAFETY: non-null (checked).
+        unsafe { *out = sys::BodyTrackerFB::from_raw(h) };
+        sys::Result::SUCCESS
+    })
+}
+
+/// Whether `raw` is one of the layer's own FB body trackers.
+pub(super) fn is_layer_fb_tracker(raw: u64) -> bool {
+    state::tracker(raw, TrackerKind::Fb(JointSet::FbBody)).is_some()
+}
+
+pub(super) unsafe extern "system" fn destroy_body_tracker_fb(t: sys::BodyTrackerFB) -> sys::Result {
     entry("xrDestroyBodyTrackerFB", || destroy(t.into_raw(), TrackerKind::Fb(JointSet::FbBody)))
 }
 
@@ -310,7 +327,7 @@ fn fb_count(set: JointSet) -> usize {
     }
 }
 
-unsafe extern "system" fn locate_body_joints_fb(
+pub(super) unsafe extern "system" fn locate_body_joints_fb(
     tracker: sys::BodyTrackerFB,
     info: *const sys::BodyJointsLocateInfoFB,
     locations: *mut sys::BodyJointLocationsFB,
@@ -353,7 +370,7 @@ unsafe extern "system" fn locate_body_joints_fb(
     })
 }
 
-unsafe extern "system" fn get_body_skeleton_fb(
+pub(super) unsafe extern "system" fn get_body_skeleton_fb(
     tracker: sys::BodyTrackerFB,
     skeleton: *mut sys::BodySkeletonFB,
 ) -> sys::Result {

@@ -553,7 +553,8 @@ fn lookup(
             || (e == Ext::HtcBody && inst.plan.native_htc_body)
             || (e == Ext::BdBody && inst.plan.native_bd_body)
         {
-            // xrGetBodySkeletonFB/HTC are not among them: the runtime's own, untouched.
+            // xrGetBodySkeletonHTC is not among them: the runtime's own, untouched
+            // (xrGetBodySkeletonFB is, for the META trackers the layer may serve itself).
             if let Some(f) = native::function(s) {
                 return (sys::Result::SUCCESS, Some(f));
             }

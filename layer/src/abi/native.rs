@@ -13,7 +13,9 @@
 //! No hub, a dead hub, a stale snapshot or a hand the hub does not drive from the native data:
 //! the runtime's answer is untouched. A runtime error is returned as it is, with nothing added.
 //!
-//! XR_FB_body_tracking (either FB joint set) the same way: each successful
+//! XR_FB_body_tracking (either FB joint set; META's on a runtime without
+//! XR_META_body_tracking_full_body is the layer's own emulated tracker, its calls handed to
+//! `abi::emulated`) the same way: each successful
 //! `xrLocateBodyJointsFB` pushes the located body (valid joints in STAGE at the query's time,
 //! tracked or not: [`crate::hub::HubLink::push_body`]), and while the hub's snapshot is fresh,
 //! its body measured ([`joints::has_measured_body`]) and the session FOCUSED, the joints are the
@@ -39,6 +41,7 @@ use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
 
 use super::hooks::{locate, xr_to_host};
 use super::{catch, entry, hand_velocities};
+use crate::ext::Ext;
 use crate::joints;
 use crate::state::{self, InstanceState, NativeBodyTracker, NativeHandTracker};
 
@@ -53,6 +56,7 @@ pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
         "xrCreateBodyTrackerFB" => f!(create_body_tracker_fb, pfn::CreateBodyTrackerFB),
         "xrDestroyBodyTrackerFB" => f!(destroy_body_tracker_fb, pfn::DestroyBodyTrackerFB),
         "xrLocateBodyJointsFB" => f!(locate_body_joints_fb, pfn::LocateBodyJointsFB),
+        "xrGetBodySkeletonFB" => f!(get_body_skeleton_fb, pfn::GetBodySkeletonFB),
         "xrCreateBodyTrackerHTC" => f!(create_body_tracker_htc, pfn::CreateBodyTrackerHTC),
         "xrDestroyBodyTrackerHTC" => f!(destroy_body_tracker_htc, pfn::DestroyBodyTrackerHTC),
         "xrLocateBodyJointsHTC" => f!(locate_body_joints_htc, pfn::LocateBodyJointsHTC),
@@ -185,11 +189,21 @@ unsafe extern "system" fn create_body_tracker_fb(
     entry("xrCreateBodyTrackerFB", || {
         // SAFETY: the app's struct, read only when non-null.
         let set = (!info.is_null()).then(|| unsafe { (*info).body_joint_set });
+        let meta = set.is_some_and(|s| s.into_raw() == super::emulated::FULL_BODY_META);
+        if meta {
+            // A runtime without XR_META_body_tracking_full_body refuses its set: the layer
+            // advertised it, so the layer serves that tracker itself.
+            if let Some(s) = state::session(session) {
+                let i = &s.instance;
+                if i.plan.emulated.contains(Ext::MetaFullBody) && i.ext_enabled(Ext::MetaFullBody) {
+                    // SAFETY: the app's pointers for this call.
+                    return unsafe { super::emulated::create_fb_tracker(s, info, out) };
+                }
+            }
+        }
         let set = match set {
             Some(sys::BodyJointSetFB::DEFAULT) => Some(xrfusion_ipc::BodyJointSet::FbBody),
-            Some(s) if s.into_raw() == super::emulated::FULL_BODY_META => {
-                Some(xrfusion_ipc::BodyJointSet::MetaFullBody)
-            }
+            _ if meta => Some(xrfusion_ipc::BodyJointSet::MetaFullBody),
             _ => None,
         };
         let forward = |inst: &InstanceState| {
@@ -205,6 +219,10 @@ unsafe extern "system" fn create_body_tracker_fb(
 }
 
 unsafe extern "system" fn destroy_body_tracker_fb(t: sys::BodyTrackerFB) -> sys::Result {
+    if super::emulated::is_layer_fb_tracker(t.into_raw()) {
+        // SAFETY: the app's handle, to the function that made it.
+        return unsafe { super::emulated::destroy_body_tracker_fb(t) };
+    }
     entry("xrDestroyBodyTrackerFB", || {
         destroyed_body_tracker(t.into_raw(), |inst| {
             // SAFETY: the app's handle, forwarded unchanged.
@@ -218,6 +236,10 @@ unsafe extern "system" fn locate_body_joints_fb(
     info: *const sys::BodyJointsLocateInfoFB,
     locations: *mut sys::BodyJointLocationsFB,
 ) -> sys::Result {
+    if super::emulated::is_layer_fb_tracker(tracker.into_raw()) {
+        // SAFETY: the app's arguments, to the layer's own tracker's function.
+        return unsafe { super::emulated::locate_body_joints_fb(tracker, info, locations) };
+    }
     entry("xrLocateBodyJointsFB", || {
         let t = state::native_body(tracker.into_raw());
         let Some(inst) =
@@ -238,6 +260,26 @@ unsafe extern "system" fn locate_body_joints_fb(
             }
         }
         r
+    })
+}
+
+/// `xrGetBodySkeletonFB`: the layer's own tracker's skeleton (META's set on a runtime without
+/// it), otherwise the runtime's, untouched.
+unsafe extern "system" fn get_body_skeleton_fb(
+    tracker: sys::BodyTrackerFB,
+    skeleton: *mut sys::BodySkeletonFB,
+) -> sys::Result {
+    if super::emulated::is_layer_fb_tracker(tracker.into_raw()) {
+        // SAFETY: the app's arguments, to the layer's own tracker's function.
+        return unsafe { super::emulated::get_body_skeleton_fb(tracker, skeleton) };
+    }
+    entry("xrGetBodySkeletonFB", || {
+        let inst = state::native_body(tracker.into_raw())
+            .map(|t| t.session.instance.clone())
+            .or_else(state::any_instance);
+        let Some(f) = inst.and_then(|i| i.next.get_body_skeleton_fb) else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        unsafe { f(tracker, skeleton) }
     })
 }
 

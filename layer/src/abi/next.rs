@@ -38,6 +38,7 @@ pub struct Next {
     pub create_body_tracker_fb: Option<pfn::CreateBodyTrackerFB>,
     pub destroy_body_tracker_fb: Option<pfn::DestroyBodyTrackerFB>,
     pub locate_body_joints_fb: Option<pfn::LocateBodyJointsFB>,
+    pub get_body_skeleton_fb: Option<pfn::GetBodySkeletonFB>,
     /// The runtime's own XR_HTC_body_tracking and XR_BD_body_tracking (likewise).
     pub create_body_tracker_htc: Option<pfn::CreateBodyTrackerHTC>,
     pub destroy_body_tracker_htc: Option<pfn::DestroyBodyTrackerHTC>,
@@ -113,6 +114,7 @@ impl Next {
             create_body_tracker_fb: get!("xrCreateBodyTrackerFB"),
             destroy_body_tracker_fb: get!("xrDestroyBodyTrackerFB"),
             locate_body_joints_fb: get!("xrLocateBodyJointsFB"),
+            get_body_skeleton_fb: get!("xrGetBodySkeletonFB"),
             create_body_tracker_htc: get!("xrCreateBodyTrackerHTC"),
             destroy_body_tracker_htc: get!("xrDestroyBodyTrackerHTC"),
             locate_body_joints_htc: get!("xrLocateBodyJointsHTC"),
