@@ -548,6 +548,11 @@ fn a_native_body_tracker_is_fused_and_the_app_gets_the_fused_body_for_every_exte
                 stderr.contains("answering with the hub's fused body"),
                 "{loader}: {name}: the fused answer was never used\n{stderr}"
             );
+            // Every body set the layer advertised is there, whichever are native (META's set
+            // on a runtime with FB alone is the layer's own).
+            for set in ["fb_body", "meta_full_body", "htc_body", "bd_body"] {
+                assert_eq!(j["sets"][set]["created"], true, "{loader}: {value}: {set}: {j}");
+            }
             let s = &j["sets"][name];
             eprintln!(
                 "{loader}: {name} with the native body fused: {s} (simulate {sim_err_mm:.1} mm, \
