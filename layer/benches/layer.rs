@@ -327,6 +327,59 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The runtime's own XR_HTC_body_tracking (26 joints): forwarded, pushed, fused like FB's.
+    let exts = ["XR_HTC_body_tracking", "XR_KHR_convert_timespec_time"];
+    fake::set_runtime_extensions(&exts);
+    let htc_app = App::new(&["XR_HTC_body_tracking"]);
+    let htc_stage = htc_app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let chtc: pfn::CreateBodyTrackerHTC = htc_app.f("xrCreateBodyTrackerHTC");
+    let hci = sys::BodyTrackerCreateInfoHTC {
+        ty: sys::BodyTrackerCreateInfoHTC::TYPE,
+        next: std::ptr::null(),
+        body_joint_set: sys::BodyJointSetHTC::FULL,
+    };
+    let mut htc = sys::BodyTrackerHTC::NULL;
+    // SAFETY: valid pointers.
+    unsafe { chtc(htc_app.session, &hci, &mut htc) };
+    let direct: pfn::LocateBodyJointsHTC = fake_fn(htc_app.instance, "xrLocateBodyJointsHTC");
+    let layered: pfn::LocateBodyJointsHTC = htc_app.f("xrLocateBodyJointsHTC");
+    let mut hj = vec![
+        sys::BodyJointLocationHTC {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: xrfusion_layer::convert::IDENTITY
+        };
+        26
+    ];
+    let mut hl = sys::BodyJointLocationsHTC {
+        ty: sys::BodyJointLocationsHTC::TYPE,
+        next: std::ptr::null_mut(),
+        combined_location_flags: sys::SpaceLocationFlags::EMPTY,
+        confidence_level: sys::BodyJointConfidenceHTC::NONE,
+        joint_location_count: 26,
+        joint_locations: hj.as_mut_ptr(),
+        skeleton_generation_id: 0,
+    };
+    let hli = sys::BodyJointsLocateInfoHTC {
+        ty: sys::BodyJointsLocateInfoHTC::TYPE,
+        next: std::ptr::null(),
+        base_space: htc_stage,
+        time: t,
+    };
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { layered(htc, &hli, &mut hl) }, sys::Result::SUCCESS);
+    // SAFETY: the bench's own array of 26 joints.
+    let first_x = unsafe { (*hl.joint_locations).pose.position.x };
+    assert!((first_x + 0.2).abs() > 1e-3, "the bench must measure the fused answer");
+    for (name, f) in [("runtime", direct), ("through_layer (pushed, fused)", layered)] {
+        let mut lt = hli;
+        c.bench_function(&format!("xrLocateBodyJointsHTC (26) native/{name}"), |b| {
+            b.iter(|| {
+                lt.time = sys::Time::from_nanos(lt.time.as_nanos() + 1);
+                // SAFETY: valid pointers.
+                unsafe { f(htc, &lt, black_box(&mut hl)) }
+            })
+        });
+    }
     hub_stop.store(true, Ordering::Relaxed);
     let _ = hub.join();
     let _ = drain.join();
