@@ -273,7 +273,8 @@ pub(crate) fn build(sh: &Shared) -> Value {
         "systems": systems,
         "native": { "streams": native, "rejected": core.native_rejected, "out_of_order": core.native_backwards,
                     "hands": { "accepted": core.native_hands, "out_of_order": core.native_hands_backwards },
-                    "bodies": { "accepted": core.native_bodies, "out_of_order": core.native_bodies_backwards } },
+                    "bodies": { "accepted": core.native_bodies, "out_of_order": core.native_bodies_backwards,
+                                "gated": snap.stats.native_body_gated } },
         "consumers": consumers,
         "skeleton": skeleton,
     })

@@ -1567,4 +1567,8 @@ impl FusionStage for SkeletonFusion {
     ) -> Option<Skeleton> {
         self.step_to(ctx, latency, links, calibrations, ctx.now)
     }
+
+    fn native_body_gated(&self) -> u64 {
+        self.native_body_rejected()
+    }
 }

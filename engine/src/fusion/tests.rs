@@ -627,6 +627,10 @@ fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
                 }
             }
             assert!(n > 1000.0);
+            // The snapshot's stats count the gated native joints: at least the 16 outliers
+            // after 4 s (when the worst hips error below is bounded), none without a body.
+            let gated = engine.snapshot().stats.native_body_gated;
+            assert!(if with_native { gated >= 16 } else { gated == 0 }, "{with_native}: {gated}");
             result.push((seed, with_native, fused_err / n, native_err / n, worst_hips));
             assert!(!toes_tracked, "a joint the runtime never tracked is never tracked");
         }

@@ -75,6 +75,10 @@ pub trait FusionStage: Send {
         links: &[Link],
         calibrations: &[SystemCalibration],
     ) -> Option<Skeleton>;
+    /// Native body joints the stage's gate refused so far (for the engine's stats).
+    fn native_body_gated(&self) -> u64 {
+        0
+    }
 }
 
 /// Placeholder for a stage that is not built: reports nothing and says so.
@@ -253,7 +257,10 @@ impl Engine {
             links,
             calibrations,
             skeleton,
-            stats: self.streams.stats(),
+            stats: EngineStats {
+                native_body_gated: self.stages.fusion.native_body_gated(),
+                ..self.streams.stats()
+            },
         };
         self.fresh.clear();
         &self.snapshot

@@ -263,6 +263,10 @@ pub struct EngineStats {
     pub rejected_wrong_kind: u64,
     pub rejected_non_finite: u64,
     pub rejected_too_old: u64,
+    /// Native body joints (a runtime's own body tracking) the fusion's gate refused as
+    /// outliers. Absent in snapshots stored before it existed.
+    #[serde(default)]
+    pub native_body_gated: u64,
 }
 
 /// Everything the engine believes at one step.
