@@ -561,7 +561,11 @@ fn a_native_body_tracker_is_fused_and_the_app_gets_the_fused_body_for_every_exte
             let located = s["frames_located"].as_u64().unwrap();
             assert!(located > 500, "{loader}: {name}: {s}");
             assert!(report.calls_to(locate) >= located, "{loader}: {name} is not the runtime's");
-            assert!(status["native"]["bodies"]["accepted"].as_u64().unwrap() > 500, "{status}");
+            let bodies = &status["native"]["bodies"];
+            assert!(bodies["accepted"].as_u64().unwrap() > 500, "{status}");
+            // Gated joints are counted (the engine's test checks the count on injected outliers).
+            let gated = bodies["gated"].as_u64().unwrap_or_else(|| panic!("{status}"));
+            eprintln!("{loader}: {name}: the hub gated {gated} native body joints");
             assert_eq!(s["frames_active"].as_u64().unwrap(), located, "{loader}: {name}: {s}");
             let mean = s["mean_mm"].as_f64().unwrap();
             assert!(
