@@ -13,15 +13,22 @@
 //! No hub, a dead hub, a stale snapshot or a hand the hub does not drive from the native data:
 //! the runtime's answer is untouched. A runtime error is returned as it is, with nothing added.
 //!
-//! XR_FB_body_tracking (either FB joint set) the same way: each successful
+//! XR_FB_body_tracking (either FB joint set; META's on a runtime without
+//! XR_META_body_tracking_full_body is the layer's own emulated tracker, its calls handed to
+//! `abi::emulated`) the same way: each successful
 //! `xrLocateBodyJointsFB` pushes the located body (valid joints in STAGE at the query's time,
 //! tracked or not: [`crate::hub::HubLink::push_body`]), and while the hub's snapshot is fresh,
 //! its body measured ([`joints::has_measured_body`]) and the session FOCUSED, the joints are the
 //! fused ones, predicted to the query's time in its base space (the runtime's `confidence`,
 //! `skeletonChangedCount` and `time` stay, as `xrGetBodySkeletonFB` stays the runtime's).
 //!
-//! XR_HTC_body_tracking and XR_BD_body_tracking (its 24-joint set): forwarded and each located
-//! body pushed the same way; the app keeps the runtime's answer (not yet the fused one).
+//! XR_HTC_body_tracking and XR_BD_body_tracking (its 24-joint set) the same way, through the
+//! same policy ([`answer_fused`]): each located body pushed, and the fused joints answered under
+//! the same conditions, filled by the emulated extensions' own fillers
+//! ([`joints::fill_htc`], [`joints::fill_bd`]) so the spec's flags are theirs: HTC's
+//! `combinedLocationFlags` and `confidenceLevel` and BD's `allJointPosesTracked` then describe
+//! the fused joints (HTC's `skeletonGenerationId` stays the runtime's, as
+//! `xrGetBodySkeletonHTC` does). BD's 16-joint set is forwarded untouched.
 
 use std::sync::atomic::Ordering;
 
@@ -34,7 +41,9 @@ use xrfusion_engine::skeleton::HAND_JOINT_COUNT;
 
 use super::hooks::{locate, xr_to_host};
 use super::{catch, entry, hand_velocities};
+use crate::ext::Ext;
 use crate::joints;
+use crate::prepared::JointsAt;
 use crate::state::{self, InstanceState, NativeBodyTracker, NativeHandTracker};
 
 const MISSING: sys::Result = sys::Result::ERROR_FUNCTION_UNSUPPORTED;
@@ -48,6 +57,7 @@ pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
         "xrCreateBodyTrackerFB" => f!(create_body_tracker_fb, pfn::CreateBodyTrackerFB),
         "xrDestroyBodyTrackerFB" => f!(destroy_body_tracker_fb, pfn::DestroyBodyTrackerFB),
         "xrLocateBodyJointsFB" => f!(locate_body_joints_fb, pfn::LocateBodyJointsFB),
+        "xrGetBodySkeletonFB" => f!(get_body_skeleton_fb, pfn::GetBodySkeletonFB),
         "xrCreateBodyTrackerHTC" => f!(create_body_tracker_htc, pfn::CreateBodyTrackerHTC),
         "xrDestroyBodyTrackerHTC" => f!(destroy_body_tracker_htc, pfn::DestroyBodyTrackerHTC),
         "xrLocateBodyJointsHTC" => f!(locate_body_joints_htc, pfn::LocateBodyJointsHTC),
@@ -181,11 +191,21 @@ unsafe extern "system" fn create_body_tracker_fb(
     entry("xrCreateBodyTrackerFB", || {
         // SAFETY: the app's struct, read only when non-null.
         let set = (!info.is_null()).then(|| unsafe { (*info).body_joint_set });
+        let meta = set.is_some_and(|s| s.into_raw() == super::emulated::FULL_BODY_META);
+        if meta {
+            // A runtime without XR_META_body_tracking_full_body refuses its set: the layer
+            // advertised it, so the layer serves that tracker itself.
+            if let Some(s) = state::session(session) {
+                let i = &s.instance;
+                if i.plan.emulated.contains(Ext::MetaFullBody) && i.ext_enabled(Ext::MetaFullBody) {
+                    // SAFETY: the app's pointers for this call.
+                    return unsafe { super::emulated::create_fb_tracker(s, info, out) };
+                }
+            }
+        }
         let set = match set {
             Some(sys::BodyJointSetFB::DEFAULT) => Some(xrfusion_ipc::BodyJointSet::FbBody),
-            Some(s) if s.into_raw() == super::emulated::FULL_BODY_META => {
-                Some(xrfusion_ipc::BodyJointSet::MetaFullBody)
-            }
+            _ if meta => Some(xrfusion_ipc::BodyJointSet::MetaFullBody),
             _ => None,
         };
         let forward = |inst: &InstanceState| {
@@ -201,6 +221,10 @@ unsafe extern "system" fn create_body_tracker_fb(
 }
 
 unsafe extern "system" fn destroy_body_tracker_fb(t: sys::BodyTrackerFB) -> sys::Result {
+    if super::emulated::is_layer_fb_tracker(t.into_raw()) {
+        // SAFETY: the app's handle, to the function that made it.
+        return unsafe { super::emulated::destroy_body_tracker_fb(t) };
+    }
     entry("xrDestroyBodyTrackerFB", || {
         destroyed_body_tracker(t.into_raw(), |inst| {
             // SAFETY: the app's handle, forwarded unchanged.
@@ -214,6 +238,10 @@ unsafe extern "system" fn locate_body_joints_fb(
     info: *const sys::BodyJointsLocateInfoFB,
     locations: *mut sys::BodyJointLocationsFB,
 ) -> sys::Result {
+    if super::emulated::is_layer_fb_tracker(tracker.into_raw()) {
+        // SAFETY: the app's arguments, to the layer's own tracker's function.
+        return unsafe { super::emulated::locate_body_joints_fb(tracker, info, locations) };
+    }
     entry("xrLocateBodyJointsFB", || {
         let t = state::native_body(tracker.into_raw());
         let Some(inst) =
@@ -237,6 +265,26 @@ unsafe extern "system" fn locate_body_joints_fb(
     })
 }
 
+/// `xrGetBodySkeletonFB`: the layer's own tracker's skeleton (META's set on a runtime without
+/// it), otherwise the runtime's, untouched.
+unsafe extern "system" fn get_body_skeleton_fb(
+    tracker: sys::BodyTrackerFB,
+    skeleton: *mut sys::BodySkeletonFB,
+) -> sys::Result {
+    if super::emulated::is_layer_fb_tracker(tracker.into_raw()) {
+        // SAFETY: the app's arguments, to the layer's own tracker's function.
+        return unsafe { super::emulated::get_body_skeleton_fb(tracker, skeleton) };
+    }
+    entry("xrGetBodySkeletonFB", || {
+        let inst = state::native_body(tracker.into_raw())
+            .map(|t| t.session.instance.clone())
+            .or_else(state::any_instance);
+        let Some(f) = inst.and_then(|i| i.next.get_body_skeleton_fb) else { return MISSING };
+        // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
+        unsafe { f(tracker, skeleton) }
+    })
+}
+
 /// Pushes the runtime's body to the hub and overwrites it with the fused body if the hub has a
 /// measured one.
 ///
@@ -249,7 +297,6 @@ unsafe fn feed_and_fuse_body(
     i: &sys::BodyJointsLocateInfoFB,
     l: &mut sys::BodyJointLocationsFB,
 ) {
-    let s = &t.session;
     let set = xrfusion_ipc::skeleton::engine_set(t.set);
     if l.joint_count as usize != set.count() || l.joint_locations.is_null() {
         return;
@@ -258,22 +305,35 @@ unsafe fn feed_and_fuse_body(
     let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, set.count()) };
     let active = l.is_active == sys::TRUE;
     let located = out.iter().map(|j| (j.location_flags, j.pose));
-    let Some((base_from_stage, host)) = push_body(inst, t, i.base_space, i.time, active, located)
-    else {
-        return;
-    };
-    if !s.focused.load(Ordering::Relaxed) {
+    let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
+    answer_fused(inst, t, at, |j, base_from_stage| {
+        let fused = joints::fill_fb_if_active_at(Some(j), set, Some(base_from_stage), out);
+        if fused {
+            l.is_active = sys::TRUE;
+        }
+        fused
+    });
+}
+
+/// The fused answer to a native body query, the same for every body extension: while the
+/// session is FOCUSED and the hub's snapshot is fresh with a measured body
+/// ([`joints::has_measured_body`]) at `host` (the query's time), `fill` overwrites the app's
+/// answer from it (the skeleton predicted to that time; the layer's STAGE in the query's base
+/// space) and says whether it did (it leaves the runtime's answer when the fused body is
+/// inactive). Notes which answer the app got (one log line per change).
+fn answer_fused(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    (base_from_stage, host): (nalgebra::Isometry3<f64>, i64),
+    fill: impl FnOnce(&mut JointsAt, &nalgebra::Isometry3<f64>) -> bool,
+) {
+    if !t.session.focused.load(Ordering::Relaxed) {
         return;
     }
     let fused = inst.hub.with_joints_at(host, |j| match j {
-        Some(mut j) if joints::has_measured_body(j.skeleton()) => {
-            joints::fill_fb_if_active_at(Some(&mut j), set, Some(&base_from_stage), out)
-        }
+        Some(mut j) if joints::has_measured_body(j.skeleton()) => fill(&mut j, &base_from_stage),
         _ => false,
     });
-    if fused {
-        l.is_active = sys::TRUE;
-    }
     inst.hub.note_native_body_answer(fused);
 }
 
@@ -382,18 +442,9 @@ unsafe extern "system" fn locate_body_joints_htc(
         if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
             if !info.is_null() && !locations.is_null() && !inst.bypassed() {
                 catch(&inst, "xrLocateBodyJointsHTC", || {
+                    inst.maybe_test_panic("xrLocateBodyJointsHTC");
                     // SAFETY: non-null, and valid: the runtime just answered the same call.
-                    let (i, l) = unsafe { (&*info, &*locations) };
-                    let n = l.joint_location_count as usize;
-                    if n != HTC_BODY_JOINT_COUNT || l.joint_locations.is_null() {
-                        return;
-                    }
-                    // SAFETY: the app's array of 26 joints (count checked), just written.
-                    let js = unsafe { std::slice::from_raw_parts(l.joint_locations, n) };
-                    // HTC has no isActive: a body with no valid joint is not one.
-                    let active = !l.combined_location_flags.is_empty();
-                    let located = js.iter().map(|j| (j.location_flags, j.pose));
-                    push_body(&inst, &t, i.base_space, i.time, active, located);
+                    unsafe { feed_and_fuse_htc(&inst, &t, &*info, &mut *locations) }
                 });
             }
         }
@@ -451,21 +502,88 @@ unsafe extern "system" fn locate_body_joints_bd(
         if let (sys::Result::SUCCESS, Some(t)) = (r, t) {
             if !info.is_null() && !locations.is_null() && !inst.bypassed() {
                 catch(&inst, "xrLocateBodyJointsBD", || {
+                    inst.maybe_test_panic("xrLocateBodyJointsBD");
                     // SAFETY: non-null, and valid: the runtime just answered the same call.
-                    let (i, l) = unsafe { (&*info, &*locations) };
-                    let n = l.joint_location_count as usize;
-                    if n != BD_BODY_JOINT_COUNT || l.joint_locations.is_null() {
-                        return;
-                    }
-                    // SAFETY: the app's array of 24 joints (count checked), just written.
-                    let js = unsafe { std::slice::from_raw_parts(l.joint_locations, n) };
-                    let located = js.iter().map(|j| (j.location_flags, j.pose));
-                    let valid = sys::SpaceLocationFlags::POSITION_VALID;
-                    let active = js.iter().any(|j| j.location_flags.contains(valid));
-                    push_body(&inst, &t, i.base_space, i.time, active, located);
+                    unsafe { feed_and_fuse_bd(&inst, &t, &*info, &mut *locations) }
                 });
             }
         }
         r
     })
+}
+
+/// [`feed_and_fuse_body`] for XR_HTC_body_tracking: the fused joints are filled into a copy
+/// first, so the runtime's answer stands whole when the fused body is inactive.
+///
+/// # Safety
+/// `l` is the app's output struct the runtime just filled successfully (its array valid for
+/// `joint_location_count` joints).
+unsafe fn feed_and_fuse_htc(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    i: &sys::BodyJointsLocateInfoHTC,
+    l: &mut sys::BodyJointLocationsHTC,
+) {
+    let n = l.joint_location_count as usize;
+    if n != HTC_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+        return;
+    }
+    // SAFETY: the app's array of 26 joints (count checked), just written by the runtime.
+    let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
+    // HTC has no isActive: a body with no valid joint is not one.
+    let active = !l.combined_location_flags.is_empty();
+    let located = out.iter().map(|j| (j.location_flags, j.pose));
+    let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
+    answer_fused(inst, t, at, |j, base_from_stage| {
+        let mut fused = [sys::BodyJointLocationHTC {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: crate::convert::IDENTITY,
+        }; HTC_BODY_JOINT_COUNT];
+        let (ok, combined, confidence) =
+            joints::fill_htc_at(Some(j), Some(base_from_stage), &mut fused);
+        if ok {
+            out.copy_from_slice(&fused);
+            l.combined_location_flags = combined;
+            l.confidence_level = confidence;
+        }
+        ok
+    });
+}
+
+/// [`feed_and_fuse_body`] for XR_BD_body_tracking's 24-joint set, like
+/// [`feed_and_fuse_htc`].
+///
+/// # Safety
+/// `l` is the app's output struct the runtime just filled successfully (its array valid for
+/// `joint_location_count` joints).
+unsafe fn feed_and_fuse_bd(
+    inst: &InstanceState,
+    t: &NativeBodyTracker,
+    i: &sys::BodyJointsLocateInfoBD,
+    l: &mut sys::BodyJointLocationsBD,
+) {
+    let n = l.joint_location_count as usize;
+    if n != BD_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+        return;
+    }
+    // SAFETY: the app's array of 24 joints (count checked), just written by the runtime.
+    let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
+    let valid = sys::SpaceLocationFlags::POSITION_VALID;
+    let active = out.iter().any(|j| j.location_flags.contains(valid));
+    let located = out.iter().map(|j| (j.location_flags, j.pose));
+    let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
+    answer_fused(inst, t, at, |j, base_from_stage| {
+        let mut fused = [sys::BodyJointLocationBD {
+            location_flags: sys::SpaceLocationFlags::EMPTY,
+            pose: crate::convert::IDENTITY,
+        }; BD_BODY_JOINT_COUNT];
+        // Any valid joint: the filler leaves every flag clear when the fused body is inactive.
+        let all_tracked = joints::fill_bd_at(Some(j), Some(base_from_stage), &mut fused);
+        let ok = fused[0].location_flags.contains(valid);
+        if ok {
+            out.copy_from_slice(&fused);
+            l.all_joint_poses_tracked = all_tracked.into();
+        }
+        ok
+    });
 }
