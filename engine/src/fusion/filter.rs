@@ -70,6 +70,16 @@ pub struct Body {
     /// Whether updates apply the joint limits ([`Body::apply_limits`]); off for the output's
     /// copy, see `SkeletonFusion::output_body`.
     pub limits: bool,
+    /// Bones (bit `i` = bone `i`) whose rotation changed since the limits were last applied:
+    /// only these can have left their limits, so only these are checked (a step runs dozens of
+    /// updates that each touch a short chain). Set by [`Body::new`], [`Body::predict`] and the
+    /// updates; a `q` set from outside is looked at after the next `predict`.
+    unlimited: u64,
+}
+
+/// A bone set as a bit mask (bit `i` = bone `i`).
+fn bit(i: usize) -> u64 {
+    1 << i
 }
 
 /// The discrete transition and process noise of one bone over `dt` (see the module docs).
@@ -79,14 +89,50 @@ pub fn bone_transition(
     q_c: f64,
     tau: f64,
 ) -> (Matrix6<f64>, Matrix6<f64>) {
-    let a = (-dt / tau).exp();
     let wdt = w * dt;
+    let t = Transition::new(&so3::exp(&wdt), &wdt, dt, tau);
     let mut f = Matrix6::zeros();
-    f.fixed_view_mut::<3, 3>(0, 0)
-        .copy_from(&so3::exp(&wdt).to_rotation_matrix().into_inner().transpose());
-    f.fixed_view_mut::<3, 3>(0, 3).copy_from(&(so3::right_jacobian(&wdt) * dt));
-    f.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * a));
+    f.fixed_view_mut::<3, 3>(0, 0).copy_from(&t.a);
+    f.fixed_view_mut::<3, 3>(0, 3).copy_from(&t.b);
+    f.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * t.c));
     (f, white_accel_noise(dt, q_c))
+}
+
+/// A bone's transition `F = [[a, b], [0, c I]]` by blocks (see the module docs), so the
+/// covariance is propagated with 3×3 products instead of dense 6×6 ones.
+struct Transition {
+    a: Matrix3<f64>,
+    b: Matrix3<f64>,
+    c: f64,
+}
+
+impl Transition {
+    /// `step = Exp(w dt)` (the caller needs it for the mean too), `wdt = w dt`.
+    fn new(step: &UnitQuaternion<f64>, wdt: &Vector3<f64>, dt: f64, tau: f64) -> Transition {
+        Transition {
+            a: step.to_rotation_matrix().into_inner().transpose(),
+            b: so3::right_jacobian(wdt) * dt,
+            c: (-dt / tau).exp(),
+        }
+    }
+
+    /// `F P Fᵀ` (no symmetry assumed, as the dense product).
+    fn propagate(&self, p: &Matrix6<f64>) -> Matrix6<f64> {
+        let p11 = p.fixed_view::<3, 3>(0, 0);
+        let p12 = p.fixed_view::<3, 3>(0, 3);
+        let p21 = p.fixed_view::<3, 3>(3, 0);
+        let p22 = p.fixed_view::<3, 3>(3, 3);
+        let (at, bt) = (self.a.transpose(), self.b.transpose());
+        // The top block row of F P.
+        let top1 = self.a * p11 + self.b * p21;
+        let top2 = self.a * p12 + self.b * p22;
+        let mut out = Matrix6::zeros();
+        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(top1 * at + top2 * bt));
+        out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(top2 * self.c));
+        out.fixed_view_mut::<3, 3>(3, 0).copy_from(&((p21 * at + p22 * bt) * self.c));
+        out.fixed_view_mut::<3, 3>(3, 3).copy_from(&(p22 * (self.c * self.c)));
+        out
+    }
 }
 
 /// `Q` of a white-acceleration model over `dt`: `q_c · [[dt³/3, dt²/2], [dt²/2, dt]]` per axis.
@@ -121,6 +167,7 @@ pub struct Chain {
 impl Body {
     pub fn new(bones: Vec<Bone>) -> Body {
         let n = bones.len();
+        assert!(n <= 64, "a body of {n} bones does not fit the bone masks");
         let mut b = Body {
             bones,
             p: Vector3::zeros(),
@@ -130,6 +177,7 @@ impl Body {
             root_tau: 1.0,
             world: vec![Isometry3::identity(); n],
             limits: true,
+            unlimited: u64::MAX,
         };
         b.forward();
         b
@@ -137,8 +185,27 @@ impl Body {
 
     /// Recomputes `world` (stage_from_bone of every bone).
     pub fn forward(&mut self) {
+        self.forward_changed(u64::MAX);
+    }
+
+    /// Recomputes `world` of bone `j` and its descendants, after its `offset` or `q` changed
+    /// (the rest of the tree is unchanged).
+    pub fn forward_subtree(&mut self, j: usize) {
+        self.forward_changed(bit(j));
+    }
+
+    /// Recomputes `world` of the bones in `changed` (a bone mask: their `q` or `offset`, or for
+    /// the root `p`, changed) and of all their descendants. The same arithmetic as a whole
+    /// [`Body::forward`], so the results are identical.
+    fn forward_changed(&mut self, changed: u64) {
+        let mut dirty = 0u64;
         for i in 0..self.bones.len() {
             let b = &self.bones[i];
+            let parent_dirty = b.parent.is_some_and(|p| dirty & bit(p) != 0);
+            if changed & bit(i) == 0 && !parent_dirty {
+                continue;
+            }
+            dirty |= bit(i);
             let local = Isometry3::from_parts(Translation3::from(b.offset), b.q);
             self.world[i] = match b.parent {
                 Some(p) => self.world[p] * local,
@@ -153,19 +220,22 @@ impl Body {
             return;
         }
         for b in &mut self.bones {
-            let (mut f, q) = bone_transition(&b.w, dt, b.q_c, b.tau);
-            b.q = so3::plus(&b.q, &(b.w * dt));
+            let wdt = b.w * dt;
+            let step = so3::exp(&wdt);
+            let mut f = Transition::new(&step, &wdt, dt, b.tau);
+            b.q *= step;
             if b.parent.is_some() && b.rest_tau < 20.0 {
                 // Mean reversion towards the rest pose (an Ornstein-Uhlenbeck drift): an
                 // unobserved joint relaxes instead of wandering; it adds no information.
                 let a = (-dt / b.rest_tau).exp();
                 b.q = so3::plus(&b.rest, &(so3::minus(&b.q, &b.rest) * a));
-                let mut top = f.fixed_view_mut::<3, 6>(0, 0);
-                top *= a;
+                f.a *= a;
+                f.b *= a;
             }
-            b.w *= (-dt / b.tau).exp();
-            b.cov = f * b.cov * f.transpose() + q;
+            b.w *= f.c;
+            b.cov = f.propagate(&b.cov) + white_accel_noise(dt, b.q_c);
         }
+        self.unlimited = u64::MAX;
         let a = (-dt / self.root_tau).exp();
         let mut f = Matrix6::identity();
         for i in 0..3 {
@@ -255,9 +325,10 @@ impl Body {
         let mut moved = Vector3::zeros();
         let mut deltas: [nalgebra::Vector6<f64>; SEGMENT_COUNT] =
             [nalgebra::Vector6::zeros(); SEGMENT_COUNT];
+        let mut phts: [Matrix6x3; SEGMENT_COUNT] = [Matrix6x3::zeros(); SEGMENT_COUNT];
         for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
-            deltas[ci] = pht * innov;
+            phts[ci] = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
+            deltas[ci] = phts[ci] * innov;
             moved += hs[ci] * deltas[ci].fixed_rows::<3>(0);
         }
         let root_pht: Matrix6x3 = self.root_cov.fixed_view::<6, 3>(0, 0).into_owned();
@@ -271,7 +342,7 @@ impl Body {
         }
         for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
             let b = &mut self.bones[j];
-            let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
+            let pht = &phts[ci];
             b.q = so3::plus(&b.q, &(deltas[ci].fixed_rows::<3>(0) * scale));
             b.w += deltas[ci].fixed_rows::<3>(3) * scale;
             b.cov -= pht * s_inv * pht.transpose();
@@ -283,8 +354,7 @@ impl Body {
             self.root_cov -= root_pht * s_inv * root_pht.transpose();
             symmetrize(&mut self.root_cov);
         }
-        self.apply_limits();
-        self.forward();
+        self.chain_updated(&chain);
         UpdateOutcome::Applied { mahalanobis2: d2 }
     }
 
@@ -342,25 +412,48 @@ impl Body {
             y.0 += k_yaw.dot(&resid);
             y.1 = (y.1 - y.1 * y.1 * h_yaw.dot(&(s_inv * h_yaw))).max(1e-12);
         }
-        self.apply_limits();
-        self.forward();
+        // The root position is not part of a rotation update.
+        self.chain_updated(&Chain { root: false, ..chain });
         UpdateOutcome::Applied { mahalanobis2: d2 }
+    }
+
+    /// After an update changed the chain's bones: the joint limits, then the forward kinematics
+    /// of what moved (the chain's subtree; the whole tree when the root position moved).
+    fn chain_updated(&mut self, chain: &Chain) {
+        let mut changed = chain.bones[..chain.len].iter().fold(0, |m, &j| m | bit(j));
+        self.unlimited |= changed;
+        changed |= self.apply_limits();
+        if chain.root {
+            let root = self.bones.iter().position(|b| b.parent.is_none());
+            changed |= root.map_or(0, bit);
+        }
+        self.forward_changed(changed);
     }
 
     /// Joint limits: a local rotation further than `limit` from its rest is pulled back onto the
     /// limit. Only the mean is projected; the covariance is left alone, so a limit never makes the
-    /// filter more confident (Spooky re-added its limit as information on every update).
-    pub fn apply_limits(&mut self) {
+    /// filter more confident (Spooky re-added its limit as information on every update). Only
+    /// the bones whose rotation changed since the last call are looked at (the others were
+    /// within their limits then); returns the mask of the bones it moved. The caller brings
+    /// `world` up to date.
+    pub fn apply_limits(&mut self) -> u64 {
         if !self.limits {
-            return;
+            return 0;
         }
-        for b in self.bones.iter_mut().filter(|b| b.parent.is_some()) {
+        let mut moved = 0;
+        for (i, b) in self.bones.iter_mut().enumerate() {
+            if self.unlimited & bit(i) == 0 || b.parent.is_none() {
+                continue;
+            }
             let d = so3::minus(&b.q, &b.rest);
             let a = d.norm();
             if a > b.limit {
                 b.q = so3::plus(&b.rest, &(d * (b.limit / a)));
+                moved |= bit(i);
             }
         }
+        self.unlimited = 0;
+        moved
     }
 
     /// Index of a segment's bone.

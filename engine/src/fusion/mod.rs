@@ -826,7 +826,7 @@ impl SkeletonFusion {
             cur = pp;
         }
         body.bones[j].offset = body.world[parent].rotation.inverse() * target;
-        body.forward();
+        body.forward_subtree(j);
     }
 
     fn apply_anchors(&mut self, ctx: &StepContext<'_>, t: Timestamp) {
@@ -1494,7 +1494,8 @@ fn fuse_leg(
                 body.bones[j].offset = dir * (len * s);
             }
         }
-        body.forward();
+        // `foot_k` is `lower`'s child.
+        body.forward_subtree(lower);
     }
     let (thigh, shin) = (body.bones[lower].offset, body.bones[foot_k].offset);
     let Some((knee, _)) = limb_ik::middle_joint(&hip, ankle, thigh.norm(), shin.norm(), &bend)

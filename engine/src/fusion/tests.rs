@@ -64,6 +64,89 @@ fn joint_limits_hold_unless_switched_off() {
     }
 }
 
+/// A small tree: root 0 → 1 → 2 → 3, and a branch 1 → 4 → 5.
+fn tree_body() -> Body {
+    let mut body = chain_body();
+    let mut bones = body.bones.clone();
+    for (i, parent) in [(4, 1), (5, 4)] {
+        let mut b = bones[i - 2].clone();
+        b.parent = Some(parent);
+        b.offset = Vector3::new(-0.1, 0.15 * i as f64, 0.05);
+        bones.push(b);
+    }
+    let p = body.p;
+    body = Body::new(bones);
+    body.p = p;
+    body.forward();
+    body
+}
+
+/// The updates recompute only the moved subtree and limit only the bones that moved, with the
+/// same result as recomputing and limiting everything: after every update `world` equals a full
+/// forward kinematics, and no bone (in the chain or not) is past its limit.
+#[test]
+fn partial_forward_kinematics_and_limits_match_full_ones() {
+    let mut body = tree_body();
+    for b in body.bones.iter_mut().skip(1) {
+        b.limit = 0.4;
+    }
+    let r = Matrix3::identity() * 1e-4;
+    let check = |body: &Body, what: &str| {
+        let mut full = body.clone();
+        full.forward();
+        assert_eq!(full.world, body.world, "{what}");
+        for (i, b) in body.bones.iter().enumerate().skip(1) {
+            let a = so3::minus(&b.q, &b.rest).norm();
+            assert!(a <= b.limit + 1e-9, "{what}: bone {i} at {a} past its limit");
+        }
+    };
+    for round in 0..4 {
+        // The branch spins past its limit in the prediction; a chain elsewhere is updated.
+        body.bones[4].w = Vector3::new(0.0, 3.0, 0.0);
+        body.predict(0.5);
+        let k = if round % 2 == 0 { 3 } else { 5 };
+        let z = body.world[k].translation.vector + Vector3::new(0.05, -0.03, 0.02);
+        for depth in [1, 2, 2 + filter::ROOT_POSITION, 6] {
+            body.update_point(k, &Vector3::zeros(), &z, &r, depth, f64::INFINITY, 0.01);
+            check(&body, &format!("round {round}: point on {k}, depth {depth}"));
+        }
+        let zr = body.world[2].rotation * so3::exp(&Vector3::new(0.0, 0.0, 0.9));
+        body.update_rotation(2, &UnitQuaternion::identity(), &zr, &r, 2, None, f64::INFINITY);
+        check(&body, &format!("round {round}: rotation on 2"));
+        body.bones[4].offset *= 1.1;
+        body.forward_subtree(4);
+        check(&body, &format!("round {round}: offset of 4"));
+    }
+    // A bone the prediction pushed out is pulled back by an update of another chain.
+    body.bones[4].w = Vector3::new(0.0, 3.0, 0.0);
+    body.predict(0.5);
+    assert!(so3::minus(&body.bones[4].q, &body.bones[4].rest).norm() > 0.5);
+    let z = body.world[3].translation.vector;
+    body.update_point(3, &Vector3::zeros(), &z, &r, 1, f64::INFINITY, 0.01);
+    check(&body, "after the last prediction");
+    assert!((so3::minus(&body.bones[4].q, &body.bones[4].rest).norm() - 0.4).abs() < 1e-9);
+}
+
+/// The prediction's covariance, propagated by 3×3 blocks, is the dense `F P Fᵀ + Q`.
+#[test]
+fn block_covariance_prediction_matches_dense() {
+    let mut body = tree_body();
+    for (i, b) in body.bones.iter_mut().enumerate() {
+        let mut m = Matrix6::from_fn(|r, c| ((r * 7 + c * 3 + i) % 5) as f64 * 0.01);
+        m = m * m.transpose() + Matrix6::identity() * 0.01;
+        b.cov = m;
+        b.w = Vector3::new(0.3 * i as f64, -1.0, 0.5);
+    }
+    let before = body.clone();
+    let dt = 0.013;
+    body.predict(dt);
+    for (b0, b1) in before.bones.iter().zip(&body.bones) {
+        let (f, q) = bone_transition(&b0.w, dt, b0.q_c, b0.tau);
+        let dense = f * b0.cov * f.transpose() + q;
+        assert!((dense - b1.cov).norm() < 1e-12 * dense.norm(), "{dense} vs {}", b1.cov);
+    }
+}
+
 #[test]
 fn point_and_rotation_jacobians_match_numeric() {
     let body = chain_body();
