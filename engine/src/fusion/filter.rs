@@ -75,6 +75,8 @@ pub struct Body {
     /// updates that each touch a short chain). Set by [`Body::new`], [`Body::predict`] and the
     /// updates; a `q` set from outside is looked at after the next `predict`.
     unlimited: u64,
+    /// Reused storage of an update's per-bone gains (no allocation or zeroing per update).
+    scratch: Vec<Matrix6x3>,
 }
 
 /// A bone set as a bit mask (bit `i` = bone `i`).
@@ -90,7 +92,7 @@ pub fn bone_transition(
     tau: f64,
 ) -> (Matrix6<f64>, Matrix6<f64>) {
     let wdt = w * dt;
-    let t = Transition::new(&so3::exp(&wdt), &wdt, dt, tau);
+    let t = Transition::new(&so3::exp(&wdt), &wdt, dt, (-dt / tau).exp());
     let mut f = Matrix6::zeros();
     f.fixed_view_mut::<3, 3>(0, 0).copy_from(&t.a);
     f.fixed_view_mut::<3, 3>(0, 3).copy_from(&t.b);
@@ -107,12 +109,13 @@ struct Transition {
 }
 
 impl Transition {
-    /// `step = Exp(w dt)` (the caller needs it for the mean too), `wdt = w dt`.
-    fn new(step: &UnitQuaternion<f64>, wdt: &Vector3<f64>, dt: f64, tau: f64) -> Transition {
+    /// `step = Exp(w dt)` (the caller needs it for the mean too), `wdt = w dt`, `decay =
+    /// exp(-dt / τ)` (the same for most bones, so the caller computes it once).
+    fn new(step: &UnitQuaternion<f64>, wdt: &Vector3<f64>, dt: f64, decay: f64) -> Transition {
         Transition {
             a: step.to_rotation_matrix().into_inner().transpose(),
             b: so3::right_jacobian(wdt) * dt,
-            c: (-dt / tau).exp(),
+            c: decay,
         }
     }
 
@@ -178,6 +181,7 @@ impl Body {
             world: vec![Isometry3::identity(); n],
             limits: true,
             unlimited: u64::MAX,
+            scratch: Vec::with_capacity(n),
         };
         b.forward();
         b
@@ -219,15 +223,24 @@ impl Body {
         if dt <= 0.0 {
             return;
         }
+        // exp(-dt / τ), recomputed only when τ differs from the previous bone's (they share a
+        // few values): (τ, decay) of the velocity's and of the rest pull's.
+        let decay = |tau: f64, memo: &mut (f64, f64)| {
+            if memo.0 != tau {
+                *memo = (tau, (-dt / tau).exp());
+            }
+            memo.1
+        };
+        let (mut velocity_decay, mut rest_decay) = ((f64::NAN, 0.0), (f64::NAN, 0.0));
         for b in &mut self.bones {
             let wdt = b.w * dt;
             let step = so3::exp(&wdt);
-            let mut f = Transition::new(&step, &wdt, dt, b.tau);
+            let mut f = Transition::new(&step, &wdt, dt, decay(b.tau, &mut velocity_decay));
             b.q *= step;
             if b.parent.is_some() && b.rest_tau < 20.0 {
                 // Mean reversion towards the rest pose (an Ornstein-Uhlenbeck drift): an
                 // unobserved joint relaxes instead of wandering; it adds no information.
-                let a = (-dt / b.rest_tau).exp();
+                let a = decay(b.rest_tau, &mut rest_decay);
                 b.q = so3::plus(&b.rest, &(so3::minus(&b.q, &b.rest) * a));
                 f.a *= a;
                 f.b *= a;
@@ -302,58 +315,60 @@ impl Body {
         let chain = self.chain(k, depth);
         let h = self.world[k].transform_point(&(*s).into()).coords;
         let resid = z - h;
-        let mut hs: [Matrix3<f64>; SEGMENT_COUNT] = [Matrix3::zeros(); SEGMENT_COUNT];
-        let mut s_mat = *r_cov;
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            hs[ci] = self.point_jacobian(j, &h);
-            let pt = self.bones[j].cov.fixed_view::<3, 3>(0, 0).into_owned();
-            s_mat += hs[ci] * pt * hs[ci].transpose();
-        }
-        if chain.root {
-            s_mat += self.root_cov.fixed_view::<3, 3>(0, 0);
-        }
-        let Some(s_inv) = s_mat.try_inverse() else {
-            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
-        };
-        let d2 = resid.dot(&(s_inv * resid));
-        if d2 > gate {
-            return UpdateOutcome::Gated { mahalanobis2: d2 };
-        }
-        let innov = s_inv * resid;
-        // The point's predicted move, to cap the step (a reacquired joint glides back).
-        let mut scale = 1.0;
-        let mut moved = Vector3::zeros();
-        let mut deltas: [nalgebra::Vector6<f64>; SEGMENT_COUNT] =
-            [nalgebra::Vector6::zeros(); SEGMENT_COUNT];
-        let mut phts: [Matrix6x3; SEGMENT_COUNT] = [Matrix6x3::zeros(); SEGMENT_COUNT];
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            phts[ci] = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
-            deltas[ci] = phts[ci] * innov;
-            moved += hs[ci] * deltas[ci].fixed_rows::<3>(0);
+        // Per chain bone `P Hᵀ` (6×3), kept for the update; `H P Hᵀ` summed over the chain.
+        let mut phts = std::mem::take(&mut self.scratch);
+        phts.clear();
+        let mut s_chain = Matrix3::zeros();
+        for &j in &chain.bones[..chain.len] {
+            let hj = self.point_jacobian(j, &h);
+            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hj.transpose();
+            s_chain += hj * pht.fixed_rows::<3>(0);
+            phts.push(pht);
         }
         let root_pht: Matrix6x3 = self.root_cov.fixed_view::<6, 3>(0, 0).into_owned();
-        let root_delta = root_pht * innov;
         if chain.root {
-            moved += root_delta.fixed_rows::<3>(0);
+            s_chain += root_pht.fixed_rows::<3>(0);
         }
-        let m = moved.norm();
-        if m > max_step {
-            scale = max_step / m;
-        }
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+        let s_mat = r_cov + s_chain;
+        let gated = match s_mat.try_inverse() {
+            None => Err(f64::INFINITY),
+            Some(s_inv) => {
+                let d2 = resid.dot(&(s_inv * resid));
+                if d2 > gate {
+                    Err(d2)
+                } else {
+                    Ok((s_inv, d2))
+                }
+            }
+        };
+        let (s_inv, d2) = match gated {
+            Ok(g) => g,
+            Err(mahalanobis2) => {
+                self.scratch = phts;
+                return UpdateOutcome::Gated { mahalanobis2 };
+            }
+        };
+        let innov = s_inv * resid;
+        // The point's predicted move `Σ H δθ` (the chain's `H P Hᵀ` times the innovation), to
+        // cap the step (a reacquired joint glides back).
+        let m = (s_chain * innov).norm();
+        let scale = if m > max_step { max_step / m } else { 1.0 };
+        for (pht, &j) in phts.iter().zip(&chain.bones[..chain.len]) {
             let b = &mut self.bones[j];
-            let pht = &phts[ci];
-            b.q = so3::plus(&b.q, &(deltas[ci].fixed_rows::<3>(0) * scale));
-            b.w += deltas[ci].fixed_rows::<3>(3) * scale;
+            let d = pht * innov * scale;
+            b.q = so3::plus(&b.q, &d.fixed_rows::<3>(0).into_owned());
+            b.w += d.fixed_rows::<3>(3);
             b.cov -= pht * s_inv * pht.transpose();
             symmetrize(&mut b.cov);
         }
         if chain.root {
-            self.p += root_delta.fixed_rows::<3>(0) * scale;
-            self.v += root_delta.fixed_rows::<3>(3) * scale;
+            let d = root_pht * innov * scale;
+            self.p += d.fixed_rows::<3>(0);
+            self.v += d.fixed_rows::<3>(3);
             self.root_cov -= root_pht * s_inv * root_pht.transpose();
             symmetrize(&mut self.root_cov);
         }
+        self.scratch = phts;
         self.chain_updated(&chain);
         UpdateOutcome::Applied { mahalanobis2: d2 }
     }
@@ -379,28 +394,41 @@ impl Body {
         let h = yq * self.world[k].rotation * m;
         let resid = so3::minus(z, &h);
         let jl_inv = so3::left_jacobian_inv(&resid);
-        let mut hs: [Matrix3<f64>; SEGMENT_COUNT] = [Matrix3::zeros(); SEGMENT_COUNT];
+        // Per chain bone `P Hᵀ` (6×3), kept for the update.
+        let mut phts = std::mem::take(&mut self.scratch);
+        phts.clear();
         let mut s_mat = *r_cov;
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            hs[ci] = jl_inv * self.rotation_jacobian(j, k, m);
-            let pt = self.bones[j].cov.fixed_view::<3, 3>(0, 0).into_owned();
-            s_mat += hs[ci] * pt * hs[ci].transpose();
+        for &j in &chain.bones[..chain.len] {
+            let hj = jl_inv * self.rotation_jacobian(j, k, m);
+            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hj.transpose();
+            s_mat += hj * pht.fixed_rows::<3>(0);
+            phts.push(pht);
         }
         let h_yaw = jl_inv * (h.inverse() * Vector3::y());
         if let Some(y) = yaw.as_ref() {
             s_mat += h_yaw * h_yaw.transpose() * y.1;
         }
-        let Some(s_inv) = s_mat.try_inverse() else {
-            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
+        let gated = match s_mat.try_inverse() {
+            None => Err(f64::INFINITY),
+            Some(s_inv) => {
+                let d2 = resid.dot(&(s_inv * resid));
+                if d2 > gate {
+                    Err(d2)
+                } else {
+                    Ok((s_inv, d2))
+                }
+            }
         };
-        let d2 = resid.dot(&(s_inv * resid));
-        if d2 > gate {
-            return UpdateOutcome::Gated { mahalanobis2: d2 };
-        }
+        let (s_inv, d2) = match gated {
+            Ok(g) => g,
+            Err(mahalanobis2) => {
+                self.scratch = phts;
+                return UpdateOutcome::Gated { mahalanobis2 };
+            }
+        };
         let innov = s_inv * resid;
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+        for (pht, &j) in phts.iter().zip(&chain.bones[..chain.len]) {
             let b = &mut self.bones[j];
-            let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
             let d = pht * innov;
             b.q = so3::plus(&b.q, &d.fixed_rows::<3>(0).into_owned());
             b.w += d.fixed_rows::<3>(3);
@@ -412,6 +440,7 @@ impl Body {
             y.0 += k_yaw.dot(&resid);
             y.1 = (y.1 - y.1 * y.1 * h_yaw.dot(&(s_inv * h_yaw))).max(1e-12);
         }
+        self.scratch = phts;
         // The root position is not part of a rotation update.
         self.chain_updated(&Chain { root: false, ..chain });
         UpdateOutcome::Applied { mahalanobis2: d2 }

@@ -195,6 +195,9 @@ impl OutputBlend {
         };
         let dt = dt.unwrap_or(0.0);
         let c = self.config;
+        // First-order low-pass gains at `hz` over `dt`.
+        let lp = |hz: f64| 1.0 - (-dt * 2.0 * std::f64::consts::PI * hz).exp();
+        let (lp5, lp1) = (lp(5.0), lp(1.0));
         for j in joints.iter_mut() {
             let Some(seg) = j.body_segment() else { continue };
             let i = seg.index();
@@ -244,9 +247,8 @@ impl OutputBlend {
             // that noise as speed (a joint the filter barely sees is never still in it) and
             // shorten the time constant at rest; low-passing the vector at 1 Hz would average
             // out a limb's swing and lag it in motion.
-            let lp = |hz: f64| 1.0 - (-dt * 2.0 * std::f64::consts::PI * hz).exp();
-            let velocity = prev.velocity + lp(5.0) * (j.linear_velocity - prev.velocity);
-            let speed = prev.speed + lp(1.0) * (velocity.norm() - prev.speed);
+            let velocity = prev.velocity + lp5 * (j.linear_velocity - prev.velocity);
+            let speed = prev.speed + lp1 * (velocity.norm() - prev.speed);
             let tau = c.tau_s / (1.0 + speed / c.speed_scale);
             let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
             // A joint a precise tracker follows closely (a foot in a kick, 5 m/s): the glide's
