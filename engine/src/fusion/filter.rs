@@ -70,6 +70,18 @@ pub struct Body {
     /// Whether updates apply the joint limits ([`Body::apply_limits`]); off for the output's
     /// copy, see `SkeletonFusion::output_body`.
     pub limits: bool,
+    /// Bones (bit `i` = bone `i`) whose rotation changed since the limits were last applied:
+    /// only these can have left their limits, so only these are checked (a step runs dozens of
+    /// updates that each touch a short chain). Set by [`Body::new`], [`Body::predict`] and the
+    /// updates; a `q` set from outside is looked at after the next `predict`.
+    unlimited: u64,
+    /// Reused storage of an update's per-bone gains (no allocation or zeroing per update).
+    scratch: Vec<Matrix6x3>,
+}
+
+/// A bone set as a bit mask (bit `i` = bone `i`).
+fn bit(i: usize) -> u64 {
+    1 << i
 }
 
 /// The discrete transition and process noise of one bone over `dt` (see the module docs).
@@ -79,14 +91,51 @@ pub fn bone_transition(
     q_c: f64,
     tau: f64,
 ) -> (Matrix6<f64>, Matrix6<f64>) {
-    let a = (-dt / tau).exp();
     let wdt = w * dt;
+    let t = Transition::new(&so3::exp(&wdt), &wdt, dt, (-dt / tau).exp());
     let mut f = Matrix6::zeros();
-    f.fixed_view_mut::<3, 3>(0, 0)
-        .copy_from(&so3::exp(&wdt).to_rotation_matrix().into_inner().transpose());
-    f.fixed_view_mut::<3, 3>(0, 3).copy_from(&(so3::right_jacobian(&wdt) * dt));
-    f.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * a));
+    f.fixed_view_mut::<3, 3>(0, 0).copy_from(&t.a);
+    f.fixed_view_mut::<3, 3>(0, 3).copy_from(&t.b);
+    f.fixed_view_mut::<3, 3>(3, 3).copy_from(&(Matrix3::identity() * t.c));
     (f, white_accel_noise(dt, q_c))
+}
+
+/// A bone's transition `F = [[a, b], [0, c I]]` by blocks (see the module docs), so the
+/// covariance is propagated with 3×3 products instead of dense 6×6 ones.
+struct Transition {
+    a: Matrix3<f64>,
+    b: Matrix3<f64>,
+    c: f64,
+}
+
+impl Transition {
+    /// `step = Exp(w dt)` (the caller needs it for the mean too), `wdt = w dt`, `decay =
+    /// exp(-dt / τ)` (the same for most bones, so the caller computes it once).
+    fn new(step: &UnitQuaternion<f64>, wdt: &Vector3<f64>, dt: f64, decay: f64) -> Transition {
+        Transition {
+            a: step.to_rotation_matrix().into_inner().transpose(),
+            b: so3::right_jacobian(wdt) * dt,
+            c: decay,
+        }
+    }
+
+    /// `F P Fᵀ` (no symmetry assumed, as the dense product).
+    fn propagate(&self, p: &Matrix6<f64>) -> Matrix6<f64> {
+        let p11 = p.fixed_view::<3, 3>(0, 0);
+        let p12 = p.fixed_view::<3, 3>(0, 3);
+        let p21 = p.fixed_view::<3, 3>(3, 0);
+        let p22 = p.fixed_view::<3, 3>(3, 3);
+        let (at, bt) = (self.a.transpose(), self.b.transpose());
+        // The top block row of F P.
+        let top1 = self.a * p11 + self.b * p21;
+        let top2 = self.a * p12 + self.b * p22;
+        let mut out = Matrix6::zeros();
+        out.fixed_view_mut::<3, 3>(0, 0).copy_from(&(top1 * at + top2 * bt));
+        out.fixed_view_mut::<3, 3>(0, 3).copy_from(&(top2 * self.c));
+        out.fixed_view_mut::<3, 3>(3, 0).copy_from(&((p21 * at + p22 * bt) * self.c));
+        out.fixed_view_mut::<3, 3>(3, 3).copy_from(&(p22 * (self.c * self.c)));
+        out
+    }
 }
 
 /// `Q` of a white-acceleration model over `dt`: `q_c · [[dt³/3, dt²/2], [dt²/2, dt]]` per axis.
@@ -121,6 +170,7 @@ pub struct Chain {
 impl Body {
     pub fn new(bones: Vec<Bone>) -> Body {
         let n = bones.len();
+        assert!(n <= 64, "a body of {n} bones does not fit the bone masks");
         let mut b = Body {
             bones,
             p: Vector3::zeros(),
@@ -130,6 +180,8 @@ impl Body {
             root_tau: 1.0,
             world: vec![Isometry3::identity(); n],
             limits: true,
+            unlimited: u64::MAX,
+            scratch: Vec::with_capacity(n),
         };
         b.forward();
         b
@@ -137,8 +189,27 @@ impl Body {
 
     /// Recomputes `world` (stage_from_bone of every bone).
     pub fn forward(&mut self) {
+        self.forward_changed(u64::MAX);
+    }
+
+    /// Recomputes `world` of bone `j` and its descendants, after its `offset` or `q` changed
+    /// (the rest of the tree is unchanged).
+    pub fn forward_subtree(&mut self, j: usize) {
+        self.forward_changed(bit(j));
+    }
+
+    /// Recomputes `world` of the bones in `changed` (a bone mask: their `q` or `offset`, or for
+    /// the root `p`, changed) and of all their descendants. The same arithmetic as a whole
+    /// [`Body::forward`], so the results are identical.
+    fn forward_changed(&mut self, changed: u64) {
+        let mut dirty = 0u64;
         for i in 0..self.bones.len() {
             let b = &self.bones[i];
+            let parent_dirty = b.parent.is_some_and(|p| dirty & bit(p) != 0);
+            if changed & bit(i) == 0 && !parent_dirty {
+                continue;
+            }
+            dirty |= bit(i);
             let local = Isometry3::from_parts(Translation3::from(b.offset), b.q);
             self.world[i] = match b.parent {
                 Some(p) => self.world[p] * local,
@@ -152,20 +223,32 @@ impl Body {
         if dt <= 0.0 {
             return;
         }
+        // exp(-dt / τ), recomputed only when τ differs from the previous bone's (they share a
+        // few values): (τ, decay) of the velocity's and of the rest pull's.
+        let decay = |tau: f64, memo: &mut (f64, f64)| {
+            if memo.0 != tau {
+                *memo = (tau, (-dt / tau).exp());
+            }
+            memo.1
+        };
+        let (mut velocity_decay, mut rest_decay) = ((f64::NAN, 0.0), (f64::NAN, 0.0));
         for b in &mut self.bones {
-            let (mut f, q) = bone_transition(&b.w, dt, b.q_c, b.tau);
-            b.q = so3::plus(&b.q, &(b.w * dt));
+            let wdt = b.w * dt;
+            let step = so3::exp(&wdt);
+            let mut f = Transition::new(&step, &wdt, dt, decay(b.tau, &mut velocity_decay));
+            b.q *= step;
             if b.parent.is_some() && b.rest_tau < 20.0 {
                 // Mean reversion towards the rest pose (an Ornstein-Uhlenbeck drift): an
                 // unobserved joint relaxes instead of wandering; it adds no information.
-                let a = (-dt / b.rest_tau).exp();
+                let a = decay(b.rest_tau, &mut rest_decay);
                 b.q = so3::plus(&b.rest, &(so3::minus(&b.q, &b.rest) * a));
-                let mut top = f.fixed_view_mut::<3, 6>(0, 0);
-                top *= a;
+                f.a *= a;
+                f.b *= a;
             }
-            b.w *= (-dt / b.tau).exp();
-            b.cov = f * b.cov * f.transpose() + q;
+            b.w *= f.c;
+            b.cov = f.propagate(&b.cov) + white_accel_noise(dt, b.q_c);
         }
+        self.unlimited = u64::MAX;
         let a = (-dt / self.root_tau).exp();
         let mut f = Matrix6::identity();
         for i in 0..3 {
@@ -232,59 +315,61 @@ impl Body {
         let chain = self.chain(k, depth);
         let h = self.world[k].transform_point(&(*s).into()).coords;
         let resid = z - h;
-        let mut hs: [Matrix3<f64>; SEGMENT_COUNT] = [Matrix3::zeros(); SEGMENT_COUNT];
-        let mut s_mat = *r_cov;
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            hs[ci] = self.point_jacobian(j, &h);
-            let pt = self.bones[j].cov.fixed_view::<3, 3>(0, 0).into_owned();
-            s_mat += hs[ci] * pt * hs[ci].transpose();
-        }
-        if chain.root {
-            s_mat += self.root_cov.fixed_view::<3, 3>(0, 0);
-        }
-        let Some(s_inv) = s_mat.try_inverse() else {
-            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
-        };
-        let d2 = resid.dot(&(s_inv * resid));
-        if d2 > gate {
-            return UpdateOutcome::Gated { mahalanobis2: d2 };
-        }
-        let innov = s_inv * resid;
-        // The point's predicted move, to cap the step (a reacquired joint glides back).
-        let mut scale = 1.0;
-        let mut moved = Vector3::zeros();
-        let mut deltas: [nalgebra::Vector6<f64>; SEGMENT_COUNT] =
-            [nalgebra::Vector6::zeros(); SEGMENT_COUNT];
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
-            deltas[ci] = pht * innov;
-            moved += hs[ci] * deltas[ci].fixed_rows::<3>(0);
+        // Per chain bone `P Hᵀ` (6×3), kept for the update; `H P Hᵀ` summed over the chain.
+        let mut phts = std::mem::take(&mut self.scratch);
+        phts.clear();
+        let mut s_chain = Matrix3::zeros();
+        for &j in &chain.bones[..chain.len] {
+            let hj = self.point_jacobian(j, &h);
+            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hj.transpose();
+            s_chain += hj * pht.fixed_rows::<3>(0);
+            phts.push(pht);
         }
         let root_pht: Matrix6x3 = self.root_cov.fixed_view::<6, 3>(0, 0).into_owned();
-        let root_delta = root_pht * innov;
         if chain.root {
-            moved += root_delta.fixed_rows::<3>(0);
+            s_chain += root_pht.fixed_rows::<3>(0);
         }
-        let m = moved.norm();
-        if m > max_step {
-            scale = max_step / m;
-        }
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+        let s_mat = r_cov + s_chain;
+        let gated = match s_mat.try_inverse() {
+            None => Err(f64::INFINITY),
+            Some(s_inv) => {
+                let d2 = resid.dot(&(s_inv * resid));
+                if d2 > gate {
+                    Err(d2)
+                } else {
+                    Ok((s_inv, d2))
+                }
+            }
+        };
+        let (s_inv, d2) = match gated {
+            Ok(g) => g,
+            Err(mahalanobis2) => {
+                self.scratch = phts;
+                return UpdateOutcome::Gated { mahalanobis2 };
+            }
+        };
+        let innov = s_inv * resid;
+        // The point's predicted move `Σ H δθ` (the chain's `H P Hᵀ` times the innovation), to
+        // cap the step (a reacquired joint glides back).
+        let m = (s_chain * innov).norm();
+        let scale = if m > max_step { max_step / m } else { 1.0 };
+        for (pht, &j) in phts.iter().zip(&chain.bones[..chain.len]) {
             let b = &mut self.bones[j];
-            let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
-            b.q = so3::plus(&b.q, &(deltas[ci].fixed_rows::<3>(0) * scale));
-            b.w += deltas[ci].fixed_rows::<3>(3) * scale;
+            let d = pht * innov * scale;
+            b.q = so3::plus(&b.q, &d.fixed_rows::<3>(0).into_owned());
+            b.w += d.fixed_rows::<3>(3);
             b.cov -= pht * s_inv * pht.transpose();
             symmetrize(&mut b.cov);
         }
         if chain.root {
-            self.p += root_delta.fixed_rows::<3>(0) * scale;
-            self.v += root_delta.fixed_rows::<3>(3) * scale;
+            let d = root_pht * innov * scale;
+            self.p += d.fixed_rows::<3>(0);
+            self.v += d.fixed_rows::<3>(3);
             self.root_cov -= root_pht * s_inv * root_pht.transpose();
             symmetrize(&mut self.root_cov);
         }
-        self.apply_limits();
-        self.forward();
+        self.scratch = phts;
+        self.chain_updated(&chain);
         UpdateOutcome::Applied { mahalanobis2: d2 }
     }
 
@@ -309,28 +394,41 @@ impl Body {
         let h = yq * self.world[k].rotation * m;
         let resid = so3::minus(z, &h);
         let jl_inv = so3::left_jacobian_inv(&resid);
-        let mut hs: [Matrix3<f64>; SEGMENT_COUNT] = [Matrix3::zeros(); SEGMENT_COUNT];
+        // Per chain bone `P Hᵀ` (6×3), kept for the update.
+        let mut phts = std::mem::take(&mut self.scratch);
+        phts.clear();
         let mut s_mat = *r_cov;
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
-            hs[ci] = jl_inv * self.rotation_jacobian(j, k, m);
-            let pt = self.bones[j].cov.fixed_view::<3, 3>(0, 0).into_owned();
-            s_mat += hs[ci] * pt * hs[ci].transpose();
+        for &j in &chain.bones[..chain.len] {
+            let hj = jl_inv * self.rotation_jacobian(j, k, m);
+            let pht: Matrix6x3 = self.bones[j].cov.fixed_view::<6, 3>(0, 0) * hj.transpose();
+            s_mat += hj * pht.fixed_rows::<3>(0);
+            phts.push(pht);
         }
         let h_yaw = jl_inv * (h.inverse() * Vector3::y());
         if let Some(y) = yaw.as_ref() {
             s_mat += h_yaw * h_yaw.transpose() * y.1;
         }
-        let Some(s_inv) = s_mat.try_inverse() else {
-            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
+        let gated = match s_mat.try_inverse() {
+            None => Err(f64::INFINITY),
+            Some(s_inv) => {
+                let d2 = resid.dot(&(s_inv * resid));
+                if d2 > gate {
+                    Err(d2)
+                } else {
+                    Ok((s_inv, d2))
+                }
+            }
         };
-        let d2 = resid.dot(&(s_inv * resid));
-        if d2 > gate {
-            return UpdateOutcome::Gated { mahalanobis2: d2 };
-        }
+        let (s_inv, d2) = match gated {
+            Ok(g) => g,
+            Err(mahalanobis2) => {
+                self.scratch = phts;
+                return UpdateOutcome::Gated { mahalanobis2 };
+            }
+        };
         let innov = s_inv * resid;
-        for (ci, &j) in chain.bones[..chain.len].iter().enumerate() {
+        for (pht, &j) in phts.iter().zip(&chain.bones[..chain.len]) {
             let b = &mut self.bones[j];
-            let pht: Matrix6x3 = b.cov.fixed_view::<6, 3>(0, 0) * hs[ci].transpose();
             let d = pht * innov;
             b.q = so3::plus(&b.q, &d.fixed_rows::<3>(0).into_owned());
             b.w += d.fixed_rows::<3>(3);
@@ -342,25 +440,49 @@ impl Body {
             y.0 += k_yaw.dot(&resid);
             y.1 = (y.1 - y.1 * y.1 * h_yaw.dot(&(s_inv * h_yaw))).max(1e-12);
         }
-        self.apply_limits();
-        self.forward();
+        self.scratch = phts;
+        // The root position is not part of a rotation update.
+        self.chain_updated(&Chain { root: false, ..chain });
         UpdateOutcome::Applied { mahalanobis2: d2 }
+    }
+
+    /// After an update changed the chain's bones: the joint limits, then the forward kinematics
+    /// of what moved (the chain's subtree; the whole tree when the root position moved).
+    fn chain_updated(&mut self, chain: &Chain) {
+        let mut changed = chain.bones[..chain.len].iter().fold(0, |m, &j| m | bit(j));
+        self.unlimited |= changed;
+        changed |= self.apply_limits();
+        if chain.root {
+            let root = self.bones.iter().position(|b| b.parent.is_none());
+            changed |= root.map_or(0, bit);
+        }
+        self.forward_changed(changed);
     }
 
     /// Joint limits: a local rotation further than `limit` from its rest is pulled back onto the
     /// limit. Only the mean is projected; the covariance is left alone, so a limit never makes the
-    /// filter more confident (Spooky re-added its limit as information on every update).
-    pub fn apply_limits(&mut self) {
+    /// filter more confident (Spooky re-added its limit as information on every update). Only
+    /// the bones whose rotation changed since the last call are looked at (the others were
+    /// within their limits then); returns the mask of the bones it moved. The caller brings
+    /// `world` up to date.
+    pub fn apply_limits(&mut self) -> u64 {
         if !self.limits {
-            return;
+            return 0;
         }
-        for b in self.bones.iter_mut().filter(|b| b.parent.is_some()) {
+        let mut moved = 0;
+        for (i, b) in self.bones.iter_mut().enumerate() {
+            if self.unlimited & bit(i) == 0 || b.parent.is_none() {
+                continue;
+            }
             let d = so3::minus(&b.q, &b.rest);
             let a = d.norm();
             if a > b.limit {
                 b.q = so3::plus(&b.rest, &(d * (b.limit / a)));
+                moved |= bit(i);
             }
         }
+        self.unlimited = 0;
+        moved
     }
 
     /// Index of a segment's bone.
