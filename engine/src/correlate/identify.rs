@@ -43,7 +43,11 @@
 //!   `gate_min_correlation` times what a rigid pair could reach given both streams' noise is
 //!   vetoed (never gains positive evidence); a noise-dominated stream is never vetoed.
 //! - Samples that arrive before the system's latency is known wait (up to `max_pending`) and
-//!   are scored once it is.
+//!   are scored once it is. Until the system has a committed link, the samples already fed
+//!   (the last `max_pending`) are kept, and fed again, every pair of the stream restarting, when
+//!   the latency estimate moves from the values they were fed at by more than `refeed_sigmas`
+//!   sigmas: a first estimate can be tens of ms off while claiming a frame-scale sigma, and the
+//!   samples it placed would weigh on the fits for dozens of samples.
 //! - A pair whose evidence falls below `reset_llr` restarts its fit (a moved sensor is fitted
 //!   afresh instead of fighting its old data).
 //!
@@ -431,6 +435,7 @@ impl Pair {
             unscored: VecDeque::new(),
         }
     }
+
     fn reset(&mut self) {
         let tested = self.tested;
         *self = Pair::new(self.device);
@@ -521,6 +526,12 @@ struct ExtStream {
     kind: StreamKind,
     pairs: Vec<Pair>,
     pending: VecDeque<Pending>,
+    /// Samples already fed to the pairs while the system had no committed link (the last
+    /// `max_pending` of them), with the range of latencies they were fed at and the smallest
+    /// sigma claimed for those: if the latency then moves by more than that sigma allows, they
+    /// were compared with the wrong device poses and are fed again.
+    fed: VecDeque<Pending>,
+    fed_at: Option<FedAt>,
     linked: Option<StreamId>,
     link: Link,
     last_arrival: Option<Timestamp>,
@@ -531,6 +542,21 @@ struct ExtStream {
     stale_at: Option<Timestamp>,
     /// The link is held through a base move until fresh evidence confirms or refutes it.
     held: bool,
+}
+
+/// The latencies (s) a stream's retained samples were fed at: lowest, highest, and the smallest
+/// sigma (s) the estimate claimed for any of them.
+#[derive(Clone, Copy, Debug)]
+struct FedAt {
+    lo: f64,
+    hi: f64,
+    sigma: f64,
+}
+
+impl FedAt {
+    fn with(self, latency: f64, sigma: f64) -> Self {
+        FedAt { lo: self.lo.min(latency), hi: self.hi.max(latency), sigma: self.sigma.min(sigma) }
+    }
 }
 
 /// A system's `stage_from_ext` rotation as a committed link's trusted fit gives it: the other
@@ -611,6 +637,8 @@ impl Identifier {
                 kind: s.info.kind,
                 pairs: self.devices.iter().map(|d| Pair::new(d.0)).collect(),
                 pending: VecDeque::new(),
+                fed: VecDeque::new(),
+                fed_at: None,
                 linked: None,
                 link: Link {
                     stream: id,
@@ -1139,11 +1167,41 @@ impl IdentificationStage for Identifier {
             .min();
         let cfg = &self.cfg;
         let gates = self.shared.lock().map(|s| s.gates.clone()).unwrap_or_default();
+        let mut linked_systems: Vec<SystemId> =
+            self.ext.iter().filter(|e| e.linked.is_some()).map(|e| e.system).collect();
+        linked_systems.sort();
+        linked_systems.dedup();
         for e in &mut self.ext {
             let lat = latency.iter().find(|l| l.system == e.system);
             let usable = |l: &&LatencyEstimate| {
                 l.state != EstimateState::Unknown && l.sigma <= cfg.max_latency_sigma
             };
+            let unlinked = !linked_systems.contains(&e.system);
+            if !unlinked {
+                e.fed.clear();
+                e.fed_at = None;
+            }
+            // Samples fed at a latency the estimate has since left (its first values, from a
+            // few windows, can be tens of ms off while claiming frame-scale sigmas) were
+            // compared with the wrong device poses: their residuals hold `‖ω‖ Δτ`, which the
+            // noise model did not allow for, and they would weigh on the fits for dozens of
+            // samples. Before any link of the system exists (nothing committed rests on them),
+            // every pair of the stream restarts and they are fed again at the new latency.
+            // After that the latency is fused over the links and a move is a real change,
+            // which the links' staleness handles.
+            if let (Some(l), Some(at)) = (lat.filter(usable), e.fed_at) {
+                let (tau, sigma) = (l.latency.as_secs_f64(), l.sigma.as_secs_f64());
+                let moved = (tau - at.lo).abs().max((tau - at.hi).abs());
+                if unlinked && moved > cfg.refeed_sigmas * at.sigma.hypot(sigma) {
+                    for p in &mut e.pairs {
+                        *p = Pair::new(p.device);
+                    }
+                    for p in std::mem::take(&mut e.fed).into_iter().rev() {
+                        e.pending.push_front(p);
+                    }
+                    e.fed_at = None;
+                }
+            }
             // Until the latency is known, samples wait (the motion before it is evidence too);
             // only the last `max_pending` of them, which the device histories still cover.
             let newest = e.pending.back().map(|p| p.time);
@@ -1157,12 +1215,27 @@ impl IdentificationStage for Identifier {
                 e.pending.clear();
                 continue;
             };
+            if let Some(newest) = newest {
+                while e.fed.front().is_some_and(|p| newest - p.time > cfg.max_pending) {
+                    e.fed.pop_front();
+                }
+            }
+            if e.fed.is_empty() {
+                e.fed_at = None;
+            }
+            let (tau, sigma) = (lat.latency.as_secs_f64(), lat.sigma.as_secs_f64());
             while let Some(p) = e.pending.front().copied() {
                 let t_dev = p.time - lat.latency;
                 if t_dev > dev_t {
                     break;
                 }
                 e.pending.pop_front();
+                if unlinked {
+                    e.fed.push_back(p);
+                    e.fed_at = Some(
+                        e.fed_at.map_or(FedAt { lo: tau, hi: tau, sigma }, |f| f.with(tau, sigma)),
+                    );
+                }
                 let view = SystemView {
                     sigma_tau_s: lat.sigma.as_secs_f64(),
                     base: self.bases.iter().find(|b| b.system == e.system).copied(),

@@ -132,6 +132,12 @@ pub struct CorrelationConfig {
     /// External samples wait at most this long for the system's latency (and the devices) to be
     /// known; older ones are dropped. Must stay well inside the device histories.
     pub max_pending: Duration,
+    /// Before a system has a committed link, the samples fed to its pairs in the last
+    /// `max_pending` are fed again (every pair of the stream restarting) when the latency
+    /// estimate moves from the values they were fed at by more than this many sigmas of the
+    /// difference (the smallest claimed then and the current one in quadrature): they were
+    /// compared with the wrong device poses.
+    pub refeed_sigmas: f64,
 }
 
 impl Default for CorrelationConfig {
@@ -176,6 +182,7 @@ impl Default for CorrelationConfig {
             gate_min_correlation: 0.2,
             decision_period: Duration::from_millis(100),
             max_pending: Duration::from_millis(5000),
+            refeed_sigmas: 3.0,
         }
     }
 }

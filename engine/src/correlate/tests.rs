@@ -265,13 +265,9 @@ fn first_correct(r: &Report, sensor: &str) -> Option<f64> {
     r.identification.links.iter().find(|l| l.sensor == sensor).and_then(|l| l.first_correct_s)
 }
 
-/// Samples that arrive before the system's latency is known are kept and scored once it is:
-/// 6DoF trackers on both hands, at 60 Hz on a clip none of the shared scenarios uses for
-/// trackers (a hop), are linked within 2 s of the first motion.
-#[test]
-fn trackers_link_within_two_seconds_of_the_first_motion() {
-    let reports = run_text(
-        r#"
+/// 6DoF trackers on both hands at 60 Hz on a clip none of the shared scenarios uses for
+/// trackers (a hop), and one on the hips.
+const TRACKERS_60HZ: &str = r#"
 name = "hop-trackers"
 duration_s = 12.0
 seed = 1
@@ -314,9 +310,14 @@ offset = { random_mm = 60.0, random_deg = 90.0 }
 [[systems.sensors]]
 name = "2"
 segment = "hips"
-"#,
-        &[1, 2, 3],
-    );
+"#;
+
+/// Samples that arrive before the system's latency is known are kept and scored once it is:
+/// 6DoF trackers on both hands, at 60 Hz on a clip none of the shared scenarios uses for
+/// trackers (a hop), are linked within 2 s of the first motion.
+#[test]
+fn trackers_link_within_two_seconds_of_the_first_motion() {
+    let reports = run_text(TRACKERS_60HZ, &[1, 2, 3]);
     for r in &reports {
         let id = &r.identification;
         assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
@@ -582,5 +583,77 @@ fn a_known_base_links_a_head_tracker_that_turns_about_one_axis() {
         assert_eq!(wrong, (Some(0), Some(0)), "seed {}: {id:?}", r.seed);
         let fc = first_correct(r, "head");
         assert!(fc.is_some_and(|t| t <= 3.5), "seed {} head: {fc:?}", r.seed);
+    }
+}
+
+/// The system's latency estimate, except that until `until` it is reported `off` short of the
+/// truth with a frame-scale sigma: a first estimate from a few windows that is wrong while
+/// claiming to be good.
+struct EarlyLatencyOff {
+    inner: crate::correlate::LatencyTracker,
+    until: Timestamp,
+    truth: Duration,
+    off: Duration,
+}
+
+impl crate::pipeline::LatencyStage for EarlyLatencyOff {
+    fn step(
+        &mut self,
+        ctx: &crate::pipeline::StepContext<'_>,
+    ) -> Vec<crate::pipeline::LatencyEstimate> {
+        let mut v = self.inner.step(ctx);
+        if ctx.now < self.until {
+            for e in &mut v {
+                e.latency = self.truth - self.off;
+                e.sigma = Duration::from_millis(5);
+                e.state = crate::pipeline::EstimateState::Tentative;
+            }
+        }
+        v
+    }
+}
+
+/// Samples fed to the pairs at a first latency estimate 40 ms off (claiming 5 ms) are fed
+/// again once the estimate moves away from it, before anything is linked: with hand trackers
+/// at 60 Hz the links come within 0.6 s of the right latency, as if it had been known from
+/// the start; without feeding them again the pairs have to start over from the samples after
+/// it.
+#[test]
+fn samples_fed_at_a_wrong_first_latency_are_fed_again() {
+    let sc = scenario(&TRACKERS_60HZ.replace("latency_ms = 35.0", "latency_ms = 50.0"));
+    let until = 2.5;
+    let run = |refeed_sigmas: f64, seed: u64| {
+        let cfg = crate::correlate::CorrelationConfig { refeed_sigmas, ..Default::default() };
+        let (latency, identification) = crate::correlate::correlation_stages(cfg);
+        let mut stages = Stages::standard();
+        stages.latency = Box::new(EarlyLatencyOff {
+            inner: latency,
+            until: Timestamp::from_secs_f64(until),
+            truth: Duration::from_millis(50),
+            off: Duration::from_millis(40),
+        });
+        stages.identification = Box::new(identification);
+        Simulation::new(&sc, seed).unwrap().run(stages, &mut NoHooks)
+    };
+    for seed in [1, 2, 3] {
+        let with = run(3.0, seed);
+        let without = run(f64::INFINITY, seed);
+        for r in [&with, &without] {
+            assert_eq!(
+                r.identification.wrong_links,
+                Some(0),
+                "seed {seed}: {:?}",
+                r.identification
+            );
+        }
+        for s in ["0", "1"] {
+            let (a, b) = (first_correct(&with, s), first_correct(&without, s));
+            eprintln!("seed {seed} tracker {s}: fed again {a:?}, not {b:?}");
+            let motion = with.identification.first_motion_s.unwrap_or(0.0);
+            assert!(
+                a.is_some_and(|t| t + motion <= until + 0.6),
+                "seed {seed} tracker {s}: {a:?} (without feeding again {b:?})"
+            );
+        }
     }
 }
