@@ -190,11 +190,14 @@ pub struct NativeHandTracker {
     pub session: Arc<SessionState>,
 }
 
-/// One of the runtime's own body trackers (native XR_FB_body_tracking), keyed by its handle.
+/// One of the runtime's own body trackers (FB, META, HTC or BD), keyed by its handle.
 #[derive(Debug)]
 pub struct NativeBodyTracker {
-    /// The joint set it was created with (FB's 70 or META's 84).
+    /// The hub's joint set its bodies are pushed as.
     pub set: xrfusion_ipc::BodyJointSet,
+    /// How many joints the app's tracker has: the set's first ones (all of them but for BD's
+    /// 16-joint set, whose bodies are pushed with the arms not valid).
+    pub joints: usize,
     pub session: Arc<SessionState>,
 }
 

@@ -1725,7 +1725,7 @@ fn locate_htc(
     (r, l.combined_location_flags, l.confidence_level, l.skeleton_generation_id)
 }
 
-/// Locates the app's BD body `t` (24 joints) into `joints`: the result and
+/// Locates the app's BD body `t` (16 or 24 joints) into `joints`: the result and
 /// `allJointPosesTracked`.
 fn locate_bd(
     app: &App,
@@ -1791,7 +1791,7 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
     };
     // SAFETY: valid pointers.
     assert_eq!(unsafe { cbd(app.session, &ci, &mut tb) }, sys::Result::SUCCESS);
-    assert!(fake::is_native_tracker(tb.into_raw(), Native::Bd), "the runtime's own handle");
+    assert!(fake::is_native_tracker(tb.into_raw(), Native::Bd(24)), "the runtime's own handle");
     let id = xrfusion_layer::convert::IDENTITY;
     let flags = sys::SpaceLocationFlags::EMPTY;
     let mut hj = vec![sys::BodyJointLocationHTC { location_flags: flags, pose: id }; 26];
@@ -1906,6 +1906,138 @@ fn native_htc_and_bd_bodies_feed_the_hub_and_the_app_gets_the_fused_body() {
             assert!(!all, "the runtime's allJointPosesTracked");
             assert_eq!(hj[fake::NATIVE_BODY_INVALID].location_flags, flags);
             assert_eq!(bj[fake::NATIVE_BODY_INVALID].location_flags, flags);
+            break;
+        }
+        assert!(start.elapsed().as_secs() < 3, "still fused");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    app.destroy();
+}
+
+/// A runtime with its own XR_BD_body_tracking and an app tracker of its 16-joint set
+/// (BODY_WITHOUT_ARM: joints 0-15 of the 24, pelvis to head): the app's tracker is the
+/// runtime's, each located body reaches the hub as the 24-joint set with the arms (16-23) not
+/// valid, which the hub's conversion leaves out. Without a snapshot the app gets the runtime's
+/// answer; while the hub's body is measured, the fused body's first 16 joints, with
+/// allJointPosesTracked over those (the skeleton's untracked right palm is joint 23, not among
+/// them); a wrong joint count is the runtime's validation failure either way; with the hub
+/// gone, the runtime's answer again.
+#[test]
+fn a_native_bd_body_without_arms_feeds_the_hub_and_the_app_gets_16_fused_joints() {
+    use xrfusion_engine::skeleton::joint_sets::{JointSet, JointSourceRef};
+    use xrfusion_ipc::layout::{JOINT_TRACKED, JOINT_VALID};
+    let dir = private_dir();
+    let (hub_thread, rx, stop) = harness::stand_in_hub(dir.path());
+    fake::set_runtime_extensions(&["XR_BD_body_tracking", "XR_KHR_convert_timespec_time"]);
+    let app = app_at(dir.path(), &["XR_BD_body_tracking"]);
+    fake::set_runtime_extensions(&["XR_KHR_convert_timespec_time", "XR_MND_headless"]);
+    let local = app.reference_space(sys::ReferenceSpaceType::LOCAL);
+    let stage = app.reference_space(sys::ReferenceSpaceType::STAGE);
+    let cbd: pfn::CreateBodyTrackerBD = app.f("xrCreateBodyTrackerBD");
+    let ci = sys::BodyTrackerCreateInfoBD {
+        ty: sys::BodyTrackerCreateInfoBD::TYPE,
+        next: std::ptr::null(),
+        joint_set: sys::BodyJointSetBD::BODY_WITHOUT_ARM,
+    };
+    let mut t = sys::BodyTrackerBD::NULL;
+    // SAFETY: valid pointers.
+    assert_eq!(unsafe { cbd(app.session, &ci, &mut t) }, sys::Result::SUCCESS);
+    assert!(fake::is_native_tracker(t.into_raw(), Native::Bd(16)), "the runtime's own handle");
+    let flags = sys::SpaceLocationFlags::EMPTY;
+    let empty =
+        sys::BodyJointLocationBD { location_flags: flags, pose: xrfusion_layer::convert::IDENTITY };
+    let (mut j16, mut j24) = (vec![empty; 16], vec![empty; 24]);
+    let all_bits = sys::SpaceLocationFlags::from_raw(0b1111);
+    let validation = sys::Result::ERROR_VALIDATION_FAILURE;
+    let native = |js: &[sys::BodyJointLocationBD]| {
+        js.iter().enumerate().all(|(k, j)| {
+            k == fake::NATIVE_BODY_INVALID
+                || (xyz(&j.pose) - fake::native_body_joint_in_world(k)).norm() < 1e-5
+        })
+    };
+
+    // 1. No snapshot: the runtime's answer, and the pushed body.
+    let mut bd = None;
+    let start = std::time::Instant::now();
+    while bd.is_none() {
+        assert_eq!(locate_bd(&app, t, local, now(), &mut j16), (sys::Result::SUCCESS, false));
+        assert_eq!(locate_bd(&app, t, stage, now(), &mut j16), (sys::Result::SUCCESS, false));
+        assert!(native(&j16), "the runtime's answer");
+        assert_eq!(locate_bd(&app, t, stage, now(), &mut j24).0, validation, "24 joints");
+        while let Ok(m) = rx.recv_timeout(std::time::Duration::from_millis(10)) {
+            if let xrfusion_ipc::Message::BodyJoints { body } = m {
+                assert_eq!(body.set, xrfusion_ipc::BodyJointSet::BdBody);
+                bd = Some(body);
+            }
+        }
+        assert!(start.elapsed().as_secs() < 5, "no BD body reached the hub");
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    hub_thread.join().unwrap();
+    let body = bd.unwrap();
+    assert_eq!(body.joints.len(), 24);
+    assert!(xrfusion_ipc::skeleton::validate_native_body(&body).is_ok());
+    for (k, j) in body.joints.iter().enumerate() {
+        match k {
+            16.. | fake::NATIVE_BODY_INVALID => {
+                assert_eq!(j.flags, 0, "joint {k}");
+                continue;
+            }
+            fake::NATIVE_BODY_INFERRED => assert_eq!(j.flags, JOINT_VALID),
+            _ => assert_eq!(j.flags, JOINT_VALID | JOINT_TRACKED),
+        }
+        let e = (Vector3::from(j.position) - fake::native_body_joint_in_world(k)).norm();
+        assert!(e < 1e-5, "joint {k} in stage: {e}");
+    }
+    // The hub's conversion keeps the measured segments and leaves the arms out.
+    let sample = xrfusion_ipc::skeleton::native_body_sample(&body, 0).unwrap();
+    for (k, def) in JointSet::BdBody.joints().iter().enumerate() {
+        if let JointSourceRef::Segment(seg) = def.source {
+            let present = sample.joints[seg.index()].is_some();
+            assert_eq!(present, k < 16 && k != fake::NATIVE_BODY_INVALID, "BD joint {k}");
+        }
+    }
+
+    // 2. A measured body on the hub: the fused body's first 16 joints.
+    let mut hub = publish(dir.path(), &skeleton(xrfusion_ipc::host_now_ns()));
+    let start = std::time::Instant::now();
+    loop {
+        locate_bd(&app, t, stage, now(), &mut j16);
+        if !native(&j16) {
+            break;
+        }
+        assert!(start.elapsed().as_secs() < 3, "never fused");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let t0 = xrfusion_ipc::host_now_ns();
+    let sk = skeleton(t0);
+    let mut d: SnapshotData = bytemuck::Zeroable::zeroed();
+    write_skeleton(&sk, &mut d);
+    d.snapshot_time_ns = t0;
+    hub.publish(&d);
+    let q = now();
+    // Every one of the 16 is tracked, the runtime's invalid and inferred joints included.
+    assert_eq!(locate_bd(&app, t, stage, q, &mut j16), (sys::Result::SUCCESS, true));
+    assert!(j16.iter().all(|j| j.location_flags == all_bits));
+    let dt = (q.as_nanos() - t0).min(xrfusion_ipc::skeleton::MAX_PREDICTION_NS) as f64 * 1e-9;
+    let want = |seg: Segment| {
+        sk.body(seg).unwrap().stage_from_joint.translation.vector + Vector3::new(0.5 * dt, 0.0, 0.0)
+    };
+    for (k, seg) in [(0, Segment::Hips), (15, Segment::Head)] {
+        assert!((xyz(&j16[k].pose) - want(seg)).norm() < 1e-4, "fused BD joint {k}");
+    }
+    assert_eq!(locate_bd(&app, t, stage, q, &mut j24).0, validation, "24 joints, fused");
+    assert!(j24.iter().all(|j| j.location_flags == flags), "nothing written on an error");
+
+    // 3. A dead hub: the runtime's answer, untouched.
+    drop(hub);
+    let start = std::time::Instant::now();
+    loop {
+        let (r, all) = locate_bd(&app, t, stage, now(), &mut j16);
+        assert_eq!(r, sys::Result::SUCCESS);
+        if native(&j16) {
+            assert!(!all, "the runtime's allJointPosesTracked");
+            assert_eq!(j16[fake::NATIVE_BODY_INVALID].location_flags, flags);
             break;
         }
         assert!(start.elapsed().as_secs() < 3, "still fused");

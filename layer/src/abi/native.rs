@@ -28,7 +28,10 @@
 //! ([`joints::fill_htc`], [`joints::fill_bd`]) so the spec's flags are theirs: HTC's
 //! `combinedLocationFlags` and `confidenceLevel` and BD's `allJointPosesTracked` then describe
 //! the fused joints (HTC's `skeletonGenerationId` stays the runtime's, as
-//! `xrGetBodySkeletonHTC` does). BD's 16-joint set is forwarded untouched.
+//! `xrGetBodySkeletonHTC` does). BD's 16-joint set (`BODY_WITHOUT_ARM`: joints 0-15 of the
+//! 24, pelvis to head) is pushed as the 24-joint set with the arms (16-23) not valid, which the
+//! hub leaves out, and answered with the fused body's first 16 joints
+//! (`allJointPosesTracked` over those).
 
 use std::sync::atomic::Ordering;
 
@@ -47,6 +50,9 @@ use crate::prepared::JointsAt;
 use crate::state::{self, InstanceState, NativeBodyTracker, NativeHandTracker};
 
 const MISSING: sys::Result = sys::Result::ERROR_FUNCTION_UNSUPPORTED;
+
+/// XR_BD_body_tracking's `BODY_WITHOUT_ARM` set: the 24-joint set's first 16 (pelvis to head).
+const BD_WITHOUT_ARM_JOINT_COUNT: usize = sys::BODY_JOINT_WITHOUT_ARM_COUNT_BD;
 
 pub(crate) fn function(name: &str) -> Option<pfn::VoidFunction> {
     use super::void_fn as f;
@@ -204,8 +210,8 @@ unsafe extern "system" fn create_body_tracker_fb(
             }
         }
         let set = match set {
-            Some(sys::BodyJointSetFB::DEFAULT) => Some(xrfusion_ipc::BodyJointSet::FbBody),
-            _ if meta => Some(xrfusion_ipc::BodyJointSet::MetaFullBody),
+            Some(sys::BodyJointSetFB::DEFAULT) => Some(whole(xrfusion_ipc::BodyJointSet::FbBody)),
+            _ if meta => Some(whole(xrfusion_ipc::BodyJointSet::MetaFullBody)),
             _ => None,
         };
         let forward = |inst: &InstanceState| {
@@ -360,21 +366,28 @@ fn push_body(
     Some((base_from_stage, host))
 }
 
+/// A hub joint set and all of its joints, for [`created_body_tracker`].
+fn whole(set: xrfusion_ipc::BodyJointSet) -> (xrfusion_ipc::BodyJointSet, usize) {
+    (set, xrfusion_ipc::skeleton::engine_set(set).count())
+}
+
 /// The forwarded create call of a native body tracker, recording the tracker when the runtime
-/// made one of a set the hub knows (`set`: `None` for others, e.g. BD's 16-joint set).
+/// made one the hub can be fed from (`set`: the hub's set and how many of its first joints the
+/// tracker has; `None` for others).
 fn created_body_tracker(
     name: &'static str,
     session: sys::Session,
     forward: impl FnOnce(&InstanceState) -> Option<(sys::Result, Option<u64>)>,
-    set: Option<xrfusion_ipc::BodyJointSet>,
+    set: Option<(xrfusion_ipc::BodyJointSet, usize)>,
 ) -> sys::Result {
     let s = state::session(session);
     let Some(inst) = s.as_ref().map(|s| s.instance.clone()).or_else(state::any_instance) else {
         return sys::Result::ERROR_HANDLE_INVALID;
     };
     let Some((r, raw)) = forward(&inst) else { return MISSING };
-    if let (sys::Result::SUCCESS, Some(s), Some(raw), Some(set)) = (r, s, raw, set) {
-        catch(&inst, name, || state::add_native_body(raw, NativeBodyTracker { set, session: s }));
+    if let (sys::Result::SUCCESS, Some(s), Some(raw), Some((set, joints))) = (r, s, raw, set) {
+        let t = NativeBodyTracker { set, joints, session: s };
+        catch(&inst, name, || state::add_native_body(raw, t));
     }
     r
 }
@@ -410,7 +423,7 @@ unsafe extern "system" fn create_body_tracker_htc(
             let raw = (!out.is_null()).then(|| unsafe { (*out).into_raw() });
             Some((r, raw))
         };
-        let set = Some(xrfusion_ipc::BodyJointSet::HtcBody);
+        let set = Some(whole(xrfusion_ipc::BodyJointSet::HtcBody));
         created_body_tracker("xrCreateBodyTrackerHTC", session, forward, set)
     })
 }
@@ -458,10 +471,13 @@ unsafe extern "system" fn create_body_tracker_bd(
     out: *mut sys::BodyTrackerBD,
 ) -> sys::Result {
     entry("xrCreateBodyTrackerBD", || {
-        // Only the full 24-joint set feeds the hub (the 16-joint one lacks the arms).
+        // Both sets feed the hub's 24-joint one: the 16-joint set is its first 16 joints.
         // SAFETY: the app's struct, read only when non-null.
-        let full = !info.is_null()
-            && unsafe { (*info).joint_set } == sys::BodyJointSetBD::FULL_BODY_JOINTS;
+        let joints = match (!info.is_null()).then(|| unsafe { (*info).joint_set }) {
+            Some(sys::BodyJointSetBD::FULL_BODY_JOINTS) => Some(BD_BODY_JOINT_COUNT),
+            Some(sys::BodyJointSetBD::BODY_WITHOUT_ARM) => Some(BD_WITHOUT_ARM_JOINT_COUNT),
+            _ => None,
+        };
         let forward = |inst: &InstanceState| {
             let f = inst.next.create_body_tracker_bd?;
             // SAFETY: the app's arguments, forwarded unchanged to the runtime's function.
@@ -470,7 +486,7 @@ unsafe extern "system" fn create_body_tracker_bd(
             let raw = (!out.is_null()).then(|| unsafe { (*out).into_raw() });
             Some((r, raw))
         };
-        let set = full.then_some(xrfusion_ipc::BodyJointSet::BdBody);
+        let set = joints.map(|n| (xrfusion_ipc::BodyJointSet::BdBody, n));
         created_body_tracker("xrCreateBodyTrackerBD", session, forward, set)
     })
 }
@@ -550,8 +566,9 @@ unsafe fn feed_and_fuse_htc(
     });
 }
 
-/// [`feed_and_fuse_body`] for XR_BD_body_tracking's 24-joint set, like
-/// [`feed_and_fuse_htc`].
+/// [`feed_and_fuse_body`] for XR_BD_body_tracking, like [`feed_and_fuse_htc`], for either
+/// set: the 16-joint set's body is pushed as the 24-joint set's with the arms not valid, and
+/// answered with the fused body's first 16 joints.
 ///
 /// # Safety
 /// `l` is the app's output struct the runtime just filled successfully (its array valid for
@@ -562,26 +579,36 @@ unsafe fn feed_and_fuse_bd(
     i: &sys::BodyJointsLocateInfoBD,
     l: &mut sys::BodyJointLocationsBD,
 ) {
-    let n = l.joint_location_count as usize;
-    if n != BD_BODY_JOINT_COUNT || l.joint_locations.is_null() {
+    let n = t.joints;
+    if l.joint_location_count as usize != n
+        || n > BD_BODY_JOINT_COUNT
+        || l.joint_locations.is_null()
+    {
         return;
     }
-    // SAFETY: the app's array of 24 joints (count checked), just written by the runtime.
+    // SAFETY: the app's array of the tracker's joints (count checked), just written by the
+    // runtime.
     let out = unsafe { std::slice::from_raw_parts_mut(l.joint_locations, n) };
     let valid = sys::SpaceLocationFlags::POSITION_VALID;
     let active = out.iter().any(|j| j.location_flags.contains(valid));
-    let located = out.iter().map(|j| (j.location_flags, j.pose));
+    let missing = (sys::SpaceLocationFlags::EMPTY, crate::convert::IDENTITY);
+    let located = out
+        .iter()
+        .map(|j| (j.location_flags, j.pose))
+        .chain((n..BD_BODY_JOINT_COUNT).map(|_| missing));
     let Some(at) = push_body(inst, t, i.base_space, i.time, active, located) else { return };
     answer_fused(inst, t, at, |j, base_from_stage| {
         let mut fused = [sys::BodyJointLocationBD {
             location_flags: sys::SpaceLocationFlags::EMPTY,
             pose: crate::convert::IDENTITY,
         }; BD_BODY_JOINT_COUNT];
+        let fused = &mut fused[..n];
         // Any valid joint: the filler leaves every flag clear when the fused body is inactive.
-        let all_tracked = joints::fill_bd_at(Some(j), Some(base_from_stage), &mut fused);
+        // Its allJointPosesTracked is over the `n` joints the app sees.
+        let all_tracked = joints::fill_bd_at(Some(j), Some(base_from_stage), fused);
         let ok = fused[0].location_flags.contains(valid);
         if ok {
-            out.copy_from_slice(&fused);
+            out.copy_from_slice(fused);
             l.all_joint_poses_tracked = all_tracked.into();
         }
         ok

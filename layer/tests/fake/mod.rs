@@ -64,7 +64,8 @@ pub enum NativeTracker {
     Hand,
     Fb,
     Htc,
-    Bd,
+    /// A BD tracker of this many joints (16 or 24, by its set).
+    Bd(usize),
 }
 
 fn new_native_tracker(kind: NativeTracker) -> u64 {
@@ -884,13 +885,21 @@ unsafe extern "system" fn native_create_body_tracker_htc(
     sys::Result::SUCCESS
 }
 
+/// The fake's native BD tracker: 16 or 24 joints by its set, as the spec has them; another set
+/// is a validation failure.
 unsafe extern "system" fn native_create_body_tracker_bd(
     _session: sys::Session,
-    _info: *const sys::BodyTrackerCreateInfoBD,
+    info: *const sys::BodyTrackerCreateInfoBD,
     out: *mut sys::BodyTrackerBD,
 ) -> sys::Result {
+    // SAFETY: the app's valid struct.
+    let n = match unsafe { (*info).joint_set } {
+        sys::BodyJointSetBD::BODY_WITHOUT_ARM => sys::BODY_JOINT_WITHOUT_ARM_COUNT_BD,
+        sys::BodyJointSetBD::FULL_BODY_JOINTS => sys::BODY_JOINT_COUNT_BD,
+        _ => return sys::Result::ERROR_VALIDATION_FAILURE,
+    };
     // SAFETY: valid out pointer.
-    unsafe { *out = sys::BodyTrackerBD::from_raw(new_native_tracker(NativeTracker::Bd)) };
+    unsafe { *out = sys::BodyTrackerBD::from_raw(new_native_tracker(NativeTracker::Bd(n))) };
     sys::Result::SUCCESS
 }
 
@@ -945,17 +954,21 @@ unsafe extern "system" fn native_locate_body_joints_htc(
     sys::Result::SUCCESS
 }
 
-/// The fake's native BD body: the joints of [`native_body_joint`].
+/// The fake's native BD body: the joints of [`native_body_joint`]; a count other than the
+/// tracker's set's is a validation failure.
 unsafe extern "system" fn native_locate_body_joints_bd(
     t: sys::BodyTrackerBD,
     info: *const sys::BodyJointsLocateInfoBD,
     locations: *mut sys::BodyJointLocationsBD,
 ) -> sys::Result {
-    if !is_native_tracker(t.into_raw(), NativeTracker::Bd) {
+    let Some(NativeTracker::Bd(n)) = world().native_trackers.get(&t.into_raw()).copied() else {
         return sys::Result::ERROR_HANDLE_INVALID;
-    }
+    };
     // SAFETY: the app's valid structs.
     let (i, l) = unsafe { (&*info, &mut *locations) };
+    if l.joint_location_count as usize != n {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
     let Some((_, base)) = world().spaces.get(&i.base_space.into_raw()).copied() else {
         return sys::Result::ERROR_HANDLE_INVALID;
     };
