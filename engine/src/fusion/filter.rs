@@ -330,18 +330,7 @@ impl Body {
             s_chain += root_pht.fixed_rows::<3>(0);
         }
         let s_mat = r_cov + s_chain;
-        let gated = match s_mat.try_inverse() {
-            None => Err(f64::INFINITY),
-            Some(s_inv) => {
-                let d2 = resid.dot(&(s_inv * resid));
-                if d2 > gate {
-                    Err(d2)
-                } else {
-                    Ok((s_inv, d2))
-                }
-            }
-        };
-        let (s_inv, d2) = match gated {
+        let (s_inv, d2) = match mahalanobis_gate(&s_mat, &resid, gate) {
             Ok(g) => g,
             Err(mahalanobis2) => {
                 self.scratch = phts;
@@ -408,18 +397,7 @@ impl Body {
         if let Some(y) = yaw.as_ref() {
             s_mat += h_yaw * h_yaw.transpose() * y.1;
         }
-        let gated = match s_mat.try_inverse() {
-            None => Err(f64::INFINITY),
-            Some(s_inv) => {
-                let d2 = resid.dot(&(s_inv * resid));
-                if d2 > gate {
-                    Err(d2)
-                } else {
-                    Ok((s_inv, d2))
-                }
-            }
-        };
-        let (s_inv, d2) = match gated {
+        let (s_inv, d2) = match mahalanobis_gate(&s_mat, &resid, gate) {
             Ok(g) => g,
             Err(mahalanobis2) => {
                 self.scratch = phts;
@@ -488,6 +466,22 @@ impl Body {
     /// Index of a segment's bone.
     pub fn idx(seg: Segment) -> usize {
         seg.index()
+    }
+}
+
+/// The innovation covariance's inverse and the squared Mahalanobis distance of `resid`, or that
+/// distance (infinite when `s_mat` is singular) as the error when it exceeds `gate`.
+fn mahalanobis_gate(
+    s_mat: &Matrix3<f64>,
+    resid: &Vector3<f64>,
+    gate: f64,
+) -> Result<(Matrix3<f64>, f64), f64> {
+    let s_inv = s_mat.try_inverse().ok_or(f64::INFINITY)?;
+    let d2 = resid.dot(&(s_inv * resid));
+    if d2 > gate {
+        Err(d2)
+    } else {
+        Ok((s_inv, d2))
     }
 }
 
