@@ -33,10 +33,6 @@ struct Cache {
     skeleton: Option<Skeleton>,
     /// The decoded skeleton's output sets, located once per snapshot as queries ask for them.
     prepared: Prepared,
-    /// The decoded skeleton predicted to `predicted_ns` (an app asks for both hands and the
-    /// body at the same display time: one prediction serves them all).
-    predicted: Option<Skeleton>,
-    predicted_ns: i64,
 }
 
 /// One instance's hub connection.
@@ -69,8 +65,6 @@ impl HubLink {
                 key: (0, 0),
                 skeleton: None,
                 prepared: Prepared::default(),
-                predicted: None,
-                predicted_ns: 0,
             }),
             available: AtomicU8::new(0),
             native_answer: AtomicU8::new(0),
@@ -78,27 +72,13 @@ impl HubLink {
         }
     }
 
-    /// The newest fused skeleton predicted to `host_ns`; `None` when there is no live hub or it
-    /// has no skeleton (the joints are then inactive).
+    /// The newest fused skeleton, whole, predicted to `host_ns`; `None` when there is no live
+    /// hub or it has no skeleton (the joints are then inactive). For the rare calls that need
+    /// every joint (`xrGetBodySkeletonFB`); joint queries use [`HubLink::with_joints_at`].
     pub fn skeleton_at(&self, host_ns: i64) -> Option<Skeleton> {
-        self.with_skeleton_at(host_ns, |s| s.cloned())
-    }
-
-    /// Runs `f` on the newest fused skeleton predicted to `host_ns` (`None`: no live hub, or
-    /// no skeleton), without copying it.
-    pub fn with_skeleton_at<R>(&self, host_ns: i64, f: impl FnOnce(Option<&Skeleton>) -> R) -> R {
         let mut c = self.cache.lock().unwrap_or_else(|p| p.into_inner());
-        let c = &mut *c;
-        let ok = self.refresh(c);
-        if ok {
-            if let Some(sk) = &c.skeleton {
-                if c.predicted.is_none() || c.predicted_ns != host_ns {
-                    c.predicted = Some(skeleton::predict(sk, Timestamp(host_ns)));
-                    c.predicted_ns = host_ns;
-                }
-            }
-        }
-        f(if ok { c.predicted.as_ref() } else { None })
+        let ok = self.refresh(&mut c);
+        c.skeleton.as_ref().filter(|_| ok).map(|sk| skeleton::predict(sk, Timestamp(host_ns)))
     }
 
     /// Runs `f` on the newest snapshot's joints at `host_ns` (`None`: no live hub, or no
@@ -123,13 +103,11 @@ impl HubLink {
             if key != c.key || c.skeleton.is_none() {
                 c.key = key;
                 c.skeleton = skeleton::read_skeleton(&c.data).map(|r| r.skeleton);
-                c.predicted = None;
                 c.prepared.clear();
             }
             c.skeleton.is_some()
         } else {
             c.skeleton = None;
-            c.predicted = None;
             c.prepared.clear();
             false
         };

@@ -25,7 +25,7 @@
 //! XR_HTC_body_tracking and XR_BD_body_tracking (its 24-joint set) the same way, through the
 //! same policy ([`answer_fused`]): each located body pushed, and the fused joints answered under
 //! the same conditions, filled by the emulated extensions' own fillers
-//! ([`joints::fill_htc`], [`joints::fill_bd`]) so the spec's flags are theirs: HTC's
+//! ([`joints::fill_htc_at`], [`joints::fill_bd_at`]) so the spec's flags are theirs: HTC's
 //! `combinedLocationFlags` and `confidenceLevel` and BD's `allJointPosesTracked` then describe
 //! the fused joints (HTC's `skeletonGenerationId` stays the runtime's, as
 //! `xrGetBodySkeletonHTC` does). BD's 16-joint set (`BODY_WITHOUT_ARM`: joints 0-15 of the
