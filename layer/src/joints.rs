@@ -53,21 +53,9 @@ pub struct HandResult {
     pub data_source: sys::HandTrackingDataSourceEXT,
 }
 
-/// Fills one hand (26 joints, and the velocities if given). `sk = None` or a missing base
-/// space gives an inactive hand. `allowed` is the data-source filter: a hand whose source is
-/// not among them is reported inactive.
-pub fn fill_hand(
-    sk: Option<&Skeleton>,
-    side: Side,
-    base_from_stage: Option<&Isometry3<f64>>,
-    allowed: Option<&[i32]>,
-    out: &mut [sys::HandJointLocationEXT],
-    vel: Option<&mut [sys::HandJointVelocityEXT]>,
-) -> HandResult {
-    at_own_time(sk, |j| fill_hand_at(j, side, base_from_stage, allowed, out, vel))
-}
-
-/// [`fill_hand`] from a snapshot's joints at the query's time.
+/// Fills one hand (26 joints, and the velocities if given) from a snapshot's joints at the
+/// query's time. `joints = None` or a missing base space gives an inactive hand. `allowed` is
+/// the data-source filter: a hand whose source is not among them is reported inactive.
 pub fn fill_hand_at(
     joints: Option<&mut JointsAt>,
     side: Side,
@@ -171,17 +159,8 @@ fn body_at(
 /// The most joints a body set has (META's full body).
 const MAX_BODY_JOINTS: usize = xrfusion_engine::skeleton::joint_sets::META_FULL_BODY_JOINT_COUNT;
 
-/// XR_FB_body_tracking / XR_META_body_tracking_full_body. Returns `active`.
-pub fn fill_fb(
-    sk: Option<&Skeleton>,
-    set: JointSet,
-    base_from_stage: Option<&Isometry3<f64>>,
-    out: &mut [sys::BodyJointLocationFB],
-) -> bool {
-    at_own_time(sk, |j| fill_fb_at(j, set, base_from_stage, out))
-}
-
-/// [`fill_fb`] from a snapshot's joints at the query's time.
+/// XR_FB_body_tracking / XR_META_body_tracking_full_body from a snapshot's joints at the
+/// query's time. Returns `active`.
 pub fn fill_fb_at(
     joints: Option<&mut JointsAt>,
     set: JointSet,
@@ -194,18 +173,8 @@ pub fn fill_fb_at(
     .0
 }
 
-/// [`fill_fb`] for a runtime's own answer: `out` is written only when the fused body is
+/// [`fill_fb_at`] for a runtime's own answer: `out` is written only when the fused body is
 /// active, so the runtime's joints stand otherwise.
-pub fn fill_fb_if_active(
-    sk: Option<&Skeleton>,
-    set: JointSet,
-    base_from_stage: Option<&Isometry3<f64>>,
-    out: &mut [sys::BodyJointLocationFB],
-) -> bool {
-    at_own_time(sk, |j| fill_fb_if_active_at(j, set, base_from_stage, out))
-}
-
-/// [`fill_fb_if_active`] from a snapshot's joints at the query's time.
 pub fn fill_fb_if_active_at(
     joints: Option<&mut JointsAt>,
     set: JointSet,
@@ -221,16 +190,8 @@ pub fn fill_fb_if_active_at(
     .0
 }
 
-/// XR_HTC_body_tracking: returns `(active, combined flags, confidence)`.
-pub fn fill_htc(
-    sk: Option<&Skeleton>,
-    base_from_stage: Option<&Isometry3<f64>>,
-    out: &mut [sys::BodyJointLocationHTC],
-) -> (bool, sys::SpaceLocationFlags, sys::BodyJointConfidenceHTC) {
-    at_own_time(sk, |j| fill_htc_at(j, base_from_stage, out))
-}
-
-/// [`fill_htc`] from a snapshot's joints at the query's time.
+/// XR_HTC_body_tracking from a snapshot's joints at the query's time: returns `(active,
+/// combined flags, confidence)`.
 pub fn fill_htc_at(
     joints: Option<&mut JointsAt>,
     base_from_stage: Option<&Isometry3<f64>>,
@@ -250,16 +211,8 @@ pub fn fill_htc_at(
     (active, sys::SpaceLocationFlags::from_raw(combined), confidence)
 }
 
-/// XR_BD_body_tracking (16 or 24 joints): returns `allJointPosesTracked`.
-pub fn fill_bd(
-    sk: Option<&Skeleton>,
-    base_from_stage: Option<&Isometry3<f64>>,
-    out: &mut [sys::BodyJointLocationBD],
-) -> bool {
-    at_own_time(sk, |j| fill_bd_at(j, base_from_stage, out))
-}
-
-/// [`fill_bd`] from a snapshot's joints at the query's time.
+/// XR_BD_body_tracking (16 or 24 joints) from a snapshot's joints at the query's time:
+/// returns `allJointPosesTracked`.
 pub fn fill_bd_at(
     joints: Option<&mut JointsAt>,
     base_from_stage: Option<&Isometry3<f64>>,
