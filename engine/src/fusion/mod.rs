@@ -66,7 +66,7 @@ pub mod smooth;
 #[cfg(test)]
 mod tests;
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector3};
 
@@ -276,7 +276,9 @@ pub struct SkeletonFusion {
     /// The relaxed hands at the template's scale (left, right), computed once.
     hands: Option<[[Isometry3<f64>; crate::skeleton::HAND_JOINT_COUNT]; 2]>,
     anchors: Vec<Anchor>,
-    sources: HashMap<StreamId, Option<Source>>,
+    /// Ordered by stream id, so every rule that walks them (which stream names a segment) is
+    /// the same in every process, unlike a hash map's order.
+    sources: BTreeMap<StreamId, Option<Source>>,
     /// Heading offset per drifting (orientation) system: (ψ rad, variance rad²).
     yaw: HashMap<SystemId, (f64, f64)>,
     last_obs: [Option<Timestamp>; SEGMENT_COUNT],
@@ -398,7 +400,7 @@ impl SkeletonFusion {
             template: None,
             hands: None,
             anchors: Vec::new(),
-            sources: HashMap::new(),
+            sources: BTreeMap::new(),
             yaw: HashMap::new(),
             last_obs: [None; SEGMENT_COUNT],
             bone_learn: [None; SEGMENT_COUNT],
@@ -487,6 +489,18 @@ impl SkeletonFusion {
         for (k, a, v) in bones {
             self.learn_bone(k, a, v);
         }
+    }
+
+    /// The named-joint stream of each segment: when several name the same segment, the one
+    /// with the lowest stream id (the first registered), whatever the order they were seen in.
+    fn named_streams(&self) -> [Option<StreamId>; SEGMENT_COUNT] {
+        let mut named = [None; SEGMENT_COUNT];
+        for (id, src) in self.sources.iter() {
+            if let Some(src) = src.as_ref().filter(|s| s.semantics == Semantics::NamedJoint) {
+                named[src.segment.index()].get_or_insert(*id);
+            }
+        }
+        named
     }
 
     /// The learned `segment_from_device` of the runtime device on `segment`.
@@ -1313,13 +1327,7 @@ impl SkeletonFusion {
                 latency.iter().find(|l| l.system == c.system).map_or(Duration::ZERO, |l| l.latency);
             self.system_view.insert(c.system, (c.stage_from_ext, lat));
         }
-        for (id, src) in self.sources.iter() {
-            if let Some(src) = src {
-                if src.semantics == Semantics::NamedJoint {
-                    self.named_stream[src.segment.index()] = Some(*id);
-                }
-            }
-        }
+        self.named_stream = self.named_streams();
         // A teleport of the headset (the runtime recentred its space, or a simulated clip looped)
         // cannot be fused as motion: start the body again from the next samples, keeping what
         // was learned of the user (bones, device offsets).
@@ -1434,7 +1442,7 @@ impl SkeletonFusion {
 /// The source a pending measurement comes from (a free function, so the filter may stay
 /// borrowed meanwhile).
 fn source_in<'a>(
-    sources: &'a mut HashMap<StreamId, Option<Source>>,
+    sources: &'a mut BTreeMap<StreamId, Option<Source>>,
     native: &'a mut [Source; SEGMENT_COUNT],
     from: Origin,
 ) -> Option<&'a mut Source> {

@@ -736,3 +736,39 @@ fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
         assert!(hips < 0.15, "the 0.8 m outliers were gated: worst hips {hips}");
     }
 }
+
+/// Two streams naming the same segment: the one with the lowest stream id names it, whatever
+/// order the streams were registered in (a hash map's order differs between map instances and
+/// processes, and decided it before).
+#[test]
+fn the_lowest_stream_id_names_a_segment() {
+    let named = |id: u32, segment: Segment| {
+        (
+            StreamId(id),
+            Some(Source {
+                system: SystemId(0),
+                segment,
+                kind: StreamKind::Pose,
+                semantics: Semantics::NamedJoint,
+                device: None,
+                offset: MeanPose::new(),
+                assigner: None,
+                gated_in_a_row: 0,
+                rejected: 0,
+            }),
+        )
+    };
+    for order in [[7, 3, 12], [12, 7, 3], [3, 12, 7]] {
+        for _ in 0..8 {
+            let mut f = SkeletonFusion::default();
+            for id in order {
+                let (k, v) = named(id, if id == 12 { Segment::Chest } else { Segment::Hips });
+                f.sources.insert(k, v);
+            }
+            let n = f.named_streams();
+            assert_eq!(n[Segment::Hips.index()], Some(StreamId(3)), "{order:?}");
+            assert_eq!(n[Segment::Chest.index()], Some(StreamId(12)));
+            assert_eq!(n[Segment::Head.index()], None);
+        }
+    }
+}
