@@ -28,7 +28,8 @@
 //!   too, with their bones laid out from the start pose; a linked tracker's offset on its
 //!   segment is learned from the data before it is fused. The runtime devices' offsets on head
 //!   and hands are learned from named skeleton joints when there are any, else taken from the
-//!   body template (the head joint below and behind the eyes, hands at the controllers).
+//!   body template (the head joint below and behind the eyes, in the headset's own frame;
+//!   hands at the controllers).
 //! - A tracker with neither a name nor a link is placed by its movement ([`assign`]): the
 //!   segment it is worn on, or none (a decoy). Its mount rotation on that segment is learned
 //!   first (against the headset's heading for the torso and legs, whose rest frames face it on
@@ -705,6 +706,24 @@ impl SkeletonFusion {
         });
         let body_frame = body_frame(&left);
         let template = BodyTemplate::scaled(hmd.translation.y);
+        // The head segment in the headset's own frame: the eyes are fixed on the head, so the
+        // head joint's offset (below and behind them) and the head's axes are constant there,
+        // whichever way the head is turned at the start. Which way the headset's X axis points
+        // (OpenXR: the user's right; some devices: the left) is read off the controllers.
+        let hmd_x = hmd.rotation * Vector3::x();
+        let x_left = match (lh, rh) {
+            (Some(l), Some(r)) => hmd_x.dot(&(l.translation.vector - r.translation.vector)) > 0.0,
+            _ => false,
+        };
+        let device_from_head = {
+            let r = if x_left {
+                UnitQuaternion::identity()
+            } else {
+                UnitQuaternion::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI)
+            };
+            Isometry3::from_parts(Translation3::from(r * template.head_from_eyes()), r)
+        };
+        let head_pose = hmd * device_from_head;
         // Global rotations of the start pose.
         let mut g = [body_frame; SEGMENT_COUNT];
         for s in Segment::ALL {
@@ -752,23 +771,18 @@ impl SkeletonFusion {
         let mut body = Body::new(bones);
         body.root_cov = Matrix6::identity() * 0.25;
         body.root_q = 30.0;
-        // Head device offset from the template: the head joint below and behind the eyes.
-        let head_joint = hmd.translation.vector + body_frame * template.head_from_eyes();
+        let head_joint = head_pose.translation.vector;
         body.forward();
         body.p = match latest[Segment::Hips.index()] {
             Some((p, StreamKind::Pose | StreamKind::Position)) => p.translation.vector,
             _ => head_joint - body.world[Segment::Head.index()].translation.vector,
         };
         body.forward();
+        // Head device offset from the template (the head joint below and behind the eyes),
+        // until named joints teach it.
         for a in self.anchors.iter_mut().filter(|a| a.learned.n < 10.0) {
-            let gseg = body.world[a.segment.index()];
             a.segment_from_device = match a.segment {
-                Segment::Head => Isometry3::from_parts(
-                    Translation3::from(
-                        gseg.rotation.inverse() * (hmd.translation.vector - head_joint),
-                    ),
-                    gseg.rotation.inverse() * hmd.rotation,
-                ),
+                Segment::Head => device_from_head.inverse(),
                 _ => Isometry3::identity(),
             };
         }

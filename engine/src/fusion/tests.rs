@@ -772,3 +772,66 @@ fn the_lowest_stream_id_names_a_segment() {
         }
     }
 }
+
+/// The head joint is placed from the headset's own frame (the eyes are fixed on the head),
+/// whichever way the head is turned at the start and whichever way the headset's X axis points
+/// (the user's left, or OpenXR's right: the headset frame turned by 180° about Y): with only a
+/// headset and controllers, the fused head stays within the template's head offset error of the
+/// truth and its rotation on the truth's. Before, the offset was taken in the body's heading at
+/// the start, so a head turned then stayed turned (11° and 30 mm on a CMU clip).
+#[test]
+fn the_head_joint_is_placed_in_the_headsets_frame() {
+    for yaw_deg in [0.0, 180.0] {
+        let text = format!(
+            r#"
+name = "headset-only"
+duration_s = 12.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_02.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = {{ translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, {yaw_deg}, 0.0] }}
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+[[systems]]
+name = "lighthouse"
+kind = "trackers"
+rate_hz = 120.0
+latency_ms = 18.0
+position_noise_mm = 0.3
+rotation_noise_deg = 0.05
+base = {{ random = true }}
+[[systems.sensors]]
+name = "0"
+segment = "head"
+offset = {{ translation = [0.0, 0.17, 0.02] }}
+"#
+        );
+        let sc = Scenario::parse(&text, &shared().join("scenarios/x.toml")).unwrap();
+        let sim = Arc::new(Simulation::new(&sc, 1).unwrap());
+        let (mut pos, mut rot, mut n) = (0.0f64, 0.0f64, 0.0);
+        run_with_oracle(&sim, 12.0, |t, _, sk| {
+            let truth = sim.motion.segment_pose(Segment::Head, t);
+            let head = sk.body(Segment::Head).unwrap().stage_from_joint;
+            pos = pos.max((head.translation.vector - truth.translation.vector).norm());
+            rot = rot.max((truth.rotation.inverse() * head.rotation).angle());
+            n += 1.0;
+        });
+        assert!(n > 900.0, "{n}");
+        // The template's offset, scaled to the user's eye height, is a few cm from this one.
+        assert!(pos < 0.04, "yaw {yaw_deg}: {pos}");
+        assert!(rot < 2f64.to_radians(), "yaw {yaw_deg}: {}", rot.to_degrees());
+    }
+}
