@@ -107,6 +107,16 @@ const LEG_REACH_GATE: f64 = 1.5;
 /// this comes from a precise tracker (Lighthouse-class, not a camera skeleton).
 const PRECISE_SIGMA_M: f64 = 0.01;
 
+/// A precise tracker's pose is extrapolated to the output time by at most this much beyond its
+/// newest sample; beyond that it is not an output anchor.
+const TRACKER_ANCHOR_MAX_EXTRAPOLATION: Duration = Duration(50_000_000);
+/// Noise (m, rad) with which the output copy is pulled onto a tracker anchor (near-exact: the
+/// joint is reported as the tracker's anyway; the pull places the chain next to it).
+const TRACKER_ANCHOR_SIGMA_M: f64 = 0.002;
+/// Faster than a body part moves (m/s): a kicking foot reaches about 10.
+const TRACKER_MAX_SPEED_M_S: f64 = 15.0;
+const TRACKER_ANCHOR_SIGMA_RAD: f64 = 0.01;
+
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
 
@@ -244,6 +254,8 @@ struct Source {
     assigner: Option<Box<assign::Assigner>>,
     gated_in_a_row: u32,
     rejected: u64,
+    /// Its last sample's position noise was under [`PRECISE_SIGMA_M`].
+    precise: bool,
 }
 
 #[derive(Clone, Debug)]
@@ -426,6 +438,7 @@ impl SkeletonFusion {
                 assigner: None,
                 gated_in_a_row: 0,
                 rejected: 0,
+                precise: false,
             }),
             native_body_t: None,
             head_x_left: 0.0,
@@ -542,6 +555,7 @@ impl SkeletonFusion {
                 assigner: None,
                 gated_in_a_row: 0,
                 rejected: 0,
+                precise: false,
             })
         } else if let Some(dev) = link_dev {
             let role = match ctx.streams.get(dev).map(|d| &d.info.origin) {
@@ -560,6 +574,7 @@ impl SkeletonFusion {
                 assigner: None,
                 gated_in_a_row: 0,
                 rejected: 0,
+                precise: false,
             })
         } else if kind.has_position() {
             // Unnamed and (not yet) linked: placed by its movement until a link may exist.
@@ -573,6 +588,7 @@ impl SkeletonFusion {
                 assigner: Some(Box::default()),
                 gated_in_a_row: 0,
                 rejected: 0,
+                precise: false,
             })
         } else {
             return None;
@@ -983,6 +999,7 @@ impl SkeletonFusion {
             }
             _ => {}
         }
+        let template_leg = self.template_leg(k);
         let Some(body) = self.body.as_mut() else { return };
         let gate = cfg.gate;
         let mut gated = false;
@@ -994,10 +1011,7 @@ impl SkeletonFusion {
         let foot_rotation = (src.kind.has_rotation() && !mount_pending)
             .then(|| m.pose.rotation * sensor_on_segment.rotation.inverse());
         let side = usize::from(src.segment == Segment::RightFoot);
-        let template_leg = self.template.as_ref().map_or((0.0, 0.0), |t| {
-            let lower = Segment::ALL[k].parent().unwrap_or(Segment::ALL[k]);
-            (t.bones[lower.index()].norm(), t.bones[k].norm())
-        });
+
         let length = &mut self.leg_length[side];
         let mut leg = |body: &mut Body, inflate: f64, gate: f64| {
             let ankle = &m.pose.translation.vector;
@@ -1042,6 +1056,7 @@ impl SkeletonFusion {
         }
         let regate = cfg.regate_after;
         if let Some(s) = source_in(&mut self.sources, &mut self.native_sources, m.from) {
+            s.precise = pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
             if gated {
                 s.gated_in_a_row += 1;
                 s.rejected += 1;
@@ -1150,9 +1165,58 @@ impl SkeletonFusion {
         self.t_f = t;
     }
 
+    /// The output anchors from precise foot trackers at `t`: each assigned, precise 6DoF foot
+    /// tracker whose mount is learned, as its foot's pose at `t`, its newest samples
+    /// extrapolated over the system's latency (a Lighthouse-class tracker's velocity is
+    /// precise, unlike a camera skeleton's, and its 20-30 ms of latency were most of its error
+    /// at the present). Only feet, the ends of their chains: snapping the hips onto their
+    /// tracker (whose offset to the joint is unknown) moved both legs with it, the hip joints
+    /// 78-96 -> 112-127 mm and the hips themselves 61 -> 66 mm on lighthouse seed 1.
+    fn tracker_anchors(
+        &self,
+        ctx: &StepContext<'_>,
+        t: Timestamp,
+    ) -> Vec<(Segment, Isometry3<f64>)> {
+        let mut out = Vec::new();
+        for (id, src) in &self.sources {
+            let Some(src) = src else { continue };
+            let usable = src.semantics == Semantics::AssignedTracker
+                && src.kind == StreamKind::Pose
+                && src.precise
+                && src.offset.n >= MOUNT_MIN_SAMPLES
+                && matches!(src.segment, Segment::LeftFoot | Segment::RightFoot)
+                && src.assigner.as_ref().and_then(|a| a.assigned()) == Some(src.segment)
+                && !self.faulted.contains(&src.system)
+                && !out.iter().any(|(s, _)| *s == src.segment);
+            let Some((cal, lat)) = self.system_view.get(&src.system).filter(|_| usable) else {
+                continue;
+            };
+            let lookup = ctx.streams.query_at(*id, t, *lat, TRACKER_ANCHOR_MAX_EXTRAPOLATION);
+            let Some(mut ext) = lookup.value().copied() else { continue };
+            // A velocity no body part reaches (a glitch, a recentred space between the last
+            // two samples) is not extrapolated.
+            if let (Some(gap), Some((_, last))) =
+                (lookup.gap(), ctx.streams.get(*id).and_then(|s| s.history.latest()))
+            {
+                let moved = (ext.translation.vector - last.translation.vector).norm();
+                if lookup.is_extrapolated() && moved > TRACKER_MAX_SPEED_M_S * gap.as_secs_f64() {
+                    ext = *last;
+                }
+            }
+            let mount = Isometry3::from_parts(Translation3::identity(), src.offset.pose.rotation);
+            out.push((src.segment, cal * ext * mount.inverse()));
+        }
+        out
+    }
+
     /// The filter brought to `t` (its velocities kept but not extrapolated, unless
     /// [`FusionConfig::extrapolate_output`]) and pulled onto the anchors at `t` (a copy).
-    fn output_body(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Body> {
+    fn output_body(
+        &self,
+        ctx: &StepContext<'_>,
+        t: Timestamp,
+        trackers: &[(Segment, Isometry3<f64>)],
+    ) -> Option<Body> {
         let mut body = self.body.clone()?;
         // The filter's velocities are not extrapolated over the latency: measured with the
         // whole pipeline, constant-velocity extrapolation of bones seen only by a 30 Hz,
@@ -1182,13 +1246,43 @@ impl SkeletonFusion {
         // acceleration bound on the copy's motion should have to absorb. The filter keeps its
         // limits; what they change there reaches the output through the blend.
         body.limits = false;
+        // The feet first (their legs), then the runtime's head and hands.
+        self.apply_tracker_anchors(trackers, &mut body);
         apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
         Some(body)
     }
 
+    /// Pulls the output copy `body` onto the tracker anchors (see [`Self::tracker_anchors`]):
+    /// a foot places its leg by the knee's inverse kinematics and turns to its tracker.
+    fn apply_tracker_anchors(&self, trackers: &[(Segment, Isometry3<f64>)], body: &mut Body) {
+        let rot_cov = Matrix3::identity() * TRACKER_ANCHOR_SIGMA_RAD.powi(2);
+        let id = UnitQuaternion::identity();
+        for (seg, pose) in trackers {
+            let k = seg.index();
+            let side = usize::from(*seg == Segment::RightFoot);
+            // A copy of the learned length: the output never teaches the filter.
+            let mut length = self.leg_length[side];
+            let ankle = &pose.translation.vector;
+            let foot = LegMeasurement { ankle, foot: Some(pose.rotation), heading: &id };
+            let inflate = (TRACKER_ANCHOR_SIGMA_RAD / LEG_IK_SIGMA_RAD).powi(2);
+            let lengths = self.template_leg(k);
+            fuse_leg(body, k, &foot, &mut length, lengths, inflate, f64::INFINITY);
+            body.update_rotation(k, &id, &pose.rotation, &rot_cov, 1, None, f64::INFINITY);
+        }
+    }
+
+    /// The template's (thigh, shin) lengths of the leg whose foot is segment `foot_k`.
+    fn template_leg(&self, foot_k: usize) -> (f64, f64) {
+        self.template.as_ref().map_or((0.0, 0.0), |t| {
+            let lower = Segment::ALL[foot_k].parent().unwrap_or(Segment::ALL[foot_k]);
+            (t.bones[lower.index()].norm(), t.bones[foot_k].norm())
+        })
+    }
+
     /// The output: the filter predicted to `t`, pulled onto the anchors at `t`.
     fn output(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Skeleton> {
-        let body = self.output_body(ctx, t)?;
+        let trackers = self.tracker_anchors(ctx, t);
+        let body = self.output_body(ctx, t, &trackers)?;
         let template = self.template.as_ref()?;
         let mut joints = Vec::with_capacity(SEGMENT_COUNT + 52);
         // Stage angular and linear velocities down the tree.
@@ -1236,6 +1330,12 @@ impl SkeletonFusion {
                     ps = 0.0005;
                     rs = 0.1f64.to_radians();
                 }
+            } else if let Some((_, z)) = trackers.iter().find(|(seg, _)| *seg == s) {
+                // A precise tracker's joint, as the tracker shows it now.
+                pose = *z;
+                tracked = true;
+                ps = ps.min(TRACKER_ANCHOR_SIGMA_M);
+                rs = rs.min(TRACKER_ANCHOR_SIGMA_RAD);
             }
             joints.push(FusedJoint {
                 id: JointId::Body { segment: s },
@@ -1384,7 +1484,8 @@ impl SkeletonFusion {
         // corrections in (`smooth`). Not advanced by the filter's own predicted motion over the
         // step: that let a coasting velocity (after a gated or reset stretch) reach the output
         // unlimited, 50 mm steps on every torso joint and 0.47 m on a foot on kinect-bumped.
-        let before = self.output_body(ctx, t_out).map(|b| b.world);
+        let trackers = self.tracker_anchors(ctx, t_out);
+        let before = self.output_body(ctx, t_out, &trackers).map(|b| b.world);
         self.pending.sort_by_key(|p| p.t);
         let mut keep = Vec::new();
         let pending = std::mem::take(&mut self.pending);
@@ -1428,6 +1529,10 @@ impl SkeletonFusion {
         let window = Duration::from_secs_f64(self.config.tracked_window_s);
         for (p, o) in self.blend.precise.iter_mut().zip(self.precise_obs) {
             *p = o.is_some_and(|o| t_out - o <= window + lag);
+        }
+        self.blend.exact = [false; SEGMENT_COUNT];
+        for (seg, _) in self.tracker_anchors(ctx, t_out) {
+            self.blend.exact[seg.index()] = true;
         }
         self.blend.apply(t_out, &mut sk.joints, before.as_deref());
         // Hand joints move with their (blended) hand segment.

@@ -28,8 +28,8 @@
 //! plus the glide: it differs from the output's previous step by at most
 //! `free + 2·max_accel·dt²` (15 mm per 90 Hz frame), whatever the filter or the anchors do, as
 //! long as the offset stays under `max_offset_m`.
-//! Joints copied from the runtime (head, controllers) pass through untouched: they are the
-//! anchors the user sees.
+//! Joints copied from the runtime (head, controllers) or marked `exact` (a precise tracker's
+//! joint) pass through untouched: they are the anchors the user sees.
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 
@@ -112,6 +112,9 @@ pub struct OutputBlend {
     /// Joints a precise tracker observes right now (set by the caller before each
     /// [`OutputBlend::apply`]): their glide may be as fast as they move.
     pub precise: [bool; SEGMENT_COUNT],
+    /// Joints the caller reports exactly as a device shows them (precise trackers' joints):
+    /// they pass through untouched, like the runtime's.
+    pub exact: [bool; SEGMENT_COUNT],
     last: Option<Timestamp>,
     joints: [JointBlend; SEGMENT_COUNT],
 }
@@ -155,6 +158,7 @@ impl OutputBlend {
         OutputBlend {
             config,
             precise: [false; SEGMENT_COUNT],
+            exact: [false; SEGMENT_COUNT],
             last: None,
             joints: [JointBlend::default(); SEGMENT_COUNT],
         }
@@ -201,7 +205,7 @@ impl OutputBlend {
         for j in joints.iter_mut() {
             let Some(seg) = j.body_segment() else { continue };
             let i = seg.index();
-            if j.source == JointSource::Runtime {
+            if j.source == JointSource::Runtime || self.exact[i] {
                 self.joints[i] = JointBlend::default();
                 continue;
             }

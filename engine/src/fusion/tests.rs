@@ -755,6 +755,7 @@ fn the_lowest_stream_id_names_a_segment() {
                 assigner: None,
                 gated_in_a_row: 0,
                 rejected: 0,
+                precise: false,
             }),
         )
     };
@@ -833,5 +834,84 @@ offset = {{ translation = [0.0, 0.17, 0.02] }}
         // The template's offset, scaled to the user's eye height, is a few cm from this one.
         assert!(pos < 0.04, "yaw {yaw_deg}: {pos}");
         assert!(rot < 2f64.to_radians(), "yaw {yaw_deg}: {}", rot.to_degrees());
+    }
+}
+
+/// A scenario of precise (Lighthouse-class) unnamed trackers on the hips and both feet, with a
+/// headset and controllers, on `clip`.
+fn body_trackers_scenario(clip: &str, sensors: &[(&str, &str)]) -> Scenario {
+    let mut text = format!(
+        r#"
+name = "body-trackers"
+duration_s = 30.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/{clip}"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = {{ translation = [0.0, 0.09, 0.11] }}
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+[[systems]]
+name = "lighthouse"
+kind = "trackers"
+rate_hz = 120.0
+latency_ms = 20.0
+jitter_ms = 0.5
+position_noise_mm = 0.3
+rotation_noise_deg = 0.05
+base = {{ random = true }}
+"#
+    );
+    for (name, segment) in sensors {
+        text += &format!(
+            "[[systems.sensors]]\nname = \"{name}\"\nsegment = \"{segment}\"\n\
+             offset = {{ random_mm = 40.0, random_deg = 90.0 }}\n"
+        );
+    }
+    Scenario::parse(&text, &shared().join("scenarios/body-trackers.toml")).unwrap()
+}
+
+/// Foot trackers are output anchors: on a clip none of the shared scenarios uses, the fused
+/// feet stay within the trackers' unknown offsets (≤ 40 mm) plus a little of the truth now,
+/// although the trackers' samples are 20 ms late (they are extrapolated to the present; the
+/// leg follows by inverse kinematics). Before, the foot came out of the filter's leg chain
+/// through the output blend and trailed a stepping foot (lighthouse seed 1: 78 / 119 mm).
+#[test]
+fn foot_trackers_place_the_feet_at_the_present() {
+    let sc = body_trackers_scenario(
+        "cmu_131_02.bvh",
+        &[("0", "hips"), ("1", "left_foot"), ("2", "right_foot")],
+    );
+    for seed in [1, 2] {
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let feet = [Segment::LeftFoot, Segment::RightFoot];
+        let (mut sum, mut n) = ([0.0; 2], 0.0);
+        run_with_oracle(&sim, 30.0, |t, _, sk| {
+            if t < 8.0 {
+                return;
+            }
+            for (e, s) in sum.iter_mut().zip(feet) {
+                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+            }
+            n += 1.0;
+        });
+        let mean = sum.map(|s| s / n);
+        println!("seed {seed}: feet {:.1} / {:.1} mm", mean[0] * 1e3, mean[1] * 1e3);
+        assert!(mean.iter().all(|&e| e < 0.05), "seed {seed}: {mean:?}");
     }
 }
