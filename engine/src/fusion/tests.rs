@@ -736,3 +736,182 @@ fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
         assert!(hips < 0.15, "the 0.8 m outliers were gated: worst hips {hips}");
     }
 }
+
+/// Two streams naming the same segment: the one with the lowest stream id names it, whatever
+/// order the streams were registered in (a hash map's order differs between map instances and
+/// processes, and decided it before).
+#[test]
+fn the_lowest_stream_id_names_a_segment() {
+    let named = |id: u32, segment: Segment| {
+        (
+            StreamId(id),
+            Some(Source {
+                system: SystemId(0),
+                segment,
+                kind: StreamKind::Pose,
+                semantics: Semantics::NamedJoint,
+                device: None,
+                offset: MeanPose::new(),
+                assigner: None,
+                gated_in_a_row: 0,
+                rejected: 0,
+                precise: false,
+            }),
+        )
+    };
+    for order in [[7, 3, 12], [12, 7, 3], [3, 12, 7]] {
+        for _ in 0..8 {
+            let mut f = SkeletonFusion::default();
+            for id in order {
+                let (k, v) = named(id, if id == 12 { Segment::Chest } else { Segment::Hips });
+                f.sources.insert(k, v);
+            }
+            let n = f.named_streams();
+            assert_eq!(n[Segment::Hips.index()], Some(StreamId(3)), "{order:?}");
+            assert_eq!(n[Segment::Chest.index()], Some(StreamId(12)));
+            assert_eq!(n[Segment::Head.index()], None);
+        }
+    }
+}
+
+/// The head joint is placed from the headset's own frame (the eyes are fixed on the head),
+/// whichever way the head is turned at the start and whichever way the headset's X axis points
+/// (the user's left, or OpenXR's right: the headset frame turned by 180° about Y): with only a
+/// headset and controllers, the fused head stays within the template's head offset error of the
+/// truth and its rotation on the truth's. Before, the offset was taken in the body's heading at
+/// the start, so a head turned then stayed turned (11° and 30 mm on a CMU clip).
+#[test]
+fn the_head_joint_is_placed_in_the_headsets_frame() {
+    for yaw_deg in [0.0, 180.0] {
+        let text = format!(
+            r#"
+name = "headset-only"
+duration_s = 12.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/cmu_131_02.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = {{ translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, {yaw_deg}, 0.0] }}
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+[[systems]]
+name = "lighthouse"
+kind = "trackers"
+rate_hz = 120.0
+latency_ms = 18.0
+position_noise_mm = 0.3
+rotation_noise_deg = 0.05
+base = {{ random = true }}
+[[systems.sensors]]
+name = "0"
+segment = "head"
+offset = {{ translation = [0.0, 0.17, 0.02] }}
+"#
+        );
+        let sc = Scenario::parse(&text, &shared().join("scenarios/x.toml")).unwrap();
+        let sim = Arc::new(Simulation::new(&sc, 1).unwrap());
+        let (mut pos, mut rot, mut n) = (0.0f64, 0.0f64, 0.0);
+        run_with_oracle(&sim, 12.0, |t, _, sk| {
+            let truth = sim.motion.segment_pose(Segment::Head, t);
+            let head = sk.body(Segment::Head).unwrap().stage_from_joint;
+            pos = pos.max((head.translation.vector - truth.translation.vector).norm());
+            rot = rot.max((truth.rotation.inverse() * head.rotation).angle());
+            n += 1.0;
+        });
+        assert!(n > 900.0, "{n}");
+        // The template's offset, scaled to the user's eye height, is a few cm from this one.
+        assert!(pos < 0.04, "yaw {yaw_deg}: {pos}");
+        assert!(rot < 2f64.to_radians(), "yaw {yaw_deg}: {}", rot.to_degrees());
+    }
+}
+
+/// A scenario of precise (Lighthouse-class) unnamed trackers on the hips and both feet, with a
+/// headset and controllers, on `clip`.
+fn body_trackers_scenario(clip: &str, sensors: &[(&str, &str)]) -> Scenario {
+    let mut text = format!(
+        r#"
+name = "body-trackers"
+duration_s = 30.0
+seed = 1
+[motion]
+source = "bvh"
+path = "../data/motion/{clip}"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = {{ translation = [0.0, 0.09, 0.11] }}
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+[[systems]]
+name = "lighthouse"
+kind = "trackers"
+rate_hz = 120.0
+latency_ms = 20.0
+jitter_ms = 0.5
+position_noise_mm = 0.3
+rotation_noise_deg = 0.05
+base = {{ random = true }}
+"#
+    );
+    for (name, segment) in sensors {
+        text += &format!(
+            "[[systems.sensors]]\nname = \"{name}\"\nsegment = \"{segment}\"\n\
+             offset = {{ random_mm = 40.0, random_deg = 90.0 }}\n"
+        );
+    }
+    Scenario::parse(&text, &shared().join("scenarios/body-trackers.toml")).unwrap()
+}
+
+/// Foot trackers are output anchors: on a clip none of the shared scenarios uses, the fused
+/// feet stay within the trackers' unknown offsets (≤ 40 mm) plus a little of the truth now,
+/// although the trackers' samples are 20 ms late (they are extrapolated to the present; the
+/// leg follows by inverse kinematics). Before, the foot came out of the filter's leg chain
+/// through the output blend and trailed a stepping foot (lighthouse seed 1: 78 / 119 mm).
+#[test]
+fn foot_trackers_place_the_feet_at_the_present() {
+    let sc = body_trackers_scenario(
+        "cmu_131_02.bvh",
+        &[("0", "hips"), ("1", "left_foot"), ("2", "right_foot")],
+    );
+    for seed in [1, 2] {
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let feet = [Segment::LeftFoot, Segment::RightFoot];
+        let (mut sum, mut n) = ([0.0; 2], 0.0);
+        run_with_oracle(&sim, 30.0, |t, _, sk| {
+            if t < 8.0 {
+                return;
+            }
+            for (e, s) in sum.iter_mut().zip(feet) {
+                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+            }
+            n += 1.0;
+        });
+        let mean = sum.map(|s| s / n);
+        println!("seed {seed}: feet {:.1} / {:.1} mm", mean[0] * 1e3, mean[1] * 1e3);
+        assert!(mean.iter().all(|&e| e < 0.05), "seed {seed}: {mean:?}");
+    }
+}
