@@ -205,8 +205,12 @@ impl OutputBlend {
         for j in joints.iter_mut() {
             let Some(seg) = j.body_segment() else { continue };
             let i = seg.index();
-            if j.source == JointSource::Runtime || self.exact[i] {
+            if j.source == JointSource::Runtime {
                 self.joints[i] = JointBlend::default();
+                continue;
+            }
+            if self.exact[i] {
+                self.joints[i] = Self::passed_through(&self.joints[i], j, dt, lp5, lp1);
                 continue;
             }
             let (Some(x0), x) = (before.get(i), j.stage_from_joint) else { continue };
@@ -270,6 +274,28 @@ impl OutputBlend {
             self.joints[i] = b;
         }
         self.last = Some(t);
+    }
+
+    /// The state of an `exact` joint, passed through untouched: its pose and motion are kept as
+    /// if they had been the output's glide, so that when it stops being exact (its tracker drops
+    /// out) the filter's pose is blended in from where the joint was, not snapped to.
+    fn passed_through(
+        prev: &JointBlend,
+        j: &FusedJoint,
+        dt: f64,
+        lp5: f64,
+        lp1: f64,
+    ) -> JointBlend {
+        let x = j.stage_from_joint;
+        let u = prev.last_x.filter(|_| dt > 0.0).map(|l| {
+            (
+                (x.translation.vector - l.translation.vector) / dt,
+                so3::log(&(x.rotation * l.rotation.inverse())) / dt,
+            )
+        });
+        let velocity = prev.velocity + lp5 * (j.linear_velocity - prev.velocity);
+        let speed = prev.speed + lp1 * (velocity.norm() - prev.speed);
+        JointBlend { velocity, speed, last_x: Some(x), u, ..JointBlend::default() }
     }
 }
 
@@ -344,6 +370,36 @@ mod tests {
         }
         assert!(worst < 0.02, "{worst}");
         assert!(worst > 0.005, "the step was blended, not hidden: {worst}");
+    }
+
+    /// A foot shown exactly as its tracker has it, moving at 1 m/s, whose tracker then drops
+    /// out while the filter's foot is 60 mm away: the output glides from where the foot was to
+    /// the filter's, its step never more than 20 mm beyond the motion, and reaches it within 1 s.
+    #[test]
+    fn an_exact_joint_that_stops_being_exact_glides_to_the_filter() {
+        let mut b = OutputBlend::default();
+        let idx = Segment::LeftFoot.index();
+        let v = Vector3::new(1.0, 0.0, 0.0);
+        let off = Vector3::new(0.0, 0.06, 0.0);
+        let truth = |k: usize| v * (k as f64 / 90.0);
+        let (mut prev, mut worst) = (None::<Vector3<f64>>, 0.0f64);
+        for k in 0..200usize {
+            b.exact[idx] = k < 45;
+            // While exact the caller hands the tracker's pose; then the filter's, 60 mm away.
+            let x = if k < 45 { truth(k) } else { truth(k) + off };
+            let y = foot_frame(&mut b, k, x, x, v);
+            if let Some(p) = prev {
+                worst = worst.max(((y - p) - v / 90.0).norm());
+            }
+            prev = Some(y);
+            if k < 45 {
+                assert!((y - truth(k)).norm() < 1e-12, "exact joints pass through");
+            }
+            if k > 135 {
+                assert!((y - x).norm() < 1e-3, "{k}: {}", (y - x).norm());
+            }
+        }
+        assert!(worst < 0.02, "{worst}");
     }
 
     /// A precisely tracked joint moving at 3 m/s whose filter estimate steps by 0.4 m: its
