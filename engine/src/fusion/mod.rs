@@ -55,6 +55,7 @@
 //!   derives those joints from the same devices, less precisely than their poses): there it
 //!   teaches where the device sits on the segment, as a named skeleton joint does.
 
+pub mod arm_reach;
 pub mod assign;
 pub mod filter;
 pub mod fingers;
@@ -139,6 +140,9 @@ pub struct FusionConfig {
     pub fingers: fingers::FingerConfig,
     /// The runtime's body tracking as a measurement source.
     pub native_body: NativeBodyConfig,
+    /// Learn where the elbow sits in an upper-arm IMU's frame from the controller's reach
+    /// ([`arm_reach`]; on by default).
+    pub learn_elbows: bool,
 }
 
 /// The noise model of the runtime's own body tracking.
@@ -175,6 +179,7 @@ impl Default for FusionConfig {
             blend: smooth::BlendConfig::default(),
             fingers: fingers::FingerConfig::default(),
             native_body: NativeBodyConfig::default(),
+            learn_elbows: true,
         }
     }
 }
@@ -314,6 +319,9 @@ pub struct SkeletonFusion {
     /// Running mean of the sign of the headset's X axis along the user's left (negative: X is
     /// the user's right, as OpenXR defines it).
     head_x_left: f64,
+    /// Per arm (left, right): the elbow's direction in an upper-arm IMU's frame, learned from
+    /// the controller's reach ([`arm_reach`]); kept across restarts of the body.
+    elbows: [Option<arm_reach::ElbowDirection>; 2],
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -362,6 +370,18 @@ fn bone_reference(s: Segment, measured: impl Fn(Segment) -> bool) -> Option<Segm
         anc = a.parent();
     }
     None
+}
+
+/// Per side (left, right): the lower arm (its joint is the elbow) and the hand.
+const ARMS: [(Segment, Segment); 2] =
+    [(Segment::LeftLowerArm, Segment::LeftHand), (Segment::RightLowerArm, Segment::RightHand)];
+
+/// Lays arm `side`'s upper-arm bone (the elbow from the shoulder joint) along `dir` in the
+/// upper arm's frame, keeping its length.
+fn set_elbow(body: &mut Body, side: usize, dir: &Vector3<f64>) {
+    let j = ARMS[side].0.index();
+    body.bones[j].offset = dir * body.bones[j].offset.norm();
+    body.forward_subtree(j);
 }
 
 /// Process noise (angular-acceleration density, rad²/s³) per segment: the spine is stiff,
@@ -426,6 +446,7 @@ impl SkeletonFusion {
             }),
             native_body_t: None,
             head_x_left: 0.0,
+            elbows: [None; 2],
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -777,6 +798,11 @@ impl SkeletonFusion {
             relaxed_hand(Side::Right, template.scale),
         ]);
         self.template = Some(template);
+        for (side, e) in self.elbows.iter().enumerate() {
+            if let Some(e) = e {
+                set_elbow(&mut body, side, &e.direction());
+            }
+        }
         self.body = Some(body);
         self.blend.reset();
         self.t_f = ctx.now;
@@ -919,6 +945,11 @@ impl SkeletonFusion {
                         mount_pending = true;
                     }
                 }
+            }
+            Semantics::NamedImu
+                if matches!(src.segment, Segment::LeftUpperArm | Segment::RightUpperArm) =>
+            {
+                self.learn_elbow(ctx, &src, m);
             }
             Semantics::NativeJoint => {
                 // An anchored segment: its device measures it better; the runtime's joint only
@@ -1073,6 +1104,38 @@ impl SkeletonFusion {
             if matches!(src.semantics, Semantics::NamedJoint | Semantics::NativeJoint) {
                 self.apply_learned_bone(k);
             }
+        }
+    }
+
+    /// Learns the elbow's direction in an upper-arm IMU's frame from the controller's reach
+    /// ([`arm_reach`]) and lays the bone out along it, when nothing measures the elbow or the
+    /// forearm and a controller holds the hand.
+    fn learn_elbow(&mut self, ctx: &StepContext<'_>, src: &Source, m: &Pending) {
+        let side = usize::from(src.segment == Segment::RightUpperArm);
+        let (lower, hand) = ARMS[side];
+        let measured = |seg: Segment| self.sources.values().flatten().any(|s| s.segment == seg);
+        if !self.config.learn_elbows || measured(lower) || measured(hand) {
+            return;
+        }
+        let Some(a) = self.anchors.iter().find(|a| a.segment == hand) else { return };
+        let Some(dev) = Self::device_pose(ctx, a.stream, m.t) else { return };
+        let Some(body) = self.body.as_mut() else { return };
+        // The measurement model is `yaw · segment` (`Body::update_rotation`): the segment's
+        // stage rotation is the sample without the system's heading offset.
+        let yaw = self.yaw.get(&src.system).map_or(0.0, |y| y.0);
+        let sensor = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -yaw) * m.pose.rotation;
+        // The shoulder joint with the clavicle at its rest: the filter's clavicle is dragged by
+        // the controller through the very elbow being learned.
+        let clavicle = src.segment.parent().map_or(src.segment.index(), |p| p.index());
+        let torso = body.bones[clavicle].parent.map_or(clavicle, |p| p);
+        let (cb, ub) = (&body.bones[clavicle], &body.bones[src.segment.index()]);
+        let shoulder = body.world[torso].translation.vector
+            + body.world[torso].rotation * (cb.offset + cb.rest * ub.offset);
+        let upper = body.bones[lower.index()].offset;
+        let forearm = body.bones[hand.index()].offset.norm();
+        let e = self.elbows[side].get_or_insert_with(|| arm_reach::ElbowDirection::new(&upper));
+        if e.update(&sensor, &shoulder, &dev, upper.norm(), forearm) && e.sigma_rad() < 0.1 {
+            set_elbow(body, side, &e.direction());
         }
     }
 

@@ -574,9 +574,17 @@ fn a_native_hand_drives_the_fingers_and_falls_back_smoothly() {
 /// An engine with oracle latency, identification and calibration and the real fusion stage,
 /// registered for `sim`, and the samples `sim` generates.
 fn oracle_engine(sim: &Arc<Simulation>) -> (crate::pipeline::Engine, Vec<crate::sim::SimSample>) {
+    oracle_engine_with(sim, FusionConfig::default())
+}
+
+/// [`oracle_engine`] with a fusion configuration.
+fn oracle_engine_with(
+    sim: &Arc<Simulation>,
+    config: FusionConfig,
+) -> (crate::pipeline::Engine, Vec<crate::sim::SimSample>) {
     use crate::pipeline::{Engine, EngineConfig};
     let mut st = oracle_stages(sim.clone(), OracleErrors::default());
-    st.fusion = Box::new(SkeletonFusion::default());
+    st.fusion = Box::new(SkeletonFusion::new(config));
     let mut engine = Engine::new(EngineConfig::default(), st);
     sim.register(&mut engine);
     (engine, sim.generate())
@@ -588,9 +596,19 @@ fn oracle_engine(sim: &Arc<Simulation>) -> (crate::pipeline::Engine, Vec<crate::
 fn run_with_oracle(
     sim: &Arc<Simulation>,
     duration_s: f64,
+    each: impl FnMut(f64, &crate::pipeline::Engine, &Skeleton),
+) {
+    run_with_oracle_config(sim, duration_s, FusionConfig::default(), each)
+}
+
+/// [`run_with_oracle`] with a fusion configuration.
+fn run_with_oracle_config(
+    sim: &Arc<Simulation>,
+    duration_s: f64,
+    config: FusionConfig,
     mut each: impl FnMut(f64, &crate::pipeline::Engine, &Skeleton),
 ) {
-    let (mut engine, samples) = oracle_engine(sim);
+    let (mut engine, samples) = oracle_engine_with(sim, config);
     let mut next = 0;
     for k in 0..(duration_s * 90.0) as usize {
         let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
@@ -734,5 +752,95 @@ fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
         // its bounded-rate output blend and the anchors' pull cost some of its precision.
         assert!(with < 2.0 * native, "{with} vs the estimator's {native}");
         assert!(hips < 0.15, "the 0.8 m outliers were gated: worst hips {hips}");
+    }
+}
+
+/// An orientation-only suit (IMUs on the torso, legs and upper arms, each strapped on at a
+/// random angle; no forearm sensor) with a headset and controllers, on a real walk whose start
+/// pose has the arms neither hanging nor still: the elbows laid out from the start pose were
+/// up to 20 cm off for good; learned from the controllers' reach ([`super::arm_reach`]) the
+/// badly laid-out elbow comes close (seed 3: left 218 → 56 mm) and a roughly right one stays
+/// about where it was (right 113 → 118 mm).
+#[test]
+fn an_imu_suit_learns_its_elbows_from_the_controllers() {
+    let mut text = String::from(
+        r#"
+name = "imu-arms"
+duration_s = 30.0
+seed = 3
+[motion]
+source = "bvh"
+path = "data/motion/cmu_131_01.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 40.0, random_deg = 30.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 40.0, random_deg = 30.0 }
+[[systems]]
+name = "suit"
+kind = "orientations"
+rate_hz = 100.0
+latency_ms = 10.0
+rotation_noise_deg = 1.0
+drift_deg_per_min = 1.0
+base = { random = true }
+"#,
+    );
+    for seg in [
+        "chest",
+        "hips",
+        "left_upper_leg",
+        "left_lower_leg",
+        "left_foot",
+        "right_upper_leg",
+        "right_lower_leg",
+        "right_foot",
+        "left_upper_arm",
+        "right_upper_arm",
+    ] {
+        text += &format!(
+            "[[systems.sensors]]\nname = \"{seg}\"\nsegment = \"{seg}\"\noffset = {{ random_deg = 20.0 }}\n"
+        );
+    }
+    let path = shared().join("scenario-in-test.toml");
+    let sc = Scenario::parse(&text, &path).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let elbows = [Segment::LeftLowerArm, Segment::RightLowerArm];
+    let run = |learn_elbows: bool| {
+        let config = FusionConfig { learn_elbows, ..FusionConfig::default() };
+        let (mut sum, mut n) = ([0.0; 2], 0.0);
+        run_with_oracle_config(&sim, 30.0, config, |t, _, sk| {
+            if t < 10.0 {
+                return;
+            }
+            for (e, s) in sum.iter_mut().zip(elbows) {
+                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+            }
+            n += 1.0;
+        });
+        assert!(n > 1700.0, "{n}");
+        sum.map(|s| s / n)
+    };
+    let (learned, laid_out) = (run(true), run(false));
+    println!(
+        "mean elbow error (mm): learned {learned:.3?}, laid out from the start {laid_out:.3?}"
+    );
+    let mean = |e: [f64; 2]| (e[0] + e[1]) / 2.0;
+    assert!(mean(learned) < 0.75 * mean(laid_out), "learned {learned:?}, laid out {laid_out:?}");
+    for (l, o) in learned.iter().zip(&laid_out) {
+        assert!(*l < 1.2 * o, "learned {learned:?}, laid out {laid_out:?}");
     }
 }
