@@ -10,8 +10,9 @@
 //! truth one system latency earlier (to tell lag from bias), and the raw external sample of
 //! the same segment scored at the present and at its own (past) time; plus the largest
 //! frame-to-frame jump beyond the true motion and when it happened. `BIAS=1` also prints each
-//! segment's mean error vector in its true frame; `ORACLE=1` runs the real fusion stage behind
-//! oracle latency, identification and calibration (to tell fusion errors from theirs).
+//! segment's mean error vector in its true frame and in stage space (Y up); `ORACLE=1` runs
+//! the real fusion stage behind oracle latency, identification and calibration (to tell fusion
+//! errors from theirs).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -29,6 +30,7 @@ struct Acc {
     n: f64,
     sum: f64,
     vec: Vector3<f64>,
+    stage_vec: Vector3<f64>,
     past: f64,
     ext_now: f64,
     ext_past: f64,
@@ -120,6 +122,7 @@ impl RunHooks for Hooks {
                 a.sum += e.norm();
                 a.rot += (tn.rotation.inverse() * fused_r[i]).angle().to_degrees();
                 a.vec += tn.rotation.inverse() * e;
+                a.stage_vec += e;
                 a.past += (fused[i] - past[s].translation.vector).norm();
             }
             // Raw external samples of sensors named after segments (identity offsets).
@@ -242,7 +245,13 @@ fn main() {
         );
         if std::env::var("BIAS").is_ok() {
             let b = a.vec / a.n * 1e3;
-            eprintln!("bias of {} in its true frame (mm): {:.0?}", s.name(), b.as_slice());
+            let w = a.stage_vec / a.n * 1e3;
+            eprintln!(
+                "bias of {} in its true frame (mm): {:.0?}, in stage space: {:.0?}",
+                s.name(),
+                b.as_slice(),
+                w.as_slice()
+            );
         }
     }
     println!("mean over segments {:.1} mm", tot / n);
