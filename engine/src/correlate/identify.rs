@@ -18,9 +18,10 @@
 //!   orientation-only system's drifts in yaw) has a trusted fit (not stale, not held through a
 //!   base move), its Y is the system's base. A pair of another stream of the system
 //!   (even one whose device turned about one axis only) is scored against
-//!   `R_X = proj(Kᵀ vec(R_Y))`, which every sample determines alone, with the base's error added
-//!   to the noise: after the first link, later ones are a test of a constant X, not a fresh
-//!   AX = YB problem. A neighbour (the neck under the head) keeps no constant X once the body
+//!   `R_X = proj(Kᵀ vec(R_Y))`, which every sample determines alone, with the share of the base's
+//!   error that X cannot absorb added to the noise (`(8/3) sin²(Δ/2)` of it, Δ the device's
+//!   rotation from its mean one): after the first link, later ones are a test of a constant X,
+//!   not a fresh AX = YB problem. A neighbour (the neck under the head) keeps no constant X once the body
 //!   moves at all, and the margins below still compare it with the rigid stream on equal data.
 //!   The rotation samples a pair took before the base was known (at most `MAX_UNSCORED`, since
 //!   its last reset) are scored against it, in order, as soon as it is: the base is a constant
@@ -226,6 +227,17 @@ impl RotationFit {
         let d2 = (v - self.sum_v / self.w).norm_squared();
         let sp = self.spread().max(1e-3);
         (1.0 + d2 / (sp * sp)) / self.w
+    }
+
+    /// What share of a known base's error (mean squared angle) shows in the residual of a new
+    /// device rotation when X is fitted given that base: X absorbs the error at the device's
+    /// mean rotation, and a rotation Δ away from it leaves `(R_Δ − I) δθ`, of mean square
+    /// `(8/3) sin²(Δ/2)` times the error's for an isotropic δθ. A head that hardly turns is thus
+    /// not credited with a base error it cannot see, which would hide a neighbour's misfit.
+    pub fn base_error_factor(&self, a: &UnitQuaternion<f64>) -> f64 {
+        let Some(r) = self.reference.filter(|_| self.w > 0.0) else { return 1.0 };
+        let d = ((r.inverse() * a).scaled_axis() - self.sum_v / self.w).norm();
+        8.0 / 3.0 * (0.5 * d).sin().powi(2)
     }
 
     /// Samples added since the last reset.
@@ -485,7 +497,8 @@ impl Pair {
             if fit.count() > 0 {
                 let x = fit.x_given_y(&base.y);
                 let r = (u.a * x).angle_to(&(base.y * u.b));
-                let s2 = (u.s2 + base.var) * (1.0 + 1.0 / fit.weight());
+                let s2 =
+                    (u.s2 + base.var * fit.base_error_factor(&u.a)) * (1.0 + 1.0 / fit.weight());
                 let l = self.score_rotation(cfg, r * r, s2, u.device_triggered);
                 self.record(l, u.time, cfg.forgetting);
             }
@@ -746,7 +759,8 @@ impl Identifier {
                             pair.replay_unscored(cfg, &b);
                             let x = pair.rot.x_given_y(&b.y);
                             let r = (a.rotation * x).angle_to(&(b.y * p.pose.rotation));
-                            Some(((s2 + b.var) * (1.0 + 1.0 / pair.rot.weight()), r * r))
+                            let base_var = b.var * pair.rot.base_error_factor(&a.rotation);
+                            Some(((s2 + base_var) * (1.0 + 1.0 / pair.rot.weight()), r * r))
                         }
                         None if own => {
                             pair.unscored.clear();
@@ -1328,6 +1342,54 @@ mod tests {
         assert!(rigid.chi / rigid.chi_w < 3.0, "rigid: {}", rigid.chi / rigid.chi_w);
         let bent = replayed(2f64.to_radians(), &mut rng);
         assert!(bent.llr < 0.0, "bending neighbour: {}", bent.llr);
+    }
+
+    /// A base's error shows in a stream's rotation residuals only as far as the device turns
+    /// from its mean rotation (X absorbs the rest): scored with that share of the error, a rigid
+    /// stream under a 4° base error stays consistent while a neighbour bending 1° per sample
+    /// stands out, which the whole base error added to every sample would hide.
+    #[test]
+    fn a_base_error_is_counted_only_where_the_device_turns() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let cfg = CorrelationConfig::default();
+        let x = random_rotation_up_to(&mut rng, 3.0);
+        let y = random_rotation_up_to(&mut rng, 3.0);
+        let noise = 0.5f64.to_radians();
+        let error = 4f64.to_radians();
+        let wrong_y =
+            UnitQuaternion::from_scaled_axis(crate::math::random_unit_vector(&mut rng) * error) * y;
+        let base =
+            KnownBase { system: SystemId(0), source: StreamId(9), y: wrong_y, var: error * error };
+        let replayed = |bend_per_sample: f64, rng: &mut rand_chacha::ChaCha8Rng| {
+            let mut pair = Pair::new(StreamId(0));
+            for i in 0..16 {
+                let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.05 * i as f64);
+                let bend =
+                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), bend_per_sample * i as f64);
+                let b = y.inverse() * a * x * bend * random_rotation_up_to(rng, noise);
+                pair.unscored.push_back(Unscored {
+                    a,
+                    b,
+                    s2: 2.0 * noise * noise,
+                    device_triggered: true,
+                    time: Timestamp::from_secs_f64(0.1 * i as f64),
+                });
+            }
+            pair.replay_unscored(&cfg, &base);
+            pair.chi / pair.chi_w
+        };
+        let rigid = replayed(0.0, &mut rng);
+        assert!(rigid < 2.0, "rigid: {rigid}");
+        let bent = replayed(1f64.to_radians(), &mut rng);
+        assert!(bent > 3.0, "bending neighbour: {bent}");
+        // The share is that of `(R_Δ − I) δθ`: none at the mean rotation, 8/3 sin²(Δ/2) away.
+        let mut fit = RotationFit::default();
+        for k in [-1.0, 1.0] {
+            fit.add(&UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.2 * k), &y, 1.0);
+        }
+        assert!(fit.base_error_factor(&UnitQuaternion::identity()) < 1e-12);
+        let f = fit.base_error_factor(&UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.6));
+        assert!((f - 8.0 / 3.0 * 0.3f64.sin().powi(2)).abs() < 1e-9, "{f}");
     }
 
     #[test]
