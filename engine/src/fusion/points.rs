@@ -9,11 +9,16 @@
 //! A complementary filter: the drifting stream's motion is trusted, its offset is not. The state
 //! is that offset `b` (`z_drift = p + b`, so the point is `p = z_drift - b`), a mean-reverting
 //! (Ornstein-Uhlenbeck) process: the drifting stream's calibration is right on average and its
-//! error wanders away and back with a correlation time `drift_tau_s` (a plain random walk when
-//! that is infinite). Each precise sample measures the offset as `z_drift - z_precise`, with a
+//! error wanders away and back. It decorrelates with time (correlation time `drift_tau_s`) and
+//! with the distance the drifting stream travels (correlation length `drift_length`): between
+//! two frames its correlation is `exp(-Δt/drift_tau_s - Δs/drift_length)`, `Δs` the drifting
+//! stream's displacement. The second is for an IMU suit, whose error depends on the pose and on
+//! how the body moved to it more than on the time passed; with both infinite the offset is a
+//! constant. Each precise sample measures the offset as `z_drift - z_precise`, with a
 //! confidence (`R / confidence`), gated by Mahalanobis distance. While it sees the point the offset is
 //! learned; when it loses it the drifting stream carries the point on from where the precise one
-//! left it, and the learned offset fades out over `drift_tau_s` instead of being trusted forever.
+//! left it, and the learned offset fades out as the time and the path since then grow instead
+//! of being trusted forever.
 //! Separating motion from offset needs nothing but this split: with the point's own motion in
 //! the state too, a filter cannot tell the drifting stream's motion from its drift during a gap
 //! when the drift is as fast as the motion.
@@ -23,11 +28,16 @@ use nalgebra::Vector3;
 /// Noise parameters of [`PointFusion`] (in the caller's length unit).
 #[derive(Clone, Copy, Debug)]
 pub struct PointFusionConfig {
-    /// Diffusion density of the drifting stream's offset (unit²/s).
-    pub drift_density: f64,
-    /// Correlation time of that offset (s): it reverts to zero with this time constant, so its
-    /// stationary variance is `drift_density · drift_tau_s / 2`. `f64::INFINITY`: a random walk.
+    /// Stationary variance of the drifting stream's offset per axis (unit²): its spread around
+    /// the calibration, and its prior before the precise stream has seen the point.
+    pub drift_variance: f64,
+    /// Correlation time of that offset (s): it reverts to zero with this time constant.
+    /// `f64::INFINITY`: time alone does not decorrelate it.
     pub drift_tau_s: f64,
+    /// Correlation length of that offset along the drifting stream's path (unit): it also
+    /// reverts with the distance the drifting stream moves. `f64::INFINITY`: motion alone does
+    /// not decorrelate it.
+    pub drift_length: f64,
     /// 1σ noise of the precise stream (unit), per axis.
     pub precise_sigma: f64,
     /// Mahalanobis² gate for the precise stream (χ²₃ 99.9 %: 16.27). The offset's prior must
@@ -40,18 +50,6 @@ pub struct PointFusionConfig {
     pub max_offset_speed: f64,
 }
 
-impl PointFusionConfig {
-    /// The offset's variance per axis before the precise stream has seen the point: its
-    /// stationary spread, or a wide one for a random walk.
-    fn prior_variance(&self) -> f64 {
-        if self.drift_tau_s.is_finite() {
-            self.drift_density * self.drift_tau_s / 2.0
-        } else {
-            1e4 * self.precise_sigma.powi(2)
-        }
-    }
-}
-
 /// The fused point.
 #[derive(Clone, Debug)]
 pub struct PointFusion {
@@ -60,6 +58,8 @@ pub struct PointFusion {
     b: Vector3<f64>,
     var: f64,
     t: Option<f64>,
+    /// The previous drifting sample (for the path length).
+    last_drifting: Option<Vector3<f64>>,
     /// The offset applied to the drifting stream: the estimate, or catching up with it at
     /// `max_offset_speed` during a hand-over.
     applied: Vector3<f64>,
@@ -75,8 +75,9 @@ impl PointFusion {
         PointFusion {
             cfg,
             b: Vector3::zeros(),
-            var: cfg.prior_variance(),
+            var: cfg.drift_variance,
             t: None,
+            last_drifting: None,
             applied: Vector3::zeros(),
             was_seen: false,
             blending: false,
@@ -89,17 +90,17 @@ impl PointFusion {
         self.position
     }
 
-    /// Advances the offset to `t`; returns the time step.
-    fn predict(&mut self, t: f64) -> f64 {
+    /// Advances the offset to `t` and the drifting stream's sample `drifting`; returns the time
+    /// step.
+    fn predict(&mut self, t: f64, drifting: Vector3<f64>) -> f64 {
         let dt = self.t.map_or(0.0, |t0| (t - t0).max(0.0));
+        let ds = self.last_drifting.map_or(0.0, |d0| (drifting - d0).norm());
         self.t = Some(t);
-        if self.cfg.drift_tau_s.is_finite() {
-            let decay = (-dt / self.cfg.drift_tau_s).exp();
-            self.b *= decay;
-            self.var = decay * decay * self.var + self.cfg.prior_variance() * (1.0 - decay * decay);
-        } else {
-            self.var += self.cfg.drift_density * dt;
-        }
+        self.last_drifting = Some(drifting);
+        // x / ∞ = 0: an infinite scale does not decorrelate.
+        let decay = (-dt / self.cfg.drift_tau_s - ds / self.cfg.drift_length).exp();
+        self.b *= decay;
+        self.var = decay * decay * self.var + self.cfg.drift_variance * (1.0 - decay * decay);
         dt
     }
 
@@ -111,7 +112,7 @@ impl PointFusion {
         drifting: Vector3<f64>,
         precise: Option<(Vector3<f64>, f64)>,
     ) -> Vector3<f64> {
-        let dt = self.predict(t);
+        let dt = self.predict(t, drifting);
         let mut seen = false;
         if let Some((z, conf)) = precise {
             let r = self.cfg.precise_sigma.powi(2) / conf.clamp(0.05, 1.0);
@@ -162,10 +163,11 @@ mod tests {
     use super::*;
 
     /// Metres: a 1 cm precise stream.
-    fn config(drift_density: f64, drift_tau_s: f64) -> PointFusionConfig {
+    fn config(drift_variance: f64, drift_tau_s: f64, drift_length: f64) -> PointFusionConfig {
         PointFusionConfig {
-            drift_density,
+            drift_variance,
             drift_tau_s,
+            drift_length,
             precise_sigma: 0.01,
             gate: 16.27,
             max_offset_speed: f64::INFINITY,
@@ -174,7 +176,8 @@ mod tests {
 
     #[test]
     fn drift_is_learned_and_carried_through_gaps() {
-        let mut f = PointFusion::new(config(1e-4, f64::INFINITY));
+        // A constant offset (20 cm prior spread).
+        let mut f = PointFusion::new(config(0.04, f64::INFINITY, f64::INFINITY));
         let bias = Vector3::new(0.1, -0.05, 0.02);
         let mut last = Vector3::zeros();
         for k in 0..600 {
@@ -192,7 +195,7 @@ mod tests {
         // long after the precise stream is gone the output follows the drifting stream's own
         // (calibrated) position, shortly after it still carries the learned offset.
         // Stationary spread 10 cm: the 11 cm bias is within the gate of the prior.
-        let mut f = PointFusion::new(config(0.04, 0.5));
+        let mut f = PointFusion::new(config(0.01, 0.5, f64::INFINITY));
         let bias = Vector3::new(0.1, -0.05, 0.02);
         let mut offsets = Vec::new();
         for k in 0..900 {
@@ -207,12 +210,37 @@ mod tests {
     }
 
     #[test]
+    fn an_offset_that_decorrelates_with_motion_is_kept_while_still_and_forgotten_when_moving() {
+        // Learned on a still point, then a gap: 2.2 s still, then 1.5 m of motion (five
+        // correlation lengths). A time-only offset with a 0.5 s correlation time is gone after
+        // the still part; the motion-driven one is kept there and fades only with the motion.
+        let bias = Vector3::new(0.1, -0.05, 0.02);
+        let offsets = |cfg: PointFusionConfig| {
+            let mut f = PointFusion::new(cfg);
+            (0..450)
+                .map(|k| {
+                    let t = k as f64 / 90.0;
+                    let p = Vector3::new(0.3 + 0.01 * (k as f64 - 300.0).max(0.0), 0.0, 0.0);
+                    let precise = (k < 100).then_some((p, 1.0));
+                    p + bias - f.step(t, p + bias, precise)
+                })
+                .collect::<Vec<_>>()
+        };
+        let motion = offsets(config(0.01, f64::INFINITY, 0.3));
+        let time = offsets(config(0.01, 0.5, f64::INFINITY));
+        assert!((motion[99] - bias).norm() < 1e-3, "{}", motion[99]);
+        assert!((motion[299] - bias).norm() < 1e-3, "{}", motion[299]);
+        assert!(time[299].norm() < 0.05 * bias.norm(), "{}", time[299]);
+        assert!(motion[449].norm() < 0.01 * bias.norm(), "{}", motion[449]);
+    }
+
+    #[test]
     fn a_hand_over_is_blended_at_the_offset_speed_limit() {
         // The drifting stream's bias changes during a gap; when the precise stream finds the
         // point again the correction is blended in at max_offset_speed, then tracks at once.
         let mut f = PointFusion::new(PointFusionConfig {
             max_offset_speed: 0.9, // 1 cm per frame at 90 Hz
-            ..config(1e-2, f64::INFINITY)
+            ..config(0.01, 10.0, f64::INFINITY)
         });
         let p = Vector3::new(0.4, 0.0, 0.0);
         let mut out = Vec::new();

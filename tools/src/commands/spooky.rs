@@ -16,10 +16,12 @@
 //! estimates PN's delay against the Leap and calibrates PN into the Leap frame (a rigid fit robust
 //! to PN's glitches, both hands pooled, position only; both share the game engine's head frame,
 //! which the data confirms), estimates the statistics of PN's residual drift from the frames the
-//! Leap sees, and fuses both per hand
+//! Leap sees (its spread, and whether it decorrelates with time, with the path the hand travels,
+//! or both: [`drift_model`]; on these recordings it follows the path, 20-40 cm, not the clock),
+//! and fuses both per hand
 //! ([`PointFusion`], a complementary filter: PN's motion, PN's offset from the Leap learned where
 //! the Leap sees the hand with a view-angle confidence, carried through the Leap's gaps and fading
-//! out with the drift's correlation time; the correction at a hand-over is blended in at 2 cm per
+//! out as the drift decorrelates; the correction at a hand-over is blended in at 2 cm per
 //! frame). Every frame gets a position (PN's dropouts are held). For evaluation every
 //! output (ours, the thesis's fused result, PN alone) gets the same treatment: one rigid
 //! alignment per output and recording, both hands pooled, fitted on the evaluated frames. Errors
@@ -303,56 +305,73 @@ fn same_handedness(hands: &[Hand]) -> bool {
     (l.0 < r.0) == (l.1 < r.1)
 }
 
-/// PN's residual drift in the Leap frame as a mean-reverting process, from the frames the Leap
-/// sees: the structure function of the offset `d = leap - pn` per axis,
-/// `D(k) = E|d(i+k) - d(i)|² / 3 = 2σ_n² + 2σ_b²(1 - e^{-k·dt/τ})`, fitted over separations up to
-/// 2 s (least squares in `σ_n², σ_b²` for each τ on a log grid). Returns (σ_b², τ s).
-fn drift_model(hands: &[Hand], cal: &Calibration) -> Option<(f64, f64)> {
-    let mut d = vec![(0.0, 0usize); MAX_DRIFT_SEPARATION + 1];
+/// PN's residual drift in the Leap frame: a mean-reverting process whose correlation between
+/// two frames is `exp(-Δt/τ - Δs/L)`, `Δs` the path PN travelled between them (see
+/// [`PointFusionConfig`]).
+struct DriftModel {
+    /// Stationary variance per axis (cm²).
+    var: f64,
+    /// Correlation time (s; infinite: time alone does not decorrelate it).
+    tau_s: f64,
+    /// Correlation length along PN's path (cm; infinite: motion alone does not).
+    length: f64,
+}
+
+/// [`DriftModel`] from the frames the Leap sees: for every pair of them at most 2 s apart (same
+/// hand) the offset `d = leap - pn` gives `E|d(j) - d(i)|² / 3 = 2σ_n² + 2σ_b²(1 - e^{-Δt/τ - Δs/L})`;
+/// least squares in `σ_n², σ_b²` for each (τ, L) on log grids (τ 20 ms-20 s, L 1 cm-10 m, each
+/// also infinite), the best fit kept. Time-only drift is the `L = ∞` column of the grid, so the
+/// data decide whether PN's error follows the clock or the motion.
+fn drift_model(hands: &[Hand], cal: &Calibration) -> Option<DriftModel> {
+    // (frames apart, path length between, squared offset change per axis)
+    let mut pairs: Vec<(usize, f64, f64)> = Vec::new();
     for h in hands {
-        let off: Track =
-            h.leap.iter().enumerate().map(|(i, l)| l.map(|l| l - cal.pn(&h.pn, i))).collect();
-        for (k, dk) in d.iter_mut().enumerate().skip(1) {
-            for i in 0..off.len().saturating_sub(k) {
-                if let (Some(a), Some(b)) = (off[i], off[i + k]) {
-                    dk.0 += (b - a).norm_squared() / 3.0;
-                    dk.1 += 1;
-                }
+        let pn: Vec<Vector3<f64>> = (0..h.pn.len()).map(|i| cal.pn(&h.pn, i)).collect();
+        let mut path = vec![0.0; pn.len()];
+        for i in 1..pn.len() {
+            path[i] = path[i - 1] + (pn[i] - pn[i - 1]).norm();
+        }
+        let off: Vec<(usize, Vector3<f64>)> =
+            h.leap.iter().enumerate().filter_map(|(i, l)| Some((i, (*l)? - pn[i]))).collect();
+        for (a, &(i, di)) in off.iter().enumerate() {
+            for &(j, dj) in off[a + 1..].iter().take_while(|(j, _)| j - i <= MAX_DRIFT_SEPARATION) {
+                pairs.push((j - i, path[j] - path[i], (dj - di).norm_squared() / 3.0));
             }
         }
     }
-    let pts: Vec<(f64, f64, f64)> = d
-        .iter()
-        .enumerate()
-        .filter(|(_, (_, n))| *n > 0)
-        .map(|(k, (s, n))| (k as f64 / RATE_HZ, s / *n as f64, *n as f64))
-        .collect();
-    let mut best: Option<(f64, f64, f64)> = None;
-    for step in 0..=60 {
-        let tau = 0.02 * 10f64.powf(step as f64 / 20.0); // 20 ms .. 20 s
-                                                         // Weighted least squares for D = a + b·g(k), g = 1 - e^{-t/τ}.
-        let (mut sw, mut sg, mut sgg, mut sd, mut sgd) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for &(t, dv, w) in &pts {
-            let g = 1.0 - (-t / tau).exp();
-            sw += w;
-            sg += w * g;
-            sgg += w * g * g;
-            sd += w * dv;
-            sgd += w * g * dv;
-        }
-        let det = sw * sgg - sg * sg;
-        if det <= 0.0 {
-            continue;
-        }
-        let b = ((sw * sgd - sg * sd) / det).max(0.0);
-        let a = ((sd - b * sg) / sw).max(0.0);
-        let sse: f64 =
-            pts.iter().map(|&(t, dv, w)| w * (a + b * (1.0 - (-t / tau).exp()) - dv).powi(2)).sum();
-        if best.is_none_or(|(e, _, _)| sse < e) {
-            best = Some((sse, b / 2.0, tau));
+    let grid =
+        |lo: f64| (0..=30).map(move |j| lo * 10f64.powf(j as f64 / 10.0)).chain([f64::INFINITY]);
+    let (sd, sdd) = pairs.iter().fold((0.0, 0.0), |(a, b), p| (a + p.2, b + p.2 * p.2));
+    let n = pairs.len() as f64;
+    let mut best: Option<(f64, DriftModel)> = None;
+    for length in grid(1.0) {
+        let along: Vec<f64> = pairs.iter().map(|p| (-p.1 / length).exp()).collect();
+        for tau_s in grid(0.02) {
+            let over: Vec<f64> =
+                (0..=MAX_DRIFT_SEPARATION).map(|k| (-(k as f64) / RATE_HZ / tau_s).exp()).collect();
+            // Least squares for D = a + b·g, g = 1 - e^{-Δt/τ - Δs/L}, from the sums.
+            let (mut sg, mut sgg, mut sgd) = (0.0, 0.0, 0.0);
+            for (p, e) in pairs.iter().zip(&along) {
+                let g = 1.0 - over[p.0] * e;
+                sg += g;
+                sgg += g * g;
+                sgd += g * p.2;
+            }
+            let det = n * sgg - sg * sg;
+            // Both scales infinite (g ≡ 0) or too few pairs: nothing to fit.
+            if det <= 1e-9 * n * n {
+                continue;
+            }
+            let b = ((n * sgd - sg * sd) / det).max(0.0);
+            let a = ((sd - b * sg) / n).max(0.0);
+            let sse =
+                sdd + n * a * a + b * b * sgg + 2.0 * a * b * sg - 2.0 * a * sd - 2.0 * b * sgd;
+            if best.as_ref().is_none_or(|(e, _)| sse < *e) {
+                best = Some((sse, DriftModel { var: b / 2.0, tau_s, length }));
+            }
         }
     }
-    best.map(|(_, var, tau)| (var, tau))
+    best.map(|(_, m)| m)
 }
 
 /// The white noise (1σ, cm) of a tracked stream from its second differences over consecutive
@@ -430,7 +449,7 @@ pub fn run(args: Args) -> Result<(), String> {
         }
     }
     println!();
-    println!("| recording | hand | Perception Neuron | thesis fused | xrfusion | frames with a position | largest step (cm/frame): xrfusion / PN / thesis | PN delay | PN → Leap median residual | drift σ, τ |");
+    println!("| recording | hand | Perception Neuron | thesis fused | xrfusion | frames with a position | largest step (cm/frame): xrfusion / PN / thesis | PN delay | PN → Leap median residual | drift σ, τ, L |");
     println!("|---|---|---|---|---|---|---|---|---|---|");
     let mut all_ok = true;
     let (mut frames, mut fuse_time) = (0usize, 0.0);
@@ -442,12 +461,13 @@ pub fn run(args: Args) -> Result<(), String> {
         }
         let cal = calibrate(hands)
             .ok_or_else(|| format!("{name}: too few frames where the Leap sees a hand"))?;
-        let (drift_var, drift_tau) =
+        let drift =
             drift_model(hands, &cal).ok_or_else(|| format!("{name}: no drift statistics"))?;
         let leap_sigma = white_sigma(hands.iter().map(|h| &h.leap)).unwrap_or(1.0);
         let cfg = PointFusionConfig {
-            drift_density: 2.0 * drift_var / drift_tau,
-            drift_tau_s: drift_tau,
+            drift_variance: drift.var,
+            drift_tau_s: drift.tau_s,
+            drift_length: drift.length,
             precise_sigma: leap_sigma,
             // χ²₃ 99.9 %
             gate: 16.27,
@@ -468,7 +488,7 @@ pub fn run(args: Args) -> Result<(), String> {
             let ok = o.0 < t.0 && o.0 < p.0;
             all_ok &= ok;
             println!(
-                "| {name} | {} | {} | {} | **{}**{} | {}/{} | {:.0} / {:.0} / {:.0} | {:.0} ms | {:.1} | {:.1}, {:.2} s |",
+                "| {name} | {} | {} | {} | **{}**{} | {}/{} | {:.0} / {:.0} / {:.0} | {:.0} ms | {:.1} | {:.1}, {:.2} s, {:.0} cm |",
                 if h.left { "L" } else { "R" },
                 fmt(p),
                 fmt(t),
@@ -481,8 +501,9 @@ pub fn run(args: Args) -> Result<(), String> {
                 largest_step(&h.thesis),
                 cal.lag as f64 * 1000.0 / RATE_HZ,
                 cal.residual,
-                drift_var.sqrt(),
-                drift_tau,
+                drift.var.sqrt(),
+                drift.tau_s,
+                drift.length,
             );
         }
     }
@@ -563,6 +584,73 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert!(a.contains("a.csv:2"), "{a}");
         assert!(b.contains("b.csv:1"), "{b}");
+    }
+
+    /// Deterministic standard normal samples (xorshift64* and Box-Muller), so the test needs no
+    /// random-number crate.
+    fn normals(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed.max(1);
+        let mut uniform = move || {
+            s ^= s >> 12;
+            s ^= s << 25;
+            s ^= s >> 27;
+            ((s.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        move || (-2.0 * uniform().ln()).sqrt() * (std::f64::consts::TAU * uniform()).cos()
+    }
+
+    /// A synthetic recording (cm): the hand moves for 2 s out of every 4 s (±30 cm, up to
+    /// 90 cm/s); PN = hand + a mean-reverting drift (σ 2 cm per axis) that decorrelates either
+    /// with time (0.5 s) or with the hand's path (30 cm), smoothed over 0.1 s as an IMU suit's is
+    /// (so that PN's path is mostly the hand's: the fit measures the path on PN); the Leap = hand,
+    /// seen 1.5 s out of every 2.5 s.
+    fn drifting_hands(by_motion: bool, seed: u64) -> Vec<Hand> {
+        let mut normal = normals(seed);
+        let n: usize = 3000;
+        [true, false]
+            .into_iter()
+            .map(|left| {
+                let (mut phase, mut b) = (0.0, Vector3::zeros());
+                let mut hand: Vec<Vector3<f64>> = Vec::new();
+                let mut drift: Vec<Vector3<f64>> = Vec::new();
+                for i in 0..n {
+                    if (i as f64 / RATE_HZ) % 4.0 < 2.0 {
+                        phase += 1.0 / RATE_HZ;
+                    }
+                    let y = if left { -20.0 } else { 20.0 };
+                    let p = Vector3::new(40.0 + 30.0 * (3.0 * phase).sin(), y, -30.0);
+                    let ds = hand.last().map_or(0.0, |q| (p - q).norm());
+                    let decay =
+                        if by_motion { (-ds / 30.0).exp() } else { (-1.0 / (RATE_HZ * 0.5)).exp() };
+                    let w = Vector3::new(normal(), normal(), normal());
+                    b = decay * b + (1.0 - decay * decay).sqrt() * 2.0 * w;
+                    hand.push(p);
+                    drift.push(b);
+                }
+                let pn = (0..n)
+                    .map(|i| {
+                        let w = &drift[i.saturating_sub(4)..(i + 5).min(n)];
+                        hand[i] + w.iter().sum::<Vector3<f64>>() / w.len() as f64
+                    })
+                    .collect::<Vec<_>>();
+                let leap: Track = (0..n).map(|i| (i % 225 < 135).then_some(hand[i])).collect();
+                Hand { left, opti: leap.clone(), leap, thesis: pn.clone(), pn }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn drift_model_tells_a_clock_driven_drift_from_a_motion_driven_one() {
+        let identity = Calibration { lag: 0, leap_from_pn: Isometry3::identity(), residual: 0.0 };
+        let clock = drift_model(&drifting_hands(false, 7), &identity).unwrap();
+        let motion = drift_model(&drifting_hands(true, 7), &identity).unwrap();
+        for m in [&clock, &motion] {
+            assert!((1.5..2.5).contains(&m.var.sqrt()), "σ {}", m.var.sqrt());
+        }
+        assert!(clock.tau_s > 0.25 && clock.tau_s < 1.0, "τ {}", clock.tau_s);
+        assert!(clock.length > 150.0, "L {}", clock.length);
+        assert!(motion.length > 15.0 && motion.length < 60.0, "L {}", motion.length);
+        assert!(motion.tau_s > 5.0, "τ {}", motion.tau_s);
     }
 
     #[test]
