@@ -1302,6 +1302,43 @@ mod tests {
         assert!(single.gap < 0.05 && single.spread() < 1e-6, "{} {}", single.gap, single.spread());
     }
 
+    /// A device turning about z by `step` per sample, `n` samples 0.1 s apart, and a stream on it
+    /// (`b = Y⁻¹ a X`) that also bends about x by `bend_per_sample` per sample, with `noise` rad.
+    struct Turning {
+        x: UnitQuaternion<f64>,
+        y: UnitQuaternion<f64>,
+        n: usize,
+        step: f64,
+        noise: f64,
+        bend_per_sample: f64,
+    }
+
+    /// A pair that took `truth`'s samples before its base was known, then scored against `base`.
+    fn replayed_against(
+        cfg: &CorrelationConfig,
+        base: &KnownBase,
+        truth: &Turning,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Pair {
+        let Turning { x, y, n, step, noise, bend_per_sample } = *truth;
+        let mut pair = Pair::new(StreamId(0));
+        for i in 0..n {
+            let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), step * i as f64);
+            let bend =
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), bend_per_sample * i as f64);
+            let b = y.inverse() * a * x * bend * random_rotation_up_to(rng, noise);
+            pair.unscored.push_back(Unscored {
+                a,
+                b,
+                s2: 2.0 * noise * noise,
+                device_triggered: true,
+                time: Timestamp::from_secs_f64(0.1 * i as f64),
+            });
+        }
+        pair.replay_unscored(cfg, base);
+        pair
+    }
+
     /// Samples a pair took before its system's base was known are scored once it is, each
     /// against the X of the samples before it: a rigid stream gains evidence from a rotation
     /// about one axis, a neighbour whose offset changes (a joint that bends) loses it.
@@ -1314,22 +1351,8 @@ mod tests {
         let noise = 0.1f64.to_radians();
         let base = KnownBase { system: SystemId(0), source: StreamId(9), y, var: noise * noise };
         let replayed = |bend_per_sample: f64, rng: &mut rand_chacha::ChaCha8Rng| {
-            let mut pair = Pair::new(StreamId(0));
-            for i in 0..12 {
-                let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.09 * i as f64);
-                let bend =
-                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), bend_per_sample * i as f64);
-                let b = y.inverse() * a * x * bend * random_rotation_up_to(rng, noise);
-                pair.unscored.push_back(Unscored {
-                    a,
-                    b,
-                    s2: 2.0 * noise * noise,
-                    device_triggered: true,
-                    time: Timestamp::from_secs_f64(0.1 * i as f64),
-                });
-            }
-            pair.replay_unscored(&cfg, &base);
-            pair
+            let truth = Turning { x, y, n: 12, step: 0.09, noise, bend_per_sample };
+            replayed_against(&cfg, &base, &truth, rng)
         };
         let rigid = replayed(0.0, &mut rng);
         assert!(rigid.unscored.is_empty());
@@ -1361,21 +1384,8 @@ mod tests {
         let base =
             KnownBase { system: SystemId(0), source: StreamId(9), y: wrong_y, var: error * error };
         let replayed = |bend_per_sample: f64, rng: &mut rand_chacha::ChaCha8Rng| {
-            let mut pair = Pair::new(StreamId(0));
-            for i in 0..16 {
-                let a = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.05 * i as f64);
-                let bend =
-                    UnitQuaternion::from_axis_angle(&Vector3::x_axis(), bend_per_sample * i as f64);
-                let b = y.inverse() * a * x * bend * random_rotation_up_to(rng, noise);
-                pair.unscored.push_back(Unscored {
-                    a,
-                    b,
-                    s2: 2.0 * noise * noise,
-                    device_triggered: true,
-                    time: Timestamp::from_secs_f64(0.1 * i as f64),
-                });
-            }
-            pair.replay_unscored(&cfg, &base);
+            let truth = Turning { x, y, n: 16, step: 0.05, noise, bend_per_sample };
+            let pair = replayed_against(&cfg, &base, &truth, rng);
             pair.chi / pair.chi_w
         };
         let rigid = replayed(0.0, &mut rng);
