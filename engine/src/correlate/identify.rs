@@ -21,8 +21,9 @@
 //!   `R_X = proj(Kᵀ vec(R_Y))`, which every sample determines alone, with the share of the base's
 //!   error that X cannot absorb added to the noise (`(8/3) sin²(Δ/2)` of it, Δ the device's
 //!   rotation from its mean one): after the first link, later ones are a test of a constant X,
-//!   not a fresh AX = YB problem. A neighbour (the neck under the head) keeps no constant X once the body
-//!   moves at all, and the margins below still compare it with the rigid stream on equal data.
+//!   not a fresh AX = YB problem. A neighbour (the neck under the head) keeps no constant X
+//!   once the body moves at all, and the margins below still compare it with the rigid stream
+//!   on equal data.
 //!   The rotation samples a pair took before the base was known (at most `MAX_UNSCORED`, since
 //!   its last reset) are scored against it, in order, as soon as it is: the base is a constant
 //!   of the system, so the motion before the first link is evidence too.

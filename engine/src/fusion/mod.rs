@@ -114,9 +114,9 @@ const TRACKER_ANCHOR_MAX_EXTRAPOLATION: Duration = Duration(50_000_000);
 /// Noise (m, rad) with which the output copy is pulled onto a tracker anchor (near-exact: the
 /// joint is reported as the tracker's anyway; the pull places the chain next to it).
 const TRACKER_ANCHOR_SIGMA_M: f64 = 0.002;
+const TRACKER_ANCHOR_SIGMA_RAD: f64 = 0.01;
 /// Faster than a body part moves (m/s): a kicking foot reaches about 10.
 const TRACKER_MAX_SPEED_M_S: f64 = 15.0;
-const TRACKER_ANCHOR_SIGMA_RAD: f64 = 0.01;
 
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
@@ -1042,7 +1042,6 @@ impl SkeletonFusion {
         let foot_rotation = (src.kind.has_rotation() && !mount_pending)
             .then(|| m.pose.rotation * sensor_on_segment.rotation.inverse());
         let side = usize::from(src.segment == Segment::RightFoot);
-
         let length = &mut self.leg_length[side];
         let mut leg = |body: &mut Body, inflate: f64, gate: f64| {
             let ankle = &m.pose.translation.vector;
@@ -1342,10 +1341,15 @@ impl SkeletonFusion {
         })
     }
 
-    /// The output: the filter predicted to `t`, pulled onto the anchors at `t`.
-    fn output(&self, ctx: &StepContext<'_>, t: Timestamp) -> Option<Skeleton> {
-        let trackers = self.tracker_anchors(ctx, t);
-        let body = self.output_body(ctx, t, &trackers)?;
+    /// The output: the filter predicted to `t`, pulled onto the anchors at `t` (the runtime's
+    /// and `trackers`, from [`Self::tracker_anchors`] at `t`).
+    fn output(
+        &self,
+        ctx: &StepContext<'_>,
+        t: Timestamp,
+        trackers: &[(Segment, Isometry3<f64>)],
+    ) -> Option<Skeleton> {
+        let body = self.output_body(ctx, t, trackers)?;
         let template = self.template.as_ref()?;
         let mut joints = Vec::with_capacity(SEGMENT_COUNT + 52);
         // Stage angular and linear velocities down the tree.
@@ -1583,7 +1587,10 @@ impl SkeletonFusion {
             self.apply_anchors(ctx, t_adv);
             self.last_anchor_t = Some(t_adv);
         }
-        let mut sk = self.output(ctx, t_out)?;
+        // The tracker anchors after this step's information (a source may have become precise
+        // or been assigned): the output and the blend's exact joints use the same ones.
+        let trackers = self.tracker_anchors(ctx, t_out);
+        let mut sk = self.output(ctx, t_out, &trackers)?;
         let unblended: Vec<(Segment, Isometry3<f64>)> = sk
             .joints
             .iter()
@@ -1594,7 +1601,7 @@ impl SkeletonFusion {
             *p = o.is_some_and(|o| t_out - o <= window + lag);
         }
         self.blend.exact = [false; SEGMENT_COUNT];
-        for (seg, _) in self.tracker_anchors(ctx, t_out) {
+        for (seg, _) in &trackers {
             self.blend.exact[seg.index()] = true;
         }
         self.blend.apply(t_out, &mut sk.joints, before.as_deref());
