@@ -15,18 +15,19 @@ fn main() {
     let last: u64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(20);
     let filter = args.get(3).cloned().unwrap_or_default();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/scenarios");
-    // FILTER may also name a scenario file of one's own (one written in the same form).
-    let dir = if Path::new(&filter).is_file() {
-        Path::new(&filter).parent().map(Path::to_path_buf).unwrap_or(dir)
+    // FILTER may also name a scenario file of one's own (one written in the same form); a
+    // plain FILTER is matched against the file names only (matched against the whole path, a
+    // checkout whose folder name contains it selected every scenario).
+    let mut files: Vec<_> = if Path::new(&filter).is_file() {
+        vec![Path::new(&filter).to_path_buf()]
     } else {
-        dir
+        std::fs::read_dir(&dir)
+            .expect("shared scenarios")
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+            .filter(|p| p.file_name().is_some_and(|n| n.to_string_lossy().contains(&filter)))
+            .collect()
     };
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .expect("shared scenarios")
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
-        .filter(|p| p.to_string_lossy().contains(&filter))
-        .collect();
     files.sort();
     for f in files {
         let sc = Scenario::load(&f).expect("scenario loads");
