@@ -25,7 +25,8 @@
 //! - Each external stream is put on a segment by its link (a tracker on a runtime device) or by
 //!   its name (Kinect joints, VMC bones, IMU body parts; [`crate::skeleton::segment_for_name`]).
 //!   Named skeleton joints define their segment's frame; orientation-only IMUs define theirs
-//!   too, with their bones laid out from the start pose; a linked tracker's offset on its
+//!   too, with their bones laid out from the start pose (an IMU leg's knee bend at the start
+//!   corrected from the knee's hinge, [`knee_hinge`]); a linked tracker's offset on its
 //!   segment is learned from the data before it is fused. The runtime devices' offsets on head
 //!   and hands are learned from named skeleton joints when there are any, else taken from the
 //!   body template (the head joint below and behind the eyes, in the headset's own frame;
@@ -60,6 +61,7 @@ pub mod arm_reach;
 pub mod assign;
 pub mod filter;
 pub mod fingers;
+pub mod knee_hinge;
 pub mod limb_ik;
 pub mod one_euro;
 pub mod points;
@@ -154,6 +156,9 @@ pub struct FusionConfig {
     /// Learn where the elbow sits in an upper-arm IMU's frame from the controller's reach
     /// ([`arm_reach`]; on by default).
     pub learn_elbows: bool,
+    /// Correct an IMU leg's start layout for a bent-knee start from the knee's hinge
+    /// ([`knee_hinge`]; on by default).
+    pub learn_knees: bool,
 }
 
 /// The noise model of the runtime's own body tracking.
@@ -191,6 +196,7 @@ impl Default for FusionConfig {
             fingers: fingers::FingerConfig::default(),
             native_body: NativeBodyConfig::default(),
             learn_elbows: true,
+            learn_knees: true,
         }
     }
 }
@@ -337,6 +343,9 @@ pub struct SkeletonFusion {
     /// Per arm (left, right): the elbow's direction in an upper-arm IMU's frame, learned from
     /// the controller's reach ([`arm_reach`]); kept across restarts of the body.
     elbows: [Option<arm_reach::ElbowDirection>; 2],
+    /// Per leg (left, right): the knee's hinge from its thigh and shin IMUs ([`knee_hinge`]),
+    /// which corrects the start layout for a bent-knee start; kept across restarts.
+    knees: [knee_hinge::KneeHinge; 2],
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -397,6 +406,21 @@ fn set_elbow(body: &mut Body, side: usize, dir: &Vector3<f64>) {
     let j = ARMS[side].0.index();
     body.bones[j].offset = dir * body.bones[j].offset.norm();
     body.forward_subtree(j);
+}
+
+/// Per side (left, right): the upper leg, the lower leg (its joint is the knee) and the foot
+/// (its joint is the ankle).
+const LEGS: [(Segment, Segment, Segment); 2] = [
+    (Segment::LeftUpperLeg, Segment::LeftLowerLeg, Segment::LeftFoot),
+    (Segment::RightUpperLeg, Segment::RightLowerLeg, Segment::RightFoot),
+];
+
+/// Sets leg `side`'s knee (in the upper leg's frame) and ankle (in the lower leg's frame).
+fn set_leg(body: &mut Body, side: usize, knee: &Vector3<f64>, ankle: &Vector3<f64>) {
+    let (_, shin, foot) = LEGS[side];
+    body.bones[shin.index()].offset = *knee;
+    body.bones[foot.index()].offset = *ankle;
+    body.forward_subtree(shin.index());
 }
 
 /// Process noise (angular-acceleration density, rad²/s³) per segment: the spine is stiff,
@@ -463,6 +487,7 @@ impl SkeletonFusion {
             native_body_t: None,
             head_x_left: 0.0,
             elbows: [None; 2],
+            knees: Default::default(),
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -847,6 +872,26 @@ impl SkeletonFusion {
                 set_elbow(&mut body, side, &e.direction());
             }
         }
+        // A leg laid out from two IMUs: the start the knee hinge's correction refers to.
+        for (side, &(thigh, shin, foot)) in LEGS.iter().enumerate() {
+            let imu = |s: Segment| matches!(latest[s.index()], Some((_, StreamKind::Orientation)));
+            if self.config.learn_knees && imu(thigh) && imu(shin) {
+                let (gt, gs) = (g[thigh.index()], g[shin.index()]);
+                let left = body_frame * Vector3::x();
+                let (knee, ankle) =
+                    (body.bones[shin.index()].offset, body.bones[foot.index()].offset);
+                self.knees[side].start(
+                    &(gt.inverse() * gs),
+                    &(gt.inverse() * left),
+                    &(gs.inverse() * left),
+                    &knee,
+                    &ankle,
+                );
+                if let Some((k, a)) = self.knees[side].corrected() {
+                    set_leg(&mut body, side, &k, &a);
+                }
+            }
+        }
         self.body = Some(body);
         self.blend.reset();
         self.t_f = ctx.now;
@@ -994,6 +1039,19 @@ impl SkeletonFusion {
                 if matches!(src.segment, Segment::LeftUpperArm | Segment::RightUpperArm) =>
             {
                 self.learn_elbow(ctx, &src, m);
+            }
+            Semantics::NamedImu
+                if self.config.learn_knees
+                    && LEGS.iter().any(|l| src.segment == l.0 || src.segment == l.1) =>
+            {
+                let side = usize::from(LEGS[1].0 == src.segment || LEGS[1].1 == src.segment);
+                let shin = src.segment == LEGS[side].1;
+                let t_s = m.t.as_secs_f64();
+                if let Some((k, a)) = self.knees[side].sensor(t_s, shin, &m.pose.rotation) {
+                    if let Some(body) = self.body.as_mut() {
+                        set_leg(body, side, &k, &a);
+                    }
+                }
             }
             Semantics::NativeJoint => {
                 // An anchored segment: its device measures it better; the runtime's joint only

@@ -940,6 +940,101 @@ fn foot_trackers_place_the_feet_at_the_present() {
 /// up to 20 cm off for good; learned from the controllers' reach ([`super::arm_reach`]) the
 /// badly laid-out elbow comes close (seed 3: left 218 → 56 mm) and a roughly right one stays
 /// about where it was (right 113 → 118 mm).
+/// An IMU suit (headset, controllers, ten orientation sensors with 20° random mounts, as the
+/// shared imu-suit scenario) on BVH clip `clip`, `seconds` long.
+fn imu_suit_on(clip: &str, seconds: f64, seed: u64) -> Arc<Simulation> {
+    let mut text = format!(
+        r#"
+name = "imu-suit-test"
+duration_s = {seconds}
+seed = {seed}
+[motion]
+source = "bvh"
+path = "data/motion/{clip}.bvh"
+units_to_m = 1.0
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+offset = {{ translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }}
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+[[systems]]
+name = "suit"
+kind = "orientations"
+rate_hz = 100.0
+latency_ms = 12.0
+rotation_noise_deg = 1.0
+drift_deg_per_min = 1.0
+base = {{ random = true }}
+"#
+    );
+    for seg in [
+        "chest",
+        "hips",
+        "left_upper_leg",
+        "left_lower_leg",
+        "left_foot",
+        "right_upper_leg",
+        "right_lower_leg",
+        "right_foot",
+        "left_upper_arm",
+        "right_upper_arm",
+    ] {
+        text += &format!(
+            "[[systems.sensors]]\nname = \"{seg}\"\nsegment = \"{seg}\"\noffset = {{ random_deg = 20.0 }}\n"
+        );
+    }
+    let path = shared().join("scenario-in-test.toml");
+    let sc = Scenario::parse(&text, &path).unwrap();
+    Arc::new(Simulation::new(&sc, sc.seed).unwrap())
+}
+
+/// cmu_131_02 starts with both knees bent ~29° (the straightest they get: ~12° left, ~23°
+/// right): laid out as straight legs from the start, knees and ankles stay off; the knee's
+/// hinge, learned from the thigh and shin sensors, corrects the layout by the start's bend
+/// above the straightest knee seen (a lower bound of the true bend, so never too far).
+#[test]
+fn an_imu_suit_corrects_a_bent_knee_start_from_the_knee_hinge() {
+    let sim = imu_suit_on("cmu_131_02", 30.0, 3);
+    let joints =
+        [Segment::LeftLowerLeg, Segment::LeftFoot, Segment::RightLowerLeg, Segment::RightFoot];
+    let run = |learn_knees: bool| {
+        let config = FusionConfig { learn_knees, ..FusionConfig::default() };
+        let (mut sum, mut n) = ([0.0; 4], 0.0);
+        run_with_oracle_config(&sim, 30.0, config, |t, _, sk| {
+            if t < 10.0 {
+                return;
+            }
+            for (e, s) in sum.iter_mut().zip(joints) {
+                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+            }
+            n += 1.0;
+        });
+        assert!(n > 1700.0, "{n}");
+        sum.map(|s| s / n)
+    };
+    let (hinged, laid_out) = (run(true), run(false));
+    println!(
+        "mean knee/ankle error (m): hinge {hinged:.3?}, laid out from the start {laid_out:.3?}"
+    );
+    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
+    assert!(mean(hinged) < 0.92 * mean(laid_out), "hinge {hinged:?}, laid out {laid_out:?}");
+    for (h, o) in hinged.iter().zip(&laid_out) {
+        assert!(*h < 1.05 * o, "hinge {hinged:?}, laid out {laid_out:?}");
+    }
+}
+
 #[test]
 fn an_imu_suit_learns_its_elbows_from_the_controllers() {
     let mut text = String::from(
