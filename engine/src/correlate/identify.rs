@@ -85,6 +85,7 @@ use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
 use crate::time::{Duration, Timestamp};
 
 use super::assignment::best_assignment;
+use super::kinematics::GRID_NS;
 use super::{CorrelationConfig, Gate, SharedLinks};
 
 type Matrix9 = SMatrix<f64, 9, 9>;
@@ -1074,12 +1075,13 @@ impl Identifier {
                     if other.vetoed {
                         continue;
                     }
+                    // A competitor tested on fewer than `min_n` samples (a pair just restarted)
+                    // counts only against the lead: too few samples to show the lead, but if
+                    // it fits better on them the lead is not shown either.
                     let term = |a: f64, aw: f64, b: f64, bw: f64| {
                         let n = aw.min(bw);
-                        if n < min_n {
-                            return None;
-                        }
-                        Some(1.5 * n * (b / bw - a / aw))
+                        let t = 1.5 * n * (b / bw - a / aw);
+                        (n >= min_n || (n >= 1.0 && t < 0.0)).then_some(t)
                     };
                     let rot = term(lead.chi, lead.chi_w, other.chi, other.chi_w);
                     let pos = term(lead.chi_pos, lead.chi_pos_w, other.chi_pos, other.chi_pos_w);
@@ -1207,7 +1209,8 @@ impl IdentificationStage for Identifier {
             if let (Some(l), Some(at)) = (lat.filter(usable), e.fed_at) {
                 let (tau, sigma) = (l.latency.as_secs_f64(), l.sigma.as_secs_f64());
                 let moved = (tau - at.lo).abs().max((tau - at.hi).abs());
-                if unlinked && moved > cfg.refeed_sigmas * at.sigma.hypot(sigma) {
+                let limit = (cfg.refeed_sigmas * at.sigma.hypot(sigma)).min(GRID_NS as f64 * 1e-9);
+                if unlinked && moved > limit {
                     for p in &mut e.pairs {
                         *p = Pair::new(p.device);
                     }

@@ -3,19 +3,25 @@
 //!
 //! Every `latency_period`, per system: for each contributing (stream, device) pair, the NCC of
 //! the device's `‖ω‖` (host time) with the stream's `‖ω‖` (arrival time) over the last
-//! `latency_window`, at lags in `±max_latency`: a coarse curve on the 10 ms grid, then a fine
-//! curve at 1 ms steps (the stream's series linearly interpolated) around the coarse peak. Lag τ
-//! pairs device time t with stream time t + τ, so the peak is `latency = arrival − true time`.
-//! Pairs: once the identification has links in the system, only linked (weight 1) and candidate
-//! (weight ½) pairs; before that, each stream with its best-correlating device if that peak is
-//! at least `min_unlinked_correlation` (weight ρ²). Only windows whose device motion varies
+//! `latency_window`, at every lag of the 10 ms grid in `±max_latency`; for a system with both
+//! rotation and position also the NCC of `‖v‖`, the two curves combined by the information each
+//! carries (`ρ²/(1 − ρ²)` at its peak). Lag τ pairs device time t with stream time t + τ, so the
+//! peak is `latency = arrival − true time`. Pairs: once the identification has links in the
+//! system, the linked ones (weight 1) and the candidates (weight ½) whose own curve peaks within
+//! a grid step of the linked ones'; before that, the system's lag is the peak of
+//! `Σ_s max_d I(ρ_sd)` (I the information of a correlation), and each stream contributes with
+//! its best device there if its correlation is at least `min_unlinked_correlation` and its own
+//! curve peaks within a grid step of that lag (weight ρ²). Either weight is multiplied by the
+//! pair's data quality (device variation, stream signal fraction), so windows from before and
+//! after the first link sit on one scale. Only windows whose device motion varies
 //! (`min_omega_std`) count.
 //!
-//! The weighted curves are accumulated with exponential forgetting in a short and a long
-//! accumulator; the estimate is the long one's peak (parabolic sub-sample refinement), unless the
-//! short one has disagreed for three periods running (the latency changed), when the long one is
-//! restarted from the short one. Sigma: the spread of single-period peaks over the long
-//! accumulator's span, divided by the root of the number of independent windows in it.
+//! The weighted curves are accumulated whole (every lag from the same windows) with exponential
+//! forgetting in a short and a long accumulator; the estimate is the long one's peak, refined
+//! between grid steps by a parabola, unless the short one has disagreed for three periods
+//! running (the latency changed), when both restart. Sigma: the spread of single-period peaks
+//! over the long accumulator's span, divided by the root of the number of independent windows
+//! in it.
 
 use crate::pipeline::{EstimateState, LatencyEstimate, LatencyStage, LinkState, StepContext};
 use crate::stream::{StreamId, StreamKind, SystemId};
@@ -30,7 +36,6 @@ const FINE_NS: i64 = 1_000_000;
 type PairCurve = (StreamId, StreamId, f64, Vec<f64>, (i64, i64));
 /// One device's coarse curve against a stream, with its window.
 type DeviceCurve = (StreamId, Vec<f64>, (i64, i64));
-const FINE_HALF: i64 = 15; // ±15 ms fine search around the coarse peak
 
 /// Pearson correlation of device `x[g]` with stream `y(g·GRID + lag)` over device grid `g0..=g1`.
 pub fn ncc(
@@ -101,71 +106,42 @@ pub fn parabolic_offset(ym: f64, y0: f64, yp: f64) -> f64 {
     (0.5 * (ym - yp) / den).clamp(-0.5, 0.5)
 }
 
-/// An accumulated lag curve (coarse 10 ms bins and fine 1 ms bins over `±max_lag`).
+/// An accumulated lag curve on the 10 ms grid over `±max_lag`: every update adds the whole
+/// curve, so every lag carries the same windows and the peak compares like with like.
 #[derive(Clone, Debug)]
 struct Accumulator {
     coarse: Vec<f64>,
     coarse_w: f64,
-    fine: Vec<f64>,
-    fine_w: Vec<f64>,
     /// Seconds of data (forgotten like the curves).
     span_s: f64,
 }
 
 impl Accumulator {
-    fn new(n_coarse: usize, n_fine: usize) -> Self {
-        Accumulator {
-            coarse: vec![0.0; n_coarse],
-            coarse_w: 0.0,
-            fine: vec![0.0; n_fine],
-            fine_w: vec![0.0; n_fine],
-            span_s: 0.0,
-        }
+    fn new(n_coarse: usize) -> Self {
+        Accumulator { coarse: vec![0.0; n_coarse], coarse_w: 0.0, span_s: 0.0 }
     }
     fn decay(&mut self, f: f64) {
         self.coarse.iter_mut().for_each(|v| *v *= f);
         self.coarse_w *= f;
-        self.fine.iter_mut().for_each(|v| *v *= f);
-        self.fine_w.iter_mut().for_each(|v| *v *= f);
         self.span_s *= f;
     }
-    fn coarse_peak(&self) -> Option<usize> {
-        if self.coarse_w <= 0.0 {
-            return None;
-        }
-        let (i, _) = self.coarse.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
-        Some(i)
-    }
-    /// The refined peak (ns offset from -max_lag), from the fine bins near the coarse peak.
+    /// The refined peak lag (ns).
     fn peak(&self, max_lag_ms: i64) -> Option<f64> {
-        let c = self.coarse_peak()? as i64 * 10;
-        let n = self.fine.len() as i64;
-        let wmax = self.fine_w.iter().cloned().fold(0.0, f64::max);
-        if wmax <= 0.0 {
-            return Some(c as f64 * 1e6 - max_lag_ms as f64 * 1e6);
-        }
-        let val = |i: i64| -> Option<f64> {
-            if i < 0 || i >= n {
-                return None;
-            }
-            let w = self.fine_w[i as usize];
-            (w >= 0.3 * wmax).then(|| self.fine[i as usize] / w)
-        };
-        let mut best: Option<(i64, f64)> = None;
-        for i in (c - FINE_HALF)..=(c + FINE_HALF) {
-            if let Some(v) = val(i) {
-                if best.is_none_or(|b| v > b.1) {
-                    best = Some((i, v));
-                }
-            }
-        }
-        let Some((i, v)) = best else { return Some(c as f64 * 1e6 - max_lag_ms as f64 * 1e6) };
-        let off = match (val(i - 1), val(i + 1)) {
-            (Some(a), Some(b)) => parabolic_offset(a, v, b),
-            _ => 0.0,
-        };
-        Some(((i as f64 + off) - max_lag_ms as f64) * 1e6)
+        (self.coarse_w > 0.0).then(|| curve_peak(&self.coarse, max_lag_ms)).flatten()
     }
+}
+
+/// The peak lag (ns) of a curve on the 10 ms grid from `-max_lag_ms`: its highest point refined
+/// by the parabola through it and its neighbours. The curve of `‖ω‖` signals smoothed over the
+/// ±`speed_half_span` difference is tens of ms wide at the top, so three grid points pin its
+/// vertex to a fraction of a ms.
+fn curve_peak(curve: &[f64], max_lag_ms: i64) -> Option<f64> {
+    let (i, &v) = curve.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    let off = match (i.checked_sub(1).and_then(|j| curve.get(j)), curve.get(i + 1)) {
+        (Some(&a), Some(&b)) => parabolic_offset(a, v, b),
+        _ => 0.0,
+    };
+    Some(((i as f64 + off) * 10.0 - max_lag_ms as f64) * 1e6)
 }
 
 #[derive(Clone, Debug)]
@@ -210,14 +186,13 @@ impl LatencyTracker {
             self.series.push(KinSeries::new(cap, kind.has_rotation(), kind.has_position()));
         }
         let n_coarse = (2 * self.max_lag_ms() / 10 + 1) as usize;
-        let n_fine = (2 * self.max_lag_ms() + 1) as usize;
         for (id, info) in ctx.streams.systems() {
             if !self.systems.iter().any(|s| s.id == id) {
                 self.systems.push(SystemLatency {
                     id,
                     kind: info.kind,
-                    short: Accumulator::new(n_coarse, n_fine),
-                    long: Accumulator::new(n_coarse, n_fine),
+                    short: Accumulator::new(n_coarse),
+                    long: Accumulator::new(n_coarse),
                     disagree: 0,
                     linked_mode: false,
                     peaks: Vec::new(),
@@ -255,10 +230,52 @@ impl LatencyTracker {
             (g1 - g0 >= 60).then_some((g0, g1))
         };
         let min_std = if rotation { cfg.min_omega_std } else { cfg.min_speed_std };
+        // A system with both rotation and position has two lag curves per pair, `‖ω‖` and
+        // `‖v‖`; they are combined weighted by the information each carries about the lag: a
+        // peak's variance goes as (1 − ρ²)/ρ², so each curve is weighted by ρ²/(1 − ρ²) at its
+        // own peak. A clean tracker's `‖ω‖` (ρ ≈ 1) dominates its `‖v‖` (lowered by the lever
+        // arm, which is not invariant); a 30 Hz skeleton's noisy `‖ω‖` gives way to its hands'
+        // `‖v‖`, whose noise is small against reaching motion.
+        let both = rotation && self.systems[si].kind.has_position();
         let coarse_curve = |dev: &KinSeries, ext: &KinSeries, g0: i64, g1: i64| -> Vec<f64> {
-            (-lag_cells..=lag_cells)
-                .map(|c| ncc(dev, ext, g0, g1, c * GRID_NS, rotation).map_or(-1.0, |r| r.0))
-                .collect()
+            let curve = |field: bool| -> Vec<f64> {
+                (-lag_cells..=lag_cells)
+                    .map(|c| ncc(dev, ext, g0, g1, c * GRID_NS, field).map_or(-1.0, |r| r.0))
+                    .collect()
+            };
+            let primary = curve(rotation);
+            if !both {
+                return primary;
+            }
+            let speed = curve(false);
+            let weight = |c: &[f64]| {
+                let r = c.iter().cloned().fold(0.0, f64::max).min(0.9995);
+                r * r / (1.0 - r * r)
+            };
+            let (a, b) = (weight(&primary), weight(&speed));
+            if a + b <= 0.0 {
+                return primary;
+            }
+            primary.iter().zip(&speed).map(|(x, y)| (a * x + b * y) / (a + b)).collect()
+        };
+        // A pair whose motion varies more has a sharper, less noisy peak: its data quality is
+        // its device's variation (relative to the informativeness threshold, capped) times the
+        // stream's signal fraction, the share of its speed series' variance that is not its own
+        // measurement noise (a 30 Hz skeleton head's `‖ω‖` is mostly noise). Both the linked
+        // and the not-yet-linked weights carry it, so that windows from before and after the
+        // first link are accumulated on one scale (a ρ²-weighted window of noisy early pairs
+        // would otherwise outweigh several later linked ones for many seconds).
+        let series = &self.series;
+        let quality = |s: StreamId, d: StreamId, g0: i64, g1: i64| -> f64 {
+            let (dev, ext) = (&series[d.0 as usize], &series[s.0 as usize]);
+            let sd = field_std(dev, g0, g1, rotation);
+            let se = field_std(ext, g0, g1, rotation);
+            let noise = ctx.streams.get(s).and_then(|x| x.latest).map_or(0.0, |x| {
+                let (r, p) = super::identify::variances(&x.value);
+                let v = if rotation { r } else { p };
+                2.0 * v / (3.0 * (2.0 * cfg.speed_half_span.as_secs_f64()).powi(2))
+            });
+            (sd / (4.0 * min_std)).min(1.0) * signal_fraction(noise, se * se)
         };
         // Contributing pairs.
         let linked: Vec<(StreamId, StreamId, f64)> = links
@@ -275,33 +292,39 @@ impl LatencyTracker {
             })
             .collect();
         let mut pairs: Vec<PairCurve> = Vec::new();
+        let mut committed: Vec<bool> = Vec::new();
         if !linked.is_empty() {
             for &(s, d, w) in &linked {
                 let (dev, ext) = (&self.series[d.0 as usize], &self.series[s.0 as usize]);
                 let Some((g0, g1)) = window(dev, ext) else { continue };
-                let sd = field_std(dev, g0, g1, rotation);
-                if sd < min_std {
+                if field_std(dev, g0, g1, rotation) < min_std {
                     continue;
                 }
-                // A pair whose motion varies more has a sharper, less noisy peak: weight it by
-                // its variation (relative to the informativeness threshold, capped), and by the
-                // stream's signal fraction: the share of its speed series' variance that is not
-                // its own measurement noise (a 30 Hz skeleton head's `‖ω‖` is mostly noise).
-                let w = w * (sd / (4.0 * min_std)).min(1.0);
-                let se = field_std(ext, g0, g1, rotation);
-                let noise = ctx.streams.get(s).and_then(|x| x.latest).map_or(0.0, |x| {
-                    let (r, p) = super::identify::variances(&x.value);
-                    let v = if rotation { r } else { p };
-                    2.0 * v / (3.0 * (2.0 * cfg.speed_half_span.as_secs_f64()).powi(2))
-                });
-                let w = w * signal_fraction(noise, se * se);
+                let w = w * quality(s, d, g0, g1);
                 pairs.push((s, d, w, coarse_curve(dev, ext, g0, g1), (g0, g1)));
+                committed.push(links.iter().any(|l| l.stream == s && l.state == LinkState::Linked));
+            }
+            // A candidate counts only where it agrees with the committed links (or, without
+            // any, with the candidates together): it is not yet known to be rigid, and a decoy
+            // holding a device for now would pull the system's peak toward its own lag.
+            let anchor = |i: usize| committed[i] || !committed.contains(&true);
+            let mut combined = vec![0.0; pairs.first().map_or(0, |p| p.3.len())];
+            for (_, p) in pairs.iter().enumerate().filter(|(i, _)| anchor(*i)) {
+                combined.iter_mut().zip(&p.3).for_each(|(a, b)| *a += p.2 * b);
+            }
+            if let Some(at) = curve_peak(&combined, max_lag) {
+                let mut i = 0;
+                pairs.retain(|p| {
+                    i += 1;
+                    committed[i - 1] || peaks_at(&p.3, at, max_lag)
+                });
             }
         } else {
             // No link yet: the system has *one* latency, so the lag is the one at which the
             // streams, each with its best device at that lag, agree best:
-            // C(τ) = Σ_s max_d max(0, ρ_sd(τ))². A stream attached to nothing correlates with
-            // no device consistently and adds little; every attached one adds at the true lag.
+            // C(τ) = Σ_s max_d I(ρ_sd(τ)), I the information of a correlation (see
+            // `information`). A stream attached to nothing correlates with no device
+            // consistently and adds little; every attached one adds at the true lag.
             let mut per_stream: Vec<(StreamId, Vec<DeviceCurve>)> = Vec::new();
             for &s in &streams {
                 let ext = &self.series[s.0 as usize];
@@ -323,7 +346,7 @@ impl LatencyTracker {
             for (_, curves) in &per_stream {
                 for (l, t) in total.iter_mut().enumerate() {
                     let best = curves.iter().map(|c| c.1[l]).fold(0.0, f64::max);
-                    *t += best * best;
+                    *t += information(best);
                 }
             }
             let Some((peak, _)) = total.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
@@ -340,11 +363,19 @@ impl LatencyTracker {
                     continue;
                 };
                 let m = best.1[peak];
-                if m >= cfg.min_unlinked_correlation {
-                    pairs.push((s, best.0, m * m, best.1, best.2));
+                // Only a stream whose own curve peaks at the system's lag: one that merely
+                // still correlates there (a body neighbour, whose peak sits elsewhere) would
+                // pull the refined peak toward its own.
+                let at = ((peak as i64 - lag_cells) * GRID_NS) as f64;
+                if m >= cfg.min_unlinked_correlation && peaks_at(&best.1, at, max_lag) {
+                    let w = m * m * quality(s, best.0, best.2 .0, best.2 .1);
+                    pairs.push((s, best.0, w, best.1, best.2));
                 }
             }
         }
+        // A pair without signal (all its variance noise) says nothing, not even a peak for the
+        // spread.
+        pairs.retain(|p| p.2 > 0.0);
         if pairs.is_empty() {
             return;
         }
@@ -356,9 +387,9 @@ impl LatencyTracker {
         let linked_mode = !linked.is_empty();
         if linked_mode && !sys.linked_mode {
             sys.linked_mode = true;
-            let (nc, nf) = (sys.short.coarse.len(), sys.short.fine.len());
-            sys.short = Accumulator::new(nc, nf);
-            sys.long = Accumulator::new(nc, nf);
+            let nc = sys.short.coarse.len();
+            sys.short = Accumulator::new(nc);
+            sys.long = Accumulator::new(nc);
             sys.peaks.clear();
         }
         let mut coarse = vec![0.0; sys.short.coarse.len()];
@@ -378,46 +409,9 @@ impl LatencyTracker {
             acc.coarse_w += wsum;
             acc.span_s += period_s;
         }
-        // Fine curves around the short accumulator's coarse peak (it follows changes first),
-        // and around the long one's if they differ.
-        let mut centres = vec![sys.short.coarse_peak().unwrap_or(0) as i64 * 10];
-        if let Some(c) = sys.long.coarse_peak() {
-            let c = c as i64 * 10;
-            if (c - centres[0]).abs() > FINE_HALF {
-                centres.push(c);
-            }
-        }
-        let n_fine = sys.short.fine.len() as i64;
-        let mut this_fine: Vec<(i64, f64)> = Vec::new();
-        for &centre in &centres {
-            for i in (centre - FINE_HALF - 1).max(0)..=(centre + FINE_HALF + 1).min(n_fine - 1) {
-                let lag = (i - max_lag) * FINE_NS;
-                let mut v = 0.0;
-                let mut w = 0.0;
-                for (s, d, pw, _, (g0, g1)) in &pairs {
-                    let (dev, ext) = (&self.series[d.0 as usize], &self.series[s.0 as usize]);
-                    if let Some((r, _)) = ncc(dev, ext, *g0, *g1, lag, rotation) {
-                        v += pw * r;
-                        w += pw;
-                    }
-                }
-                if w > 0.0 && !this_fine.iter().any(|x| x.0 == i) {
-                    this_fine.push((i, v / w));
-                    for acc in [&mut sys.short, &mut sys.long] {
-                        acc.fine[i as usize] += v;
-                        acc.fine_w[i as usize] += w;
-                    }
-                }
-            }
-        }
         // This period's own peak, for the spread.
-        if let Some(&(i, v)) = this_fine.iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
-            let get = |j: i64| this_fine.iter().find(|x| x.0 == j).map(|x| x.1);
-            let off = match (get(i - 1), get(i + 1)) {
-                (Some(a), Some(b)) => parabolic_offset(a, v, b),
-                _ => 0.0,
-            };
-            sys.peaks.push((ctx.now.as_secs_f64(), ((i - max_lag) as f64 + off) * 1e6));
+        if let Some(p) = curve_peak(&coarse, max_lag) {
+            sys.peaks.push((ctx.now.as_secs_f64(), p));
         }
         let (Some(short), Some(long)) = (sys.short.peak(max_lag), sys.long.peak(max_lag)) else {
             return;
@@ -434,9 +428,9 @@ impl LatencyTracker {
         if sys.disagree >= 3 {
             // The latency changed. Both accumulators hold windows from before the change (the
             // short one partly): restart both, so the estimate comes from new windows only.
-            let (nc, nf) = (sys.short.coarse.len(), sys.short.fine.len());
-            sys.short = Accumulator::new(nc, nf);
-            sys.long = Accumulator::new(nc, nf);
+            let nc = sys.short.coarse.len();
+            sys.short = Accumulator::new(nc);
+            sys.long = Accumulator::new(nc);
             sys.disagree = 0;
             let keep_from = ctx.now.as_secs_f64() - cfg.latency_short_memory_s;
             sys.peaks.retain(|p| p.0 >= keep_from);
@@ -513,6 +507,22 @@ fn signal_fraction(noise: f64, total: f64) -> f64 {
     }
 }
 
+/// Whether a lag curve's own peak lies within one grid step of `lag_ns`, the resolution of the
+/// peak it is compared with.
+fn peaks_at(curve: &[f64], lag_ns: f64, max_lag_ms: i64) -> bool {
+    curve_peak(curve, max_lag_ms).is_some_and(|p| (p - lag_ns).abs() <= GRID_NS as f64)
+}
+
+/// The information a correlation `ρ` carries that two Gaussian series are coupled,
+/// `−½ ln(1 − ρ²)` per independent sample (0 for ρ ≤ 0). Unlike ρ², it grows without bound as a
+/// rigid pair's correlation nears 1, so one clean rigid pair outweighs several loosely
+/// correlated neighbours whose peaks sit elsewhere (ρ is capped at 0.9995: noise-free
+/// simulations reach 1).
+fn information(rho: f64) -> f64 {
+    let r = rho.clamp(0.0, 0.9995);
+    -0.5 * (1.0 - r * r).ln()
+}
+
 fn std_of(v: &[f64]) -> f64 {
     if v.len() < 2 {
         return 0.0;
@@ -564,5 +574,30 @@ mod tests {
         let f = |x: f64| -(x - 0.3) * (x - 0.3);
         assert!((parabolic_offset(f(-1.0), f(0.0), f(1.0)) - 0.3).abs() < 1e-12);
         assert_eq!(parabolic_offset(1.0, 1.0, 1.0), 0.0);
+    }
+
+    #[test]
+    fn a_curve_peak_between_grid_steps_is_found_off_the_grid() {
+        // A correlation curve peaking at 63.7 ms on the 10 ms grid from -300 ms: its peak is
+        // found between the grid steps (the shape is parabolic near the top, as a smooth
+        // cross-correlation is), not snapped to 60 or 70 ms.
+        let curve: Vec<f64> = (0..61)
+            .map(|i| {
+                let lag = (i * 10 - 300) as f64;
+                0.9 - 1e-4 * (lag - 63.7).powi(2)
+            })
+            .collect();
+        let p = curve_peak(&curve, 300).unwrap() / 1e6;
+        assert!((p - 63.7).abs() < 0.01, "{p}");
+        assert!(peaks_at(&curve, 70e6, 300) && !peaks_at(&curve, 80e6, 300));
+    }
+
+    #[test]
+    fn one_rigid_pair_outweighs_loose_neighbours() {
+        // One pair at ρ 0.99 carries more information than three at ρ 0.8 together, and none
+        // is negative or infinite.
+        assert!(information(0.99) > 3.0 * information(0.8));
+        assert_eq!(information(-0.5), 0.0);
+        assert!(information(1.0).is_finite());
     }
 }

@@ -252,6 +252,68 @@ offset = { random_mm = 60.0, random_deg = 90.0 }
     assert!(worst(30.0, 40.0) <= 1.0, "10 s after the change: {}", worst(30.0, 40.0));
 }
 
+/// A 30 Hz depth-camera skeleton with 3° of rotation noise on a gentle procedural reach (the
+/// demo's kind of user), its latency halfway between two 10 ms grid steps: the latency is found
+/// to a few ms, not snapped to a grid step (the lag curve is accumulated alike at every lag and
+/// refined off the grid, and the hands' `‖v‖` curves, less noisy here than their `‖ω‖`, carry
+/// most of the weight). The error is averaged over seeds: each seed's is a draw of the noise
+/// (claimed sigma 4-6 ms), the snapping was a bias of 5-10 ms on most of them.
+#[test]
+fn a_noisy_skeleton_on_gentle_motion_gives_the_latency_off_the_grid() {
+    let text = r#"
+name = "reach-skeleton"
+duration_s = 30.0
+seed = 1
+[motion]
+source = "procedural"
+procedural = "reach"
+[runtime]
+rate_hz = 90.0
+position_noise_mm = 0.5
+rotation_noise_deg = 0.1
+[[runtime.devices]]
+role = "head"
+segment = "head"
+[[runtime.devices]]
+role = "left_hand"
+segment = "left_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[runtime.devices]]
+role = "right_hand"
+segment = "right_hand"
+offset = { random_mm = 60.0, random_deg = 40.0 }
+[[systems]]
+name = "camera"
+kind = "skeleton"
+rate_hz = 30.0
+latency_ms = 55.0
+jitter_ms = 3.0
+position_noise_mm = 15.0
+rotation_noise_deg = 3.0
+base = { random = true }
+[[systems.sensors]]
+name = "Head"
+segment = "head"
+[[systems.sensors]]
+name = "ElbowLeft"
+segment = "left_lower_arm"
+[[systems.sensors]]
+name = "HandLeft"
+segment = "left_hand"
+[[systems.sensors]]
+name = "HandRight"
+segment = "right_hand"
+"#;
+    let reports = run_text(text, &[1, 2, 3, 4, 5, 6, 7, 8]);
+    let mut errors = Vec::new();
+    for r in &reports {
+        assert_eq!(r.identification.wrong_links, Some(0), "seed {}", r.seed);
+        errors.push(r.latency[0].error_ms.expect("latency estimated"));
+    }
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    assert!(mean <= 3.0, "mean latency error {mean} ms ({errors:?})");
+}
+
 /// Runs a scenario written here on a few seeds and returns the reports.
 fn run_text(text: &str, seeds: &[u64]) -> Vec<Report> {
     let sc = scenario(text);
