@@ -1075,13 +1075,12 @@ impl Identifier {
                     if other.vetoed {
                         continue;
                     }
-                    // A competitor tested on fewer than `min_n` samples (a pair just restarted)
-                    // counts only against the lead: too few samples to show the lead, but if
-                    // it fits better on them the lead is not shown either.
                     let term = |a: f64, aw: f64, b: f64, bw: f64| {
                         let n = aw.min(bw);
-                        let t = 1.5 * n * (b / bw - a / aw);
-                        (n >= min_n || (n >= 1.0 && t < 0.0)).then_some(t)
+                        if n < min_n {
+                            return None;
+                        }
+                        Some(1.5 * n * (b / bw - a / aw))
                     };
                     let rot = term(lead.chi, lead.chi_w, other.chi, other.chi_w);
                     let pos = term(lead.chi_pos, lead.chi_pos_w, other.chi_pos, other.chi_pos_w);
