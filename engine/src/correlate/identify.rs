@@ -85,6 +85,7 @@ use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
 use crate::time::{Duration, Timestamp};
 
 use super::assignment::best_assignment;
+use super::kinematics::GRID_NS;
 use super::{CorrelationConfig, Gate, SharedLinks};
 
 type Matrix9 = SMatrix<f64, 9, 9>;
@@ -1207,7 +1208,8 @@ impl IdentificationStage for Identifier {
             if let (Some(l), Some(at)) = (lat.filter(usable), e.fed_at) {
                 let (tau, sigma) = (l.latency.as_secs_f64(), l.sigma.as_secs_f64());
                 let moved = (tau - at.lo).abs().max((tau - at.hi).abs());
-                if unlinked && moved > cfg.refeed_sigmas * at.sigma.hypot(sigma) {
+                let limit = (cfg.refeed_sigmas * at.sigma.hypot(sigma)).min(GRID_NS as f64 * 1e-9);
+                if unlinked && moved > limit {
                     for p in &mut e.pairs {
                         *p = Pair::new(p.device);
                     }
