@@ -1,5 +1,6 @@
 //! Prints the evolution of every pair's evidence for one scenario and seed (a development aid):
-//! `cargo run -p xrfusion-engine --release --example correlation_debug FILE SEED [PERIOD_S]`.
+//! `cargo run -p xrfusion-engine --release --example correlation_debug FILE SEED [PERIOD_S [SENSORS]]`
+//! (SENSORS: a comma-separated list of the sensor names to print; all by default).
 
 use xrfusion_engine::correlate::{correlation_stages, CorrelationConfig};
 use xrfusion_engine::pipeline::{IdentificationStage, LatencyStage, StepContext, Streams};
@@ -12,6 +13,8 @@ fn main() {
     let sc = Scenario::load(std::path::Path::new(&args[1])).expect("scenario");
     let seed: u64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(1);
     let period: f64 = args.get(3).and_then(|a| a.parse().ok()).unwrap_or(1.0);
+    let only: Vec<String> =
+        args.get(4).map(|a| a.split(',').map(str::to_owned).collect()).unwrap_or_default();
     let sim = Simulation::new(&sc, seed).expect("sim");
     let mut streams = Streams::new(2400);
     for s in &sim.system_infos {
@@ -53,19 +56,29 @@ fn main() {
                 .collect();
             println!("t={t:.1} latency {}", lats.join(" "));
             for sys in &sim.systems {
-                for s in &sys.sensors {
+                for s in sys.sensors.iter().filter(|s| only.is_empty() || only.contains(&s.name)) {
                     let truth =
                         sim.true_device_of(s, t).map(|d| d.name.clone()).unwrap_or("-".into());
                     let ev: Vec<String> = id
                         .evidence(s.stream)
                         .iter()
-                        .map(|(d, v, n, g, gp)| {
+                        .map(|p| {
                             let fit = id
-                                .rotation_fit(s.stream, *d)
+                                .rotation_fit(s.stream, p.device)
                                 .map_or("".into(), |f| format!("/{:.1}", f.2.to_degrees()));
                             format!(
-                                "{}:{:.1}({n},{g:.2},{gp:.2}){}",
-                                sim.streams[d.0 as usize].name, v, fit
+                                "{}:{:.1}({},{:.2}x{:.0},{:.2}x{:.0},t{:.0},r{:.1}/{:.1}){}",
+                                sim.streams[p.device.0 as usize].name,
+                                p.llr,
+                                p.scored,
+                                p.chi_rot,
+                                p.n_rot,
+                                p.chi_pos,
+                                p.n_pos,
+                                p.tested,
+                                p.recent_rot,
+                                p.recent_pos,
+                                fit
                             )
                         })
                         .collect();

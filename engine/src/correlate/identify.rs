@@ -948,8 +948,7 @@ impl Identifier {
         for sys in systems {
             let idx: Vec<usize> =
                 (0..self.ext.len()).filter(|&i| self.ext[i].system == sys).collect();
-            let scores: Vec<Vec<f64>> =
-                idx.iter().map(|&i| self.ext[i].pairs.iter().map(|p| p.llr).collect()).collect();
+            let scores = self.equal_data_scores(&idx);
             let (assigned, _) = best_assignment(&scores);
             let margin = self.paired_margins(&idx, &scores, &assigned);
             let assigned_dev: Vec<Option<StreamId>> = assigned
@@ -1022,6 +1021,45 @@ impl Identifier {
         self.update_bases();
     }
 
+    /// The evidence of a system's pairs (`idx` its streams) for the assignment: each pair's
+    /// accumulated log-likelihood ratio, except that a pair which another stream's pair on the
+    /// same device beats decisively on equal data ([`decisive_lead`]: the lower bound of the
+    /// paired term [`paired_term`] reaches `commit_margin`) counts at most that pair's evidence
+    /// minus that bound. Every pair's evidence is against "not attached",
+    /// which a neighbour joint (the neck under the head) is not: it follows the device, so its
+    /// position samples, which do not tell co-moving body points apart, gain as much as the rigid
+    /// stream's, and a neighbour sampled more often (its own motion triggers samples, its fit
+    /// restarted less) out-scores it on raw sums while its rotation misfits. Between two streams
+    /// tested on one device the likelihood ratio on equal data is the one that discriminates.
+    /// A committed link's own pair is not capped: keeping it is decided by its own evidence
+    /// (`keep_llr`) and by the assignment, and the paired term of two nearly rigid streams (a
+    /// hand and its elbow) fluctuates by several nats.
+    fn equal_data_scores(&self, idx: &[usize]) -> Vec<Vec<f64>> {
+        let mut scores: Vec<Vec<f64>> =
+            idx.iter().map(|&i| self.ext[i].pairs.iter().map(|p| p.llr).collect()).collect();
+        for (k2, &i2) in idx.iter().enumerate() {
+            let e2 = &self.ext[i2];
+            for (j, other) in e2.pairs.iter().enumerate() {
+                if other.vetoed || e2.linked == Some(other.device) {
+                    continue;
+                }
+                for (k, &i) in idx.iter().enumerate() {
+                    if k == k2 {
+                        continue;
+                    }
+                    let Some(lead) = self.ext[i].pairs.iter().find(|p| p.device == other.device)
+                    else {
+                        continue;
+                    };
+                    if let Some(t) = decisive_lead(&self.cfg, lead, other) {
+                        scores[k2][j] = scores[k2][j].min(lead.llr - t);
+                    }
+                }
+            }
+        }
+        scores
+    }
+
     /// The margin of each assigned pair `(s, d)` as a likelihood ratio against streams tested on
     /// the same data: another stream's pair on `d` that was tested on less data than `(s, d)`
     /// scored (it started later, or its fit was not yet trusted) is credited, on the samples it
@@ -1041,6 +1079,7 @@ impl Identifier {
                 let j = (*a)?;
                 let lead = &self.ext[idx[k]].pairs[j];
                 let per_sample = if lead.w > 0.0 { (lead.llr / lead.w).max(0.0) } else { 0.0 };
+                let min_n = 0.5 * self.cfg.min_scored as f64;
                 let mut s = scores.to_vec();
                 for (k2, &i2) in idx.iter().enumerate() {
                     if k2 == k {
@@ -1048,8 +1087,16 @@ impl Identifier {
                     }
                     if let Some(p) = self.ext[i2].pairs.iter().position(|p| p.device == lead.device)
                     {
+                        // A competitor the leader beats on equal data (capped in
+                        // `equal_data_scores`) counts at most as the leader on the leader's data,
+                        // less what it lost on the data both have: the credit does not lift it
+                        // above that.
                         let other = &self.ext[i2].pairs[p];
                         s[k2][p] += (lead.w - other.tested).max(0.0) * per_sample;
+                        let linked = self.ext[i2].linked == Some(lead.device);
+                        if let Some(t) = decisive_lead(&self.cfg, lead, other).filter(|_| !linked) {
+                            s[k2][p] = s[k2][p].min(lead.llr - t);
+                        }
                     }
                 }
                 let (_, with) = best_assignment(&s);
@@ -1062,7 +1109,6 @@ impl Identifier {
                 // (χ̄ the mean normalised residual). It needs no constant terms, which depend on
                 // each fit's conditioning and would let a neighbour with a better-conditioned
                 // fit (an elbow beside the hand, the neck under the head) outscore the rigid one.
-                let min_n = 0.5 * self.cfg.min_scored as f64;
                 for (k2, &i2) in idx.iter().enumerate() {
                     if k2 == k {
                         continue;
@@ -1074,17 +1120,8 @@ impl Identifier {
                     if other.vetoed {
                         continue;
                     }
-                    let term = |a: f64, aw: f64, b: f64, bw: f64| {
-                        let n = aw.min(bw);
-                        if n < min_n {
-                            return None;
-                        }
-                        Some(1.5 * n * (b / bw - a / aw))
-                    };
-                    let rot = term(lead.chi, lead.chi_w, other.chi, other.chi_w);
-                    let pos = term(lead.chi_pos, lead.chi_pos_w, other.chi_pos, other.chi_pos_w);
-                    if rot.is_some() || pos.is_some() {
-                        margin = margin.min(rot.unwrap_or(0.0) + pos.unwrap_or(0.0));
+                    if let Some((t, _)) = paired_term(lead, other, min_n) {
+                        margin = margin.min(t);
                     }
                 }
                 Some(margin)
@@ -1105,30 +1142,93 @@ impl Identifier {
             .then(|| (p.rot.x, p.rot.y, p.rot.rms()))
     }
 
-    /// The evidence (nats) of every pair of a stream, by device.
-    /// With each: samples scored since the pair's last reset, and the mean normalised residual
-    /// of the rotation (of the position for position-only streams) and of a pose stream's
-    /// position.
-    pub fn evidence(&self, stream: StreamId) -> Vec<(StreamId, f64, u32, f64, f64)> {
+    /// The evidence of every pair of a stream, by device (a development and test aid).
+    pub fn evidence(&self, stream: StreamId) -> Vec<PairEvidence> {
         self.ext
             .iter()
             .find(|e| e.id == stream)
             .map(|e| {
                 e.pairs
                     .iter()
-                    .map(|p| {
-                        (
-                            p.device,
-                            p.llr,
-                            p.scored,
-                            p.chi / p.chi_w.max(1.0),
-                            p.chi_pos / p.chi_pos_w.max(1.0),
-                        )
+                    .map(|p| PairEvidence {
+                        device: p.device,
+                        llr: p.llr,
+                        scored: p.scored,
+                        chi_rot: p.chi / p.chi_w.max(1.0),
+                        n_rot: p.chi_w,
+                        chi_pos: p.chi_pos / p.chi_pos_w.max(1.0),
+                        n_pos: p.chi_pos_w,
+                        weight: p.w,
+                        tested: p.tested,
+                        recent_rot: p.recent_rot,
+                        recent_pos: p.recent_pos,
                     })
                     .collect()
             })
             .unwrap_or_default()
     }
+}
+
+/// One pair's evidence as [`Identifier::evidence`] reports it.
+#[derive(Clone, Copy, Debug)]
+pub struct PairEvidence {
+    pub device: StreamId,
+    /// Accumulated log-likelihood ratio against "not attached" (nats, with forgetting).
+    pub llr: f64,
+    /// Samples scored since the pair's last reset.
+    pub scored: u32,
+    /// Mean normalised rotation residual (of the position for a position-only stream) and its
+    /// forgotten sample count.
+    pub chi_rot: f64,
+    pub n_rot: f64,
+    /// Mean normalised position residual of a pose stream and its forgotten sample count.
+    pub chi_pos: f64,
+    pub n_pos: f64,
+    /// Forgotten count of the samples behind `llr`, and of every sample the pair was tested on.
+    pub weight: f64,
+    pub tested: f64,
+    /// Short-memory means of the normalised rotation and position residuals.
+    pub recent_rot: f64,
+    pub recent_pos: f64,
+}
+
+/// The likelihood ratio (nats) of "`lead`'s stream is the rigid one on this device" over
+/// "`other`'s is", on equal amounts of data and under the same noise model: `1.5 n (χ̄_other −
+/// χ̄_lead)` per invariant (χ̄ the mean normalised residual, n the smaller sample weight), summed
+/// over the invariants both were tested on at least `min_n` times; `None` if none. It has no
+/// constant terms, which depend on each fit's conditioning. With it, its standard deviation
+/// from the spread of the two means: a sample's normalised residual is a non-central `χ²₃/3`
+/// of mean m, whose variance is `(4m − 2)/3` (2/3 for a rigid stream, more for a neighbour whose
+/// bend biases its residuals), the mean of w of them varies by `1/w` of that; m is taken as at
+/// least 1, the rigid case, so a lucky low mean does not claim precision.
+fn paired_term(lead: &Pair, other: &Pair, min_n: f64) -> Option<(f64, f64)> {
+    let term = |a: f64, aw: f64, b: f64, bw: f64| {
+        let n = aw.min(bw);
+        let var = |m: f64, w: f64| (4.0 * (m / w).max(1.0) - 2.0) / (3.0 * w);
+        (n >= min_n)
+            .then(|| (1.5 * n * (b / bw - a / aw), 2.25 * n * n * (var(a, aw) + var(b, bw))))
+    };
+    let rot = term(lead.chi, lead.chi_w, other.chi, other.chi_w);
+    let pos = term(lead.chi_pos, lead.chi_pos_w, other.chi_pos, other.chi_pos_w);
+    let (t, var) = match (rot, pos) {
+        (None, None) => return None,
+        (a, b) => {
+            let (a, b) = (a.unwrap_or((0.0, 0.0)), b.unwrap_or((0.0, 0.0)));
+            (a.0 + b.0, a.1 + b.1)
+        }
+    };
+    Some((t, var.sqrt()))
+}
+
+/// `lead`'s lead over `other` on equal data when it is decisive: the lower bound
+/// `T − paired_sigmas · σ_T` of [`paired_term`], if that reaches `commit_margin`. The raw
+/// evidence of the two is then not compared (see [`Identifier::equal_data_scores`]).
+fn decisive_lead(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> Option<f64> {
+    if lead.vetoed || other.vetoed {
+        return None;
+    }
+    let (t, sd) = paired_term(lead, other, 0.5 * cfg.min_scored as f64)?;
+    Some(t - cfg.paired_sigmas * sd).filter(|&t| t >= cfg.commit_margin)
 }
 
 /// The highest correlation a rigid pair's speed series can reach when both carry white noise
@@ -1422,6 +1522,126 @@ mod tests {
         let cfg = CorrelationConfig::default();
         assert!(0.15 >= cfg.gate_min_correlation * noisy, "noisy stream: no veto");
         assert!(0.15 < cfg.gate_min_correlation * clean, "clean stream: veto");
+    }
+
+    /// A pose stream of one system with one pair per device, for the decision tests.
+    fn ext_stream(id: u32, pairs: Vec<Pair>) -> ExtStream {
+        ExtStream {
+            id: StreamId(id),
+            system: SystemId(0),
+            kind: StreamKind::Pose,
+            pairs,
+            pending: VecDeque::new(),
+            fed: VecDeque::new(),
+            fed_at: None,
+            linked: None,
+            link: Link {
+                stream: StreamId(id),
+                device: None,
+                state: LinkState::Candidate,
+                score: 0.0,
+                device_from_sensor: None,
+            },
+            last_arrival: None,
+            interval_mean: 0.0,
+            interval_var: 0.0,
+            stale_at: None,
+            held: false,
+        }
+    }
+
+    /// A pair on `device` scored as a pose stream would be: `n_rot` rotation samples whose
+    /// normalised residuals have mean `m_rot` (`|z + b|²/3`, z standard normal in 3-D, b a bias
+    /// of the size that gives that mean: a neighbour's bend, none for a rigid stream), then
+    /// `n_pos` position samples of mean `m_pos`, 0.1 s apart (3° and 15 mm of noise, the nulls
+    /// of the default configuration).
+    fn scored_pair(
+        cfg: &CorrelationConfig,
+        device: u32,
+        (n_rot, m_rot): (usize, f64),
+        (n_pos, m_pos): (usize, f64),
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Pair {
+        use rand_distr::{Distribution, StandardNormal};
+        let mut normalised = |m: f64| {
+            let z = Vector3::from_fn(|_, _| StandardNormal.sample(&mut *rng));
+            let b = Vector3::new((3.0 * (m - 1.0)).max(0.0).sqrt(), 0.0, 0.0);
+            (z + b).norm_squared() / 3.0
+        };
+        let mut pair = Pair::new(StreamId(device));
+        let s2_rot = 2.0 * 3f64.to_radians().powi(2);
+        let s2_pos = 2.0 * 0.015f64.powi(2);
+        for i in 0..n_rot + n_pos {
+            let t = Timestamp::from_secs_f64(0.1 * i as f64);
+            let l = if i < n_rot {
+                let r2 = normalised(m_rot) * s2_rot;
+                pair.score_rotation(cfg, r2, s2_rot, true)
+            } else {
+                let r2 = normalised(m_pos) * s2_pos;
+                let null2 = (cfg.null_scale.powi(2) * s2_pos).max(cfg.null_floor_pos.powi(2));
+                pair.chi_pos = pair.chi_pos * cfg.forgetting + r2 / s2_pos;
+                pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
+                sample_llr(r2, s2_pos, null2).max(cfg.min_sample_llr)
+            };
+            pair.record(l, t, cfg.forgetting);
+        }
+        pair
+    }
+
+    fn decide_on(cfg: &CorrelationConfig, streams: Vec<ExtStream>) -> Identifier {
+        let mut id = Identifier::new(cfg.clone(), SharedLinks::default());
+        id.devices = vec![(StreamId(100), StreamKind::Pose)];
+        id.ext = streams;
+        id.decide();
+        id
+    }
+
+    /// The head under a barely turning headset against the neck below it: the neck's rotation
+    /// misfits (χ̄ 4.5 against 1), but it was sampled more often and its position samples,
+    /// which do not tell the two apart, give it more raw evidence than the head. On equal data
+    /// the head wins decisively, so it takes the device and is committed; the neck never is.
+    /// (On raw evidence the neck held the device and neither was committed.)
+    #[test]
+    fn a_neighbour_sampled_more_often_does_not_hold_off_the_rigid_stream() {
+        let cfg = CorrelationConfig::default();
+        let mut linked = 0;
+        for seed in 0..20 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+            let head = scored_pair(&cfg, 100, (10, 1.0), (4, 1.0), &mut rng);
+            let neck = scored_pair(&cfg, 100, (14, 4.5), (20, 0.6), &mut rng);
+            assert!(neck.llr > head.llr, "seed {seed}: {} {}", neck.llr, head.llr);
+            let id = decide_on(&cfg, vec![ext_stream(0, vec![head]), ext_stream(1, vec![neck])]);
+            assert_eq!(id.ext[1].linked, None, "seed {seed}");
+            linked += usize::from(id.ext[0].linked == Some(StreamId(100)));
+        }
+        // The bound is conservative: a head whose own few residuals came out high waits.
+        assert!(linked >= 18, "head linked on {linked} of 20");
+    }
+
+    /// An elbow nearly rigid with the hand, whose pair restarted and has a few lucky samples
+    /// (χ̄ 0.3 over 12) against the hand's 25 ordinary ones: its lead on equal data, above the
+    /// commit margin, is within its noise, so it is not decisive, the raw evidence still decides
+    /// and the elbow is not linked (kinect-skeleton seed 11 linked ElbowLeft at 3.8 s when any
+    /// positive lead capped the other pair).
+    #[test]
+    fn a_lucky_neighbour_on_few_samples_is_not_linked() {
+        let cfg = CorrelationConfig::default();
+        // Every sample's normalised residual at `m`: the means themselves, without their noise.
+        let steady = |n: usize, m: f64| {
+            let mut pair = Pair::new(StreamId(100));
+            let s2 = 2.0 * 3f64.to_radians().powi(2);
+            for i in 0..n {
+                let l = pair.score_rotation(&cfg, m * s2, s2, true);
+                pair.record(l, Timestamp::from_secs_f64(0.1 * i as f64), cfg.forgetting);
+            }
+            pair
+        };
+        let (hand, elbow) = (steady(25, 1.0), steady(12, 0.3));
+        let (t, _) = paired_term(&elbow, &hand, 4.0).unwrap();
+        assert!(t > cfg.commit_margin, "{t}");
+        let id = decide_on(&cfg, vec![ext_stream(0, vec![hand]), ext_stream(1, vec![elbow])]);
+        assert_eq!(id.ext[1].linked, None, "{:?}", id.ext[1].link);
+        assert_eq!(id.ext[0].link.device, Some(StreamId(100)));
     }
 
     #[test]

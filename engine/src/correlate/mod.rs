@@ -138,6 +138,11 @@ pub struct CorrelationConfig {
     /// difference (the smallest claimed then and the current one in quadrature): they were
     /// compared with the wrong device poses.
     pub refeed_sigmas: f64,
+    /// Between two streams' pairs on one device, the likelihood ratio on equal data
+    /// (`1.5 n Δχ̄` per invariant) replaces the comparison of their raw evidence when its lower
+    /// bound, this many standard deviations below it, reaches `commit_margin`: a neighbour joint
+    /// gains raw evidence on samples that do not tell it from the rigid stream.
+    pub paired_sigmas: f64,
 }
 
 impl Default for CorrelationConfig {
@@ -183,6 +188,7 @@ impl Default for CorrelationConfig {
             decision_period: Duration::from_millis(100),
             max_pending: Duration::from_millis(5000),
             refeed_sigmas: 3.0,
+            paired_sigmas: 2.0,
         }
     }
 }
