@@ -54,8 +54,13 @@
 //!   afresh instead of fighting its old data).
 //!
 //! Decisions per system every `decision_period`: the assignment of [`super::assignment`] over
-//! the evidence. A pair is committed ([`LinkState::Linked`]) when its margin reaches
-//! `commit_margin`, the margin being the smaller of (a) its lead over the best assignment
+//! the evidence, where a pair that another stream's pair on the same device beats decisively on
+//! equal data (the likelihood ratio below, `paired_sigmas` standard deviations under it, reaching
+//! `commit_margin`) counts at most that pair's evidence minus that bound: raw evidence against
+//! "not attached" also grows with samples that do not tell a neighbour from the rigid stream
+//! (a neck's positions), so a neighbour sampled more often would hold the device. A committed
+//! link's own pair is not capped. A pair is committed ([`LinkState::Linked`]) when its margin
+//! reaches `commit_margin`, the margin being the smaller of (a) its lead over the best assignment
 //! without it, with every competitor on the same device credited, for data it was never
 //! tested on, the leader's own mean evidence per sample, and (b) against each competitor tested
 //! on the same device, the likelihood ratio on equal data `1.5 n (χ̄_other − χ̄_this)` per
