@@ -549,16 +549,18 @@ impl SkeletonFusion {
         links: &[Link],
         stream: StreamId,
     ) -> Option<Source> {
-        let linked = links.iter().any(|l| l.stream == stream && l.linked_device().is_some());
+        let link_dev = links.iter().find(|l| l.stream == stream).and_then(|l| l.linked_device());
         match self.sources.get(&stream) {
             // A link formed since: the device says where the tracker is.
-            Some(Some(s)) if s.semantics == Semantics::AssignedTracker && linked => {}
+            Some(Some(s)) if s.semantics == Semantics::AssignedTracker && link_dev.is_some() => {}
+            // The tracker was moved to another device (or its link dropped): its segment and
+            // its offset on it are the old device's no more.
+            Some(Some(s)) if s.semantics == Semantics::LinkedTracker && s.device != link_dev => {}
             Some(s) => return s.clone(),
             None => {}
         }
         let st = ctx.streams.get(stream)?;
         let StreamOrigin::External { system } = st.info.origin else { return None };
-        let link_dev = links.iter().find(|l| l.stream == stream).and_then(|l| l.linked_device());
         let by_name = segment_for_name(&st.info.name);
         let kind = st.info.kind;
         let src = if let Some(seg) = by_name {

@@ -755,6 +755,62 @@ fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
     }
 }
 
+/// The fusion stage behind a lock, so a test can look inside it while the engine runs it.
+struct SharedFusion(Arc<std::sync::Mutex<SkeletonFusion>>);
+
+impl FusionStage for SharedFusion {
+    fn step(
+        &mut self,
+        ctx: &StepContext<'_>,
+        latency: &[LatencyEstimate],
+        links: &[Link],
+        calibrations: &[SystemCalibration],
+    ) -> Option<Skeleton> {
+        self.0.lock().unwrap().step(ctx, latency, links, calibrations)
+    }
+}
+
+/// A linked tracker moved to another device follows its new link: on tracker-moved-and-decoys
+/// the tracker taken off the left hand and strapped to the right hand at 20 s is, by the end,
+/// a source on the right hand linked to the right controller, its offset learned there. It used
+/// to keep its first source (the left hand, through the left controller) for good.
+#[test]
+fn a_moved_linked_tracker_follows_its_new_device() {
+    use crate::pipeline::{Engine, EngineConfig};
+    let sc = Scenario::load(&shared().join("scenarios/tracker-moved-and-decoys.toml")).unwrap();
+    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let fusion = Arc::new(std::sync::Mutex::new(SkeletonFusion::default()));
+    let mut st = oracle_stages(sim.clone(), OracleErrors::default());
+    st.fusion = Box::new(SharedFusion(fusion.clone()));
+    let mut engine = Engine::new(EngineConfig::default(), st);
+    sim.register(&mut engine);
+    let samples = sim.generate();
+    let sensor = sim.systems[0].sensors.iter().find(|s| s.name == "1").unwrap().stream;
+    let device = |role| sim.devices.iter().find(|d| d.role == role).unwrap().stream;
+    let source_at = |f: &SkeletonFusion| {
+        let s = f.sources.get(&sensor).cloned().flatten().unwrap();
+        (s.semantics, s.segment, s.device)
+    };
+    let mut next = 0;
+    for k in 0..(30.0 * 90.0) as usize {
+        let now = crate::time::Timestamp::from_secs_f64(k as f64 / 90.0);
+        while next < samples.len() && samples[next].sample.arrival <= now {
+            let _ = engine.push(samples[next].sample);
+            next += 1;
+        }
+        engine.step(now);
+        if k == 19 * 90 {
+            let before = source_at(&fusion.lock().unwrap());
+            let left = Some(device(crate::stream::DeviceRole::LeftHand));
+            assert_eq!(before, (Semantics::LinkedTracker, Segment::LeftHand, left));
+        }
+    }
+    let f = fusion.lock().unwrap();
+    let right = Some(device(crate::stream::DeviceRole::RightHand));
+    assert_eq!(source_at(&f), (Semantics::LinkedTracker, Segment::RightHand, right));
+    assert!(f.sources[&sensor].as_ref().unwrap().offset.n >= 30.0);
+}
+
 /// Two streams naming the same segment: the one with the lowest stream id names it, whatever
 /// order the streams were registered in (a hash map's order differs between map instances and
 /// processes, and decided it before).
