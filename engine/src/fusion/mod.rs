@@ -39,6 +39,9 @@
 //!   two-bone inverse kinematics ([`limb_ik`]) from the hip joint, bending towards the foot's
 //!   forward axis, with the leg's length learned from the foot's reach, fused as rotation
 //!   measurements of the upper and lower leg.
+//! - An arm that nothing but its controller sees (no arm sensor for a second) is placed by
+//!   two-bone inverse kinematics between the filter's shoulder joint and the controller, the
+//!   elbow pointing back from the torso ([`arm_ik`]), in the filter and on the output copy.
 //! - Bone lengths come from the headset height (template scale) and are then learned from
 //!   skeleton streams that see both ends of a bone.
 //! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
@@ -56,6 +59,7 @@
 //!   derives those joints from the same devices, less precisely than their poses): there it
 //!   teaches where the device sits on the segment, as a named skeleton joint does.
 
+pub mod arm_ik;
 pub mod arm_reach;
 pub mod assign;
 pub mod filter;
@@ -118,6 +122,12 @@ const TRACKER_ANCHOR_SIGMA_RAD: f64 = 0.01;
 /// Faster than a body part moves (m/s): a kicking foot reaches about 10.
 const TRACKER_MAX_SPEED_M_S: f64 = 15.0;
 
+/// An arm nothing measured for this long is placed by the controller alone ([`arm_ik`]).
+const ARM_UNSEEN_AFTER: Duration = Duration(1_000_000_000);
+/// Noise (rad) with which the output copy takes the arm's inverse kinematics (near-exact: the
+/// output's elbow is the rule's, the filter's a blend of it and its own chain).
+const ARM_IK_OUTPUT_SIGMA_RAD: f64 = 0.01;
+
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
 
@@ -154,6 +164,9 @@ pub struct FusionConfig {
     /// Learn where the elbow sits in an upper-arm IMU's frame from the controller's reach
     /// ([`arm_reach`]; on by default).
     pub learn_elbows: bool,
+    /// Place an arm nothing but its controller sees by two-bone inverse kinematics between the
+    /// shoulder joint and the controller ([`arm_ik`]; on by default).
+    pub arm_ik: bool,
 }
 
 /// The noise model of the runtime's own body tracking.
@@ -191,6 +204,7 @@ impl Default for FusionConfig {
             fingers: fingers::FingerConfig::default(),
             native_body: NativeBodyConfig::default(),
             learn_elbows: true,
+            arm_ik: true,
         }
     }
 }
@@ -902,10 +916,25 @@ impl SkeletonFusion {
     }
 
     fn apply_anchors(&mut self, ctx: &StepContext<'_>, t: Timestamp) {
+        let unseen = self.unseen_arms(t);
         let Some(body) = self.body.as_mut() else { return };
         for seg in apply_anchors_to(&self.anchors, ctx, t, body, self.config.anchor_depth) {
             self.last_obs[seg.index()] = Some(t);
         }
+        place_unseen_arms(&self.anchors, ctx, t, body, unseen, 1.0);
+    }
+
+    /// Per arm (left, right): nothing has measured its upper arm or forearm for
+    /// [`ARM_UNSEEN_AFTER`] (or ever), so only the controller places it ([`arm_ik`]).
+    fn unseen_arms(&self, t: Timestamp) -> [bool; 2] {
+        if !self.config.arm_ik {
+            return [false; 2];
+        }
+        let seen = |s: Segment| self.last_obs[s.index()].is_some_and(|o| t - o < ARM_UNSEEN_AFTER);
+        [
+            !(seen(Segment::LeftUpperArm) || seen(Segment::LeftLowerArm)),
+            !(seen(Segment::RightUpperArm) || seen(Segment::RightLowerArm)),
+        ]
     }
 
     fn fuse_pending(&mut self, ctx: &StepContext<'_>, m: &Pending, late_s: f64) {
@@ -1313,6 +1342,8 @@ impl SkeletonFusion {
         // The feet first (their legs), then the runtime's head and hands.
         self.apply_tracker_anchors(trackers, &mut body);
         apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
+        let inflate = (ARM_IK_OUTPUT_SIGMA_RAD / arm_ik::ARM_IK_SIGMA_RAD).powi(2);
+        place_unseen_arms(&self.anchors, ctx, t, &mut body, self.unseen_arms(t), inflate);
         Some(body)
     }
 
@@ -1724,6 +1755,25 @@ fn fuse_leg(
         }
     }
     UpdateOutcome::Applied { mahalanobis2: worst }
+}
+
+/// Places the arms marked in `unseen` (left, right) between their shoulder joint and their
+/// controller's wrist at `t` ([`arm_ik`]), the elbow by the torso-frame swivel rule.
+fn place_unseen_arms(
+    anchors: &[Anchor],
+    ctx: &StepContext<'_>,
+    t: Timestamp,
+    body: &mut Body,
+    unseen: [bool; 2],
+    inflate: f64,
+) {
+    for (side, (_, hand)) in ARMS.iter().enumerate().filter(|(side, _)| unseen[*side]) {
+        let Some(a) = anchors.iter().find(|a| a.segment == *hand) else { continue };
+        let Some(z) = SkeletonFusion::device_pose(ctx, a.stream, t) else { continue };
+        let wrist = (z * a.segment_from_device.inverse()).translation.vector;
+        let bend = arm_ik::bend_direction(&body.world[Segment::UpperChest.index()].rotation, side);
+        arm_ik::fuse_arm(body, hand.index(), &wrist, &bend, inflate);
+    }
 }
 
 /// Pulls `body` onto every anchor's runtime pose at `t` (near-exact: the runtime's own noise);

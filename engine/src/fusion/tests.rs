@@ -755,6 +755,60 @@ fn a_native_body_is_fused_gated_and_its_untracked_joints_are_not() {
     }
 }
 
+/// Arms that only their controllers see are placed by inverse kinematics ([`super::arm_ik`]):
+/// on a clip none of the shared scenarios uses (hips and feet trackers, no arm sensor), the
+/// fused elbows come far closer to the truth than the chain the controllers' position updates
+/// leave behind, and the fused hands stay the runtime's poses.
+#[test]
+fn controller_only_arms_are_placed_by_inverse_kinematics() {
+    let sc = body_trackers_scenario(
+        "cmu_131_02.bvh",
+        &[("0", "hips"), ("1", "left_foot"), ("2", "right_foot")],
+    );
+    let elbows = [Segment::LeftLowerArm, Segment::RightLowerArm];
+    for seed in [1, 2] {
+        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let mut mean = [[0.0; 2]; 2];
+        for (ik, m) in mean.iter_mut().enumerate() {
+            let config = FusionConfig { arm_ik: ik == 1, ..FusionConfig::default() };
+            let (mut sum, mut n) = ([0.0; 2], 0.0);
+            run_with_oracle_config(&sim, 30.0, config, |t, engine, sk| {
+                if t < 8.0 {
+                    return;
+                }
+                for (e, s) in sum.iter_mut().zip(elbows) {
+                    let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+                    *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+                }
+                for d in sim.devices.iter().filter(|d| d.role != crate::stream::DeviceRole::Head) {
+                    let seg = if d.role == crate::stream::DeviceRole::LeftHand {
+                        Segment::LeftHand
+                    } else {
+                        Segment::RightHand
+                    };
+                    let rt = engine.streams().get(d.stream).unwrap().latest.unwrap().value;
+                    let j = sk.body(seg).unwrap();
+                    assert_eq!(j.source, JointSource::Runtime);
+                    let dev_in_joint = j.stage_from_joint.inverse() * rt.as_pose();
+                    assert!(dev_in_joint.translation.vector.norm() < 0.5);
+                }
+                n += 1.0;
+            });
+            *m = sum.map(|s| s / n);
+        }
+        println!(
+            "seed {seed}: elbows without IK {:.1} / {:.1} mm, with {:.1} / {:.1} mm",
+            mean[0][0] * 1e3,
+            mean[0][1] * 1e3,
+            mean[1][0] * 1e3,
+            mean[1][1] * 1e3
+        );
+        let [without, with] = mean.map(|m| m[0] + m[1]);
+        assert!(with < 0.9 * without, "seed {seed}: {mean:?}");
+        assert!(mean[1].iter().all(|&e| e < 0.15), "seed {seed}: {mean:?}");
+    }
+}
+
 /// The fusion stage behind a lock, so a test can look inside it while the engine runs it.
 struct SharedFusion(Arc<std::sync::Mutex<SkeletonFusion>>);
 
