@@ -35,10 +35,11 @@
 //!   first (against the headset's heading for the torso and legs, whose rest frames face it on
 //!   average; against the filter's own arm for the arms), then it is fused as a 6DoF
 //!   measurement: the position of the segment's nominal point (the joint, or the middle of a
-//!   limb's bone) and the segment's rotation. A foot tracker places the whole leg: the knee by
-//!   two-bone inverse kinematics ([`limb_ik`]) from the hip joint, bending towards the foot's
-//!   forward axis, with the leg's length learned from the foot's reach, fused as rotation
-//!   measurements of the upper and lower leg.
+//!   limb's bone; for the hips the joint moved across the body by where the head's mean says
+//!   the tracker sits, [`hips_lever`]) and the segment's rotation. A foot tracker places the
+//!   whole leg: the knee by two-bone inverse kinematics ([`limb_ik`]) from the hip joint,
+//!   bending towards the foot's forward axis, with the leg's length learned from the foot's
+//!   reach, fused as rotation measurements of the upper and lower leg.
 //! - An arm that nothing but its controller sees (no arm sensor for a second) is placed by
 //!   two-bone inverse kinematics between the filter's shoulder joint and the controller, the
 //!   elbow pointing back from the torso ([`arm_ik`]), in the filter and on the output copy.
@@ -64,6 +65,7 @@ pub mod arm_reach;
 pub mod assign;
 pub mod filter;
 pub mod fingers;
+pub mod hips_lever;
 pub mod limb_ik;
 pub mod one_euro;
 pub mod points;
@@ -351,6 +353,8 @@ pub struct SkeletonFusion {
     /// Per arm (left, right): the elbow's direction in an upper-arm IMU's frame, learned from
     /// the controller's reach ([`arm_reach`]); kept across restarts of the body.
     elbows: [Option<arm_reach::ElbowDirection>; 2],
+    /// Per hips tracker: where it sits on the hips, across the body ([`hips_lever::HipsLever`]).
+    hips_levers: BTreeMap<StreamId, hips_lever::HipsLever>,
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -477,6 +481,7 @@ impl SkeletonFusion {
             native_body_t: None,
             head_x_left: 0.0,
             elbows: [None; 2],
+            hips_levers: BTreeMap::new(),
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -949,6 +954,9 @@ impl SkeletonFusion {
                 // Placed (again): the mount on the new segment is learned from scratch.
                 src.segment = seg;
                 src.offset = MeanPose::new();
+                if let Origin::Stream(id) = m.from {
+                    self.hips_levers.remove(&id);
+                }
                 if let Some(s) = source_in(&mut self.sources, &mut self.native_sources, m.from) {
                     s.segment = seg;
                     s.offset = src.offset;
@@ -1011,6 +1019,12 @@ impl SkeletonFusion {
                         s.offset = off;
                     }
                     sensor_on_segment.rotation = off.pose.rotation;
+                    if src.segment == Segment::Hips && off.n >= MOUNT_MIN_SAMPLES {
+                        let hips = m.pose.rotation * off.pose.rotation.inverse();
+                        if let Some(s) = self.hips_lever(ctx, m, &hips) {
+                            sensor_on_segment.translation.vector = s;
+                        }
+                    }
                     // Until the mount is known, only a torso tracker's position is fused (a
                     // limb's needs the rotation to place it on its bone).
                     if off.n < MOUNT_MIN_SAMPLES {
@@ -1210,6 +1224,24 @@ impl SkeletonFusion {
         if e.update(&sensor, &shoulder, &dev, upper.norm(), forearm) && e.sigma_rad() < 0.1 {
             set_elbow(body, side, &e.direction());
         }
+    }
+
+    /// Learns where hips tracker `m` sits on the hips (across the body) from the head joint
+    /// at the sample's time in the hips frame `hips` (stage rotation), and returns that
+    /// position on the segment once known ([`hips_lever::HipsLever`]).
+    fn hips_lever(
+        &mut self,
+        ctx: &StepContext<'_>,
+        m: &Pending,
+        hips: &UnitQuaternion<f64>,
+    ) -> Option<Vector3<f64>> {
+        let Origin::Stream(id) = m.from else { return None };
+        let a = self.anchors.iter().find(|a| a.segment == Segment::Head)?;
+        let dev = Self::device_pose(ctx, a.stream, m.t)?;
+        let head = (dev * a.segment_from_device.inverse()).translation.vector;
+        let lever = self.hips_levers.entry(id).or_default();
+        lever.add(&(hips.inverse() * (head - m.pose.translation.vector)));
+        lever.tracker_on_hips()
     }
 
     /// Feeds an unnamed, unlinked tracker's sample to its segment assignment (in the frame of
