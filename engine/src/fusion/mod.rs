@@ -36,10 +36,14 @@
 //!   first (against the headset's heading for the torso and legs, whose rest frames face it on
 //!   average; against the filter's own arm for the arms), then it is fused as a 6DoF
 //!   measurement: the position of the segment's nominal point (the joint, or the middle of a
-//!   limb's bone) and the segment's rotation. A foot tracker places the whole leg: the knee by
-//!   two-bone inverse kinematics ([`limb_ik`]) from the hip joint, bending towards the foot's
-//!   forward axis, with the leg's length learned from the foot's reach, fused as rotation
-//!   measurements of the upper and lower leg.
+//!   limb's bone; for the hips the joint moved across the body by where the head's mean says
+//!   the tracker sits, [`hips_lever`]) and the segment's rotation. A foot tracker places the
+//!   whole leg: the knee by two-bone inverse kinematics ([`limb_ik`]) from the hip joint,
+//!   bending towards the foot's forward axis, with the leg's length learned from the foot's
+//!   reach, fused as rotation measurements of the upper and lower leg.
+//! - An arm that nothing but its controller sees (no arm sensor for a second) is placed by
+//!   two-bone inverse kinematics between the filter's shoulder joint and the controller, the
+//!   elbow pointing back from the torso ([`arm_ik`]), in the filter and on the output copy.
 //! - Bone lengths come from the headset height (template scale) and are then learned from
 //!   skeleton streams that see both ends of a bone.
 //! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
@@ -57,11 +61,13 @@
 //!   derives those joints from the same devices, less precisely than their poses): there it
 //!   teaches where the device sits on the segment, as a named skeleton joint does.
 
+pub mod arm_ik;
 pub mod arm_reach;
 pub mod assign;
 pub mod filter;
 pub mod fingers;
 pub mod knee_hinge;
+pub mod hips_lever;
 pub mod limb_ik;
 pub mod one_euro;
 pub mod points;
@@ -120,6 +126,12 @@ const TRACKER_ANCHOR_SIGMA_RAD: f64 = 0.01;
 /// Faster than a body part moves (m/s): a kicking foot reaches about 10.
 const TRACKER_MAX_SPEED_M_S: f64 = 15.0;
 
+/// An arm nothing measured for this long is placed by the controller alone ([`arm_ik`]).
+const ARM_UNSEEN_AFTER: Duration = Duration(1_000_000_000);
+/// Noise (rad) with which the output copy takes the arm's inverse kinematics (near-exact: the
+/// output's elbow is the rule's, the filter's a blend of it and its own chain).
+const ARM_IK_OUTPUT_SIGMA_RAD: f64 = 0.01;
+
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
 
@@ -159,6 +171,9 @@ pub struct FusionConfig {
     /// Correct an IMU leg's start layout for a bent-knee start from the knee's hinge
     /// ([`knee_hinge`]; on by default).
     pub learn_knees: bool,
+    /// Place an arm nothing but its controller sees by two-bone inverse kinematics between the
+    /// shoulder joint and the controller ([`arm_ik`]; on by default).
+    pub arm_ik: bool,
 }
 
 /// The noise model of the runtime's own body tracking.
@@ -197,6 +212,7 @@ impl Default for FusionConfig {
             native_body: NativeBodyConfig::default(),
             learn_elbows: true,
             learn_knees: true,
+            arm_ik: true,
         }
     }
 }
@@ -346,6 +362,8 @@ pub struct SkeletonFusion {
     /// Per leg (left, right): the knee's hinge from its thigh and shin IMUs ([`knee_hinge`]),
     /// which corrects the start layout for a bent-knee start; kept across restarts.
     knees: [knee_hinge::KneeHinge; 2],
+    /// Per hips tracker: where it sits on the hips, across the body ([`hips_lever::HipsLever`]).
+    hips_levers: BTreeMap<StreamId, hips_lever::HipsLever>,
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -488,6 +506,7 @@ impl SkeletonFusion {
             head_x_left: 0.0,
             elbows: [None; 2],
             knees: Default::default(),
+            hips_levers: BTreeMap::new(),
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -574,16 +593,18 @@ impl SkeletonFusion {
         links: &[Link],
         stream: StreamId,
     ) -> Option<Source> {
-        let linked = links.iter().any(|l| l.stream == stream && l.linked_device().is_some());
+        let link_dev = links.iter().find(|l| l.stream == stream).and_then(|l| l.linked_device());
         match self.sources.get(&stream) {
             // A link formed since: the device says where the tracker is.
-            Some(Some(s)) if s.semantics == Semantics::AssignedTracker && linked => {}
+            Some(Some(s)) if s.semantics == Semantics::AssignedTracker && link_dev.is_some() => {}
+            // The tracker was moved to another device (or its link dropped): its segment and
+            // its offset on it are the old device's no more.
+            Some(Some(s)) if s.semantics == Semantics::LinkedTracker && s.device != link_dev => {}
             Some(s) => return s.clone(),
             None => {}
         }
         let st = ctx.streams.get(stream)?;
         let StreamOrigin::External { system } = st.info.origin else { return None };
-        let link_dev = links.iter().find(|l| l.stream == stream).and_then(|l| l.linked_device());
         let by_name = segment_for_name(&st.info.name);
         let kind = st.info.kind;
         let src = if let Some(seg) = by_name {
@@ -945,10 +966,25 @@ impl SkeletonFusion {
     }
 
     fn apply_anchors(&mut self, ctx: &StepContext<'_>, t: Timestamp) {
+        let unseen = self.unseen_arms(t);
         let Some(body) = self.body.as_mut() else { return };
         for seg in apply_anchors_to(&self.anchors, ctx, t, body, self.config.anchor_depth) {
             self.last_obs[seg.index()] = Some(t);
         }
+        place_unseen_arms(&self.anchors, ctx, t, body, unseen, 1.0);
+    }
+
+    /// Per arm (left, right): nothing has measured its upper arm or forearm for
+    /// [`ARM_UNSEEN_AFTER`] (or ever), so only the controller places it ([`arm_ik`]).
+    fn unseen_arms(&self, t: Timestamp) -> [bool; 2] {
+        if !self.config.arm_ik {
+            return [false; 2];
+        }
+        let seen = |s: Segment| self.last_obs[s.index()].is_some_and(|o| t - o < ARM_UNSEEN_AFTER);
+        [
+            !(seen(Segment::LeftUpperArm) || seen(Segment::LeftLowerArm)),
+            !(seen(Segment::RightUpperArm) || seen(Segment::RightLowerArm)),
+        ]
     }
 
     fn fuse_pending(&mut self, ctx: &StepContext<'_>, m: &Pending, late_s: f64) {
@@ -963,6 +999,9 @@ impl SkeletonFusion {
                 // Placed (again): the mount on the new segment is learned from scratch.
                 src.segment = seg;
                 src.offset = MeanPose::new();
+                if let Origin::Stream(id) = m.from {
+                    self.hips_levers.remove(&id);
+                }
                 if let Some(s) = source_in(&mut self.sources, &mut self.native_sources, m.from) {
                     s.segment = seg;
                     s.offset = src.offset;
@@ -1025,6 +1064,12 @@ impl SkeletonFusion {
                         s.offset = off;
                     }
                     sensor_on_segment.rotation = off.pose.rotation;
+                    if src.segment == Segment::Hips && off.n >= MOUNT_MIN_SAMPLES {
+                        let hips = m.pose.rotation * off.pose.rotation.inverse();
+                        if let Some(s) = self.hips_lever(ctx, m, &hips) {
+                            sensor_on_segment.translation.vector = s;
+                        }
+                    }
                     // Until the mount is known, only a torso tracker's position is fused (a
                     // limb's needs the rotation to place it on its bone).
                     if off.n < MOUNT_MIN_SAMPLES {
@@ -1239,6 +1284,24 @@ impl SkeletonFusion {
         }
     }
 
+    /// Learns where hips tracker `m` sits on the hips (across the body) from the head joint
+    /// at the sample's time in the hips frame `hips` (stage rotation), and returns that
+    /// position on the segment once known ([`hips_lever::HipsLever`]).
+    fn hips_lever(
+        &mut self,
+        ctx: &StepContext<'_>,
+        m: &Pending,
+        hips: &UnitQuaternion<f64>,
+    ) -> Option<Vector3<f64>> {
+        let Origin::Stream(id) = m.from else { return None };
+        let a = self.anchors.iter().find(|a| a.segment == Segment::Head)?;
+        let dev = Self::device_pose(ctx, a.stream, m.t)?;
+        let head = (dev * a.segment_from_device.inverse()).translation.vector;
+        let lever = self.hips_levers.entry(id).or_default();
+        lever.add(&(hips.inverse() * (head - m.pose.translation.vector)));
+        lever.tracker_on_hips()
+    }
+
     /// Feeds an unnamed, unlinked tracker's sample to its segment assignment (in the frame of
     /// the headset at the sample's time and the fused body's heading); its segment, if any.
     fn assign_segment(
@@ -1369,6 +1432,8 @@ impl SkeletonFusion {
         // The feet first (their legs), then the runtime's head and hands.
         self.apply_tracker_anchors(trackers, &mut body);
         apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
+        let inflate = (ARM_IK_OUTPUT_SIGMA_RAD / arm_ik::ARM_IK_SIGMA_RAD).powi(2);
+        place_unseen_arms(&self.anchors, ctx, t, &mut body, self.unseen_arms(t), inflate);
         Some(body)
     }
 
@@ -1780,6 +1845,25 @@ fn fuse_leg(
         }
     }
     UpdateOutcome::Applied { mahalanobis2: worst }
+}
+
+/// Places the arms marked in `unseen` (left, right) between their shoulder joint and their
+/// controller's wrist at `t` ([`arm_ik`]), the elbow by the torso-frame swivel rule.
+fn place_unseen_arms(
+    anchors: &[Anchor],
+    ctx: &StepContext<'_>,
+    t: Timestamp,
+    body: &mut Body,
+    unseen: [bool; 2],
+    inflate: f64,
+) {
+    for (side, (_, hand)) in ARMS.iter().enumerate().filter(|(side, _)| unseen[*side]) {
+        let Some(a) = anchors.iter().find(|a| a.segment == *hand) else { continue };
+        let Some(z) = SkeletonFusion::device_pose(ctx, a.stream, t) else { continue };
+        let wrist = (z * a.segment_from_device.inverse()).translation.vector;
+        let bend = arm_ik::bend_direction(&body.world[Segment::UpperChest.index()].rotation, side);
+        arm_ik::fuse_arm(body, hand.index(), &wrist, &bend, inflate);
+    }
 }
 
 /// Pulls `body` onto every anchor's runtime pose at `t` (near-exact: the runtime's own noise);
