@@ -31,7 +31,7 @@
 //! about the bone is not seen), so the filter keeps its own covariance bookkeeping and the
 //! blend of the output stays in charge of how fast the output follows.
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 
 use super::filter::{Body, UpdateOutcome};
 use super::limb_ik;
@@ -78,27 +78,13 @@ pub fn fuse_arm(
     else {
         return invalid;
     };
-    let cov = |bone: &Vector3<f64>| {
-        let a = bone.normalize();
-        (Matrix3::identity() * ARM_IK_SIGMA_RAD.powi(2)
-            + a * a.transpose() * ARM_IK_TWIST_SIGMA_RAD.powi(2))
-            * inflate
-    };
-    let mut worst = 0.0f64;
-    // Each bone is turned onto its target from where the update before left it (a partial
-    // correction of the upper arm is taken up by the forearm).
-    for (j, bone, to) in [(upper, arm, elbow), (lower, forearm, *wrist)] {
-        let from = body.world[j].translation.vector;
-        let cur = body.world[j].rotation * bone;
-        let Some(turn) = UnitQuaternion::rotation_between(&cur, &(to - from)) else {
-            return invalid;
-        };
-        let z = turn * body.world[j].rotation;
-        let id = UnitQuaternion::identity();
-        match body.update_rotation(j, &id, &z, &cov(&bone), 1, None, f64::INFINITY) {
-            UpdateOutcome::Gated { mahalanobis2 } => return UpdateOutcome::Gated { mahalanobis2 },
-            UpdateOutcome::Applied { mahalanobis2 } => worst = worst.max(mahalanobis2),
-        }
-    }
-    UpdateOutcome::Applied { mahalanobis2: worst }
+    limb_ik::fuse_two_bones(
+        body,
+        (upper, lower),
+        (arm, forearm),
+        &elbow,
+        wrist,
+        (ARM_IK_SIGMA_RAD, ARM_IK_TWIST_SIGMA_RAD),
+        inflate,
+    )
 }

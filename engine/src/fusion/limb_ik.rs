@@ -10,9 +10,13 @@
 //! Used by the fusion stage to turn a foot measurement into rotation measurements of the upper
 //! and lower leg, so the leg between the hips and a foot tracker follows without a knee
 //! tracker (a linearised position update over the whole leg cannot tell which way the knee
-//! bends, and a straight leg makes it singular).
+//! bends, and a straight leg makes it singular). [`fuse_two_bones`] fuses the two bones'
+//! rotations that put them onto the joints found (the foot trackers' legs and the controller-only
+//! arms of [`super::arm_ik`]).
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use super::filter::{Body, UpdateOutcome};
 
 /// The quantile of the root-to-end distance taken as the straight limb's length: a standing
 /// or striding leg is nearly straight for a good part of the time, and never longer.
@@ -88,6 +92,44 @@ pub fn middle_joint(
     let off = (upper_len * upper_len - along * along).max(0.0).sqrt();
     let middle = root + u * along + side * off;
     Some((middle, root + u * dist))
+}
+
+/// Fuses a two-bone limb, bone `upper` and its child `lower` (bone vectors `upper_bone`,
+/// `lower_bone` in their own frames), as the rotations that turn them onto `middle` and `end`
+/// (stage, metres): each a rotation measurement with `sigma` across the bone and `twist_sigma`
+/// about it (rad; the twist is not observed), the variance scaled by `inflate`, never gated
+/// (the kinematics are the model). Each bone is turned from where the update before left it, so
+/// a partial correction of the upper bone is taken up by the lower. Returns the worst
+/// Mahalanobis² of the two updates.
+#[allow(clippy::too_many_arguments)]
+pub fn fuse_two_bones(
+    body: &mut Body,
+    (upper, lower): (usize, usize),
+    (upper_bone, lower_bone): (Vector3<f64>, Vector3<f64>),
+    middle: &Vector3<f64>,
+    end: &Vector3<f64>,
+    (sigma, twist_sigma): (f64, f64),
+    inflate: f64,
+) -> UpdateOutcome {
+    let cov = |bone: &Vector3<f64>| {
+        let a = bone.normalize();
+        (Matrix3::identity() * sigma.powi(2) + a * a.transpose() * twist_sigma.powi(2)) * inflate
+    };
+    let mut worst = 0.0f64;
+    for (j, bone, to) in [(upper, upper_bone, *middle), (lower, lower_bone, *end)] {
+        let from = body.world[j].translation.vector;
+        let cur = body.world[j].rotation * bone;
+        let Some(turn) = UnitQuaternion::rotation_between(&cur, &(to - from)) else {
+            return UpdateOutcome::Gated { mahalanobis2: f64::INFINITY };
+        };
+        let z = turn * body.world[j].rotation;
+        let id = UnitQuaternion::identity();
+        match body.update_rotation(j, &id, &z, &cov(&bone), 1, None, f64::INFINITY) {
+            UpdateOutcome::Gated { mahalanobis2 } => return UpdateOutcome::Gated { mahalanobis2 },
+            UpdateOutcome::Applied { mahalanobis2 } => worst = worst.max(mahalanobis2),
+        }
+    }
+    UpdateOutcome::Applied { mahalanobis2: worst }
 }
 
 #[cfg(test)]

@@ -1822,29 +1822,15 @@ fn fuse_leg(
     else {
         return invalid;
     };
-    let cov = |bone: &Vector3<f64>| {
-        let a = bone.normalize();
-        (Matrix3::identity() * LEG_IK_SIGMA_RAD.powi(2)
-            + a * a.transpose() * LEG_IK_TWIST_SIGMA_RAD.powi(2))
-            * inflate
-    };
-    let mut worst = 0.0f64;
-    // Each bone is turned onto its target from where the update before left it (a partial
-    // correction of the thigh is taken up by the shin).
-    for (j, bone, to) in [(upper, thigh, knee), (lower, shin, *ankle)] {
-        let from = body.world[j].translation.vector;
-        let cur = body.world[j].rotation * bone;
-        let Some(turn) = UnitQuaternion::rotation_between(&cur, &(to - from)) else {
-            return invalid;
-        };
-        let z = turn * body.world[j].rotation;
-        let id = UnitQuaternion::identity();
-        match body.update_rotation(j, &id, &z, &cov(&bone), 1, None, f64::INFINITY) {
-            UpdateOutcome::Gated { mahalanobis2 } => return UpdateOutcome::Gated { mahalanobis2 },
-            UpdateOutcome::Applied { mahalanobis2 } => worst = worst.max(mahalanobis2),
-        }
-    }
-    UpdateOutcome::Applied { mahalanobis2: worst }
+    limb_ik::fuse_two_bones(
+        body,
+        (upper, lower),
+        (thigh, shin),
+        &knee,
+        ankle,
+        (LEG_IK_SIGMA_RAD, LEG_IK_TWIST_SIGMA_RAD),
+        inflate,
+    )
 }
 
 /// Places the arms marked in `unseen` (left, right) between their shoulder joint and their
