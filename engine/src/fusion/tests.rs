@@ -1044,6 +1044,28 @@ fn foot_trackers_place_the_feet_at_the_present() {
     }
 }
 
+/// The mean distance (m) of each of `segments`' fused joints from the truth over a 30 s oracle
+/// run with `config`, from 10 s on (after the learning has had its data).
+fn mean_joint_errors_after_10_s<const N: usize>(
+    sim: &Arc<Simulation>,
+    config: FusionConfig,
+    segments: [Segment; N],
+) -> [f64; N] {
+    let (mut sum, mut n) = ([0.0; N], 0.0);
+    run_with_oracle_config(sim, 30.0, config, |t, _, sk| {
+        if t < 10.0 {
+            return;
+        }
+        for (e, s) in sum.iter_mut().zip(segments) {
+            let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+            *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+        }
+        n += 1.0;
+    });
+    assert!(n > 1700.0, "{n}");
+    sum.map(|s| s / n)
+}
+
 /// An orientation-only suit (IMUs on the torso, legs and upper arms, each strapped on at a
 /// random angle; no forearm sensor) with a headset and controllers, on a real walk whose start
 /// pose has the arms neither hanging nor still: the elbows laid out from the start pose were
@@ -1052,7 +1074,13 @@ fn foot_trackers_place_the_feet_at_the_present() {
 /// about where it was (right 113 → 118 mm).
 /// An IMU suit (headset, controllers, ten orientation sensors with 20° random mounts, as the
 /// shared imu-suit scenario) on BVH clip `clip`, `seconds` long.
-fn imu_suit_on(clip: &str, seconds: f64, seed: u64) -> Arc<Simulation> {
+fn imu_suit_on(
+    clip: &str,
+    seconds: f64,
+    seed: u64,
+    (hand_mm, hand_deg): (f64, f64),
+    latency_ms: f64,
+) -> Arc<Simulation> {
     let mut text = format!(
         r#"
 name = "imu-suit-test"
@@ -1073,16 +1101,16 @@ offset = {{ translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }}
 [[runtime.devices]]
 role = "left_hand"
 segment = "left_hand"
-offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+offset = {{ random_mm = {hand_mm}, random_deg = {hand_deg} }}
 [[runtime.devices]]
 role = "right_hand"
 segment = "right_hand"
-offset = {{ random_mm = 60.0, random_deg = 40.0 }}
+offset = {{ random_mm = {hand_mm}, random_deg = {hand_deg} }}
 [[systems]]
 name = "suit"
 kind = "orientations"
 rate_hz = 100.0
-latency_ms = 12.0
+latency_ms = {latency_ms}
 rotation_noise_deg = 1.0
 drift_deg_per_min = 1.0
 base = {{ random = true }}
@@ -1115,24 +1143,12 @@ base = {{ random = true }}
 /// above the straightest knee seen (a lower bound of the true bend, so never too far).
 #[test]
 fn an_imu_suit_corrects_a_bent_knee_start_from_the_knee_hinge() {
-    let sim = imu_suit_on("cmu_131_02", 30.0, 3);
+    let sim = imu_suit_on("cmu_131_02", 30.0, 3, (60.0, 40.0), 12.0);
     let joints =
         [Segment::LeftLowerLeg, Segment::LeftFoot, Segment::RightLowerLeg, Segment::RightFoot];
     let run = |learn_knees: bool| {
         let config = FusionConfig { learn_knees, ..FusionConfig::default() };
-        let (mut sum, mut n) = ([0.0; 4], 0.0);
-        run_with_oracle_config(&sim, 30.0, config, |t, _, sk| {
-            if t < 10.0 {
-                return;
-            }
-            for (e, s) in sum.iter_mut().zip(joints) {
-                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
-                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
-            }
-            n += 1.0;
-        });
-        assert!(n > 1700.0, "{n}");
-        sum.map(|s| s / n)
+        mean_joint_errors_after_10_s(&sim, config, joints)
     };
     let (hinged, laid_out) = (run(true), run(false));
     println!(
@@ -1147,76 +1163,11 @@ fn an_imu_suit_corrects_a_bent_knee_start_from_the_knee_hinge() {
 
 #[test]
 fn an_imu_suit_learns_its_elbows_from_the_controllers() {
-    let mut text = String::from(
-        r#"
-name = "imu-arms"
-duration_s = 30.0
-seed = 3
-[motion]
-source = "bvh"
-path = "data/motion/cmu_131_01.bvh"
-units_to_m = 1.0
-[runtime]
-rate_hz = 90.0
-position_noise_mm = 0.5
-rotation_noise_deg = 0.1
-[[runtime.devices]]
-role = "head"
-segment = "head"
-offset = { translation = [0.0, 0.09, 0.11], rotation_deg = [0.0, 0.0, 0.0] }
-[[runtime.devices]]
-role = "left_hand"
-segment = "left_hand"
-offset = { random_mm = 40.0, random_deg = 30.0 }
-[[runtime.devices]]
-role = "right_hand"
-segment = "right_hand"
-offset = { random_mm = 40.0, random_deg = 30.0 }
-[[systems]]
-name = "suit"
-kind = "orientations"
-rate_hz = 100.0
-latency_ms = 10.0
-rotation_noise_deg = 1.0
-drift_deg_per_min = 1.0
-base = { random = true }
-"#,
-    );
-    for seg in [
-        "chest",
-        "hips",
-        "left_upper_leg",
-        "left_lower_leg",
-        "left_foot",
-        "right_upper_leg",
-        "right_lower_leg",
-        "right_foot",
-        "left_upper_arm",
-        "right_upper_arm",
-    ] {
-        text += &format!(
-            "[[systems.sensors]]\nname = \"{seg}\"\nsegment = \"{seg}\"\noffset = {{ random_deg = 20.0 }}\n"
-        );
-    }
-    let path = shared().join("scenario-in-test.toml");
-    let sc = Scenario::parse(&text, &path).unwrap();
-    let sim = Arc::new(Simulation::new(&sc, sc.seed).unwrap());
+    let sim = imu_suit_on("cmu_131_01", 30.0, 3, (40.0, 30.0), 10.0);
     let elbows = [Segment::LeftLowerArm, Segment::RightLowerArm];
     let run = |learn_elbows: bool| {
         let config = FusionConfig { learn_elbows, ..FusionConfig::default() };
-        let (mut sum, mut n) = ([0.0; 2], 0.0);
-        run_with_oracle_config(&sim, 30.0, config, |t, _, sk| {
-            if t < 10.0 {
-                return;
-            }
-            for (e, s) in sum.iter_mut().zip(elbows) {
-                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
-                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
-            }
-            n += 1.0;
-        });
-        assert!(n > 1700.0, "{n}");
-        sum.map(|s| s / n)
+        mean_joint_errors_after_10_s(&sim, config, elbows)
     };
     let (learned, laid_out) = (run(true), run(false));
     println!(
