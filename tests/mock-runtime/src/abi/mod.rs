@@ -1875,31 +1875,76 @@ unsafe extern "system" fn locate_hand_joints(
     })
 }
 
+/// `xrCreateBodyTracker*` and `xrDestroyBodyTracker*` of one body extension: the three
+/// extensions' pairs differ only in their types, names and joint-set field.
+macro_rules! body_tracker_lifecycle {
+    (
+        $ext:expr, $handle:ty, $info:ty, $info_ty:expr, $set:ident,
+        $create:ident $create_name:literal, $destroy:ident $destroy_name:literal
+    ) => {
+        /// The runtime's method of the same name makes the tracker.
+        unsafe extern "system" fn $create(
+            session: xr::Session,
+            info: *const $info,
+            out: *mut $handle,
+        ) -> xr::Result {
+            guard($create_name, || {
+                // SAFETY: app-provided pointers, NULL-checked.
+                let i = unsafe { input(info) }?;
+                // SAFETY: as above.
+                let out = unsafe { output(out) }?;
+                check_ty(i.ty, $info_ty)?;
+                let t = with(|rt| rt.$create(h(session.into_raw())?, i.$set))?;
+                *out = <$handle>::from_raw(t);
+                OK
+            })
+        }
+
+        unsafe extern "system" fn $destroy(tracker: $handle) -> xr::Result {
+            guard($destroy_name, || {
+                with(|rt| rt.destroy_body_tracker($ext, h(tracker.into_raw())?))?;
+                OK
+            })
+        }
+    };
+}
+
+/// What `xrLocateBodyJoints*` of every body extension shares: the joint array's NULL check,
+/// the located joints (`None`: inactive) and the app's array as a slice.
+///
+/// # Safety
+/// `joints_out` is NULL or points to `count` writable `T` (the runtime checks `count` against
+/// the tracker's joint set before the slice is made).
+unsafe fn locate_body<'a, T>(
+    ext: BodyExt,
+    tracker: u64,
+    base_space: xr::Space,
+    time: xr::Time,
+    count: u32,
+    joints_out: *mut T,
+) -> XrResult<(Option<Vec<BodyJointOut>>, &'a mut [T])> {
+    if joints_out.is_null() {
+        return Err(INVALID);
+    }
+    let joints = with(|rt| {
+        rt.locate_body_joints(ext, h(tracker)?, h(base_space.into_raw())?, time.as_nanos(), count)
+    })?;
+    // SAFETY: `count` (checked = the set's) writable joint locations, as the caller vouches.
+    let out = unsafe { std::slice::from_raw_parts_mut(joints_out, count as usize) };
+    Ok((joints, out))
+}
+
 // ---- XR_FB_body_tracking ------------------------------------------------------------------
 
-unsafe extern "system" fn create_body_tracker_fb(
-    session: xr::Session,
-    info: *const xr::BodyTrackerCreateInfoFB,
-    out: *mut xr::BodyTrackerFB,
-) -> xr::Result {
-    guard("xrCreateBodyTrackerFB", || {
-        // SAFETY: app-provided pointers, NULL-checked.
-        let i = unsafe { input(info) }?;
-        // SAFETY: as above.
-        let out = unsafe { output(out) }?;
-        check_ty(i.ty, xr::StructureType::BODY_TRACKER_CREATE_INFO_FB)?;
-        let t = with(|rt| rt.create_body_tracker_fb(h(session.into_raw())?, i.body_joint_set))?;
-        *out = xr::BodyTrackerFB::from_raw(t);
-        OK
-    })
-}
-
-unsafe extern "system" fn destroy_body_tracker_fb(tracker: xr::BodyTrackerFB) -> xr::Result {
-    guard("xrDestroyBodyTrackerFB", || {
-        with(|rt| rt.destroy_body_tracker(BodyExt::Fb, h(tracker.into_raw())?))?;
-        OK
-    })
-}
+body_tracker_lifecycle!(
+    BodyExt::Fb,
+    xr::BodyTrackerFB,
+    xr::BodyTrackerCreateInfoFB,
+    xr::StructureType::BODY_TRACKER_CREATE_INFO_FB,
+    body_joint_set,
+    create_body_tracker_fb "xrCreateBodyTrackerFB",
+    destroy_body_tracker_fb "xrDestroyBodyTrackerFB"
+);
 
 unsafe extern "system" fn locate_body_joints_fb(
     tracker: xr::BodyTrackerFB,
@@ -1913,39 +1958,17 @@ unsafe extern "system" fn locate_body_joints_fb(
         let l = unsafe { output(locations) }?;
         check_ty(i.ty, xr::StructureType::BODY_JOINTS_LOCATE_INFO_FB)?;
         check_ty(l.ty, xr::StructureType::BODY_JOINT_LOCATIONS_FB)?;
-        if l.joint_locations.is_null() {
-            return Err(INVALID);
-        }
-        let joints = with(|rt| {
-            rt.locate_body_joints(
-                BodyExt::Fb,
-                h(tracker.into_raw())?,
-                h(i.base_space.into_raw())?,
-                i.time.as_nanos(),
-                l.joint_count,
-            )
-        })?;
-        // SAFETY: `joint_count` (checked = the set's) writable joint locations.
-        let out =
-            unsafe { std::slice::from_raw_parts_mut(l.joint_locations, l.joint_count as usize) };
+        let t = tracker.into_raw();
+        // SAFETY: the app's `joint_count` joint locations.
+        let (joints, out) = unsafe {
+            locate_body(BodyExt::Fb, t, i.base_space, i.time, l.joint_count, l.joint_locations)
+        }?;
         l.time = i.time;
-        match joints {
-            Some(js) => {
-                l.is_active = xr::TRUE;
-                l.confidence = 1.0;
-                for (o, j) in out.iter_mut().zip(&js) {
-                    o.location_flags = xr::SpaceLocationFlags::from_raw(j.flags);
-                    o.pose = pose_to_xr(&j.pose);
-                }
-            }
-            None => {
-                l.is_active = xr::FALSE;
-                l.confidence = 0.0;
-                for o in out.iter_mut() {
-                    o.location_flags = xr::SpaceLocationFlags::EMPTY;
-                }
-            }
-        }
+        write_body_joints(out, joints.as_deref(), |o, flags, pose| {
+            *o = xr::BodyJointLocationFB { location_flags: flags, pose }
+        });
+        l.is_active = xr_bool(joints.is_some());
+        l.confidence = if joints.is_some() { 1.0 } else { 0.0 };
         OK
     })
 }
@@ -1977,29 +2000,15 @@ unsafe extern "system" fn get_body_skeleton_fb(
 
 // ---- XR_HTC_body_tracking ------------------------------------------------------------------
 
-unsafe extern "system" fn create_body_tracker_htc(
-    session: xr::Session,
-    info: *const xr::BodyTrackerCreateInfoHTC,
-    out: *mut xr::BodyTrackerHTC,
-) -> xr::Result {
-    guard("xrCreateBodyTrackerHTC", || {
-        // SAFETY: app-provided pointers, NULL-checked.
-        let i = unsafe { input(info) }?;
-        // SAFETY: as above.
-        let out = unsafe { output(out) }?;
-        check_ty(i.ty, xr::StructureType::BODY_TRACKER_CREATE_INFO_HTC)?;
-        let t = with(|rt| rt.create_body_tracker_htc(h(session.into_raw())?, i.body_joint_set))?;
-        *out = xr::BodyTrackerHTC::from_raw(t);
-        OK
-    })
-}
-
-unsafe extern "system" fn destroy_body_tracker_htc(tracker: xr::BodyTrackerHTC) -> xr::Result {
-    guard("xrDestroyBodyTrackerHTC", || {
-        with(|rt| rt.destroy_body_tracker(BodyExt::Htc, h(tracker.into_raw())?))?;
-        OK
-    })
-}
+body_tracker_lifecycle!(
+    BodyExt::Htc,
+    xr::BodyTrackerHTC,
+    xr::BodyTrackerCreateInfoHTC,
+    xr::StructureType::BODY_TRACKER_CREATE_INFO_HTC,
+    body_joint_set,
+    create_body_tracker_htc "xrCreateBodyTrackerHTC",
+    destroy_body_tracker_htc "xrDestroyBodyTrackerHTC"
+);
 
 /// The spec's HTC confidence of a located body: NONE when inactive, HIGH when every joint is
 /// tracked, LOW otherwise.
@@ -2025,22 +2034,12 @@ unsafe extern "system" fn locate_body_joints_htc(
         let l = unsafe { output(locations) }?;
         check_ty(i.ty, xr::StructureType::BODY_JOINTS_LOCATE_INFO_HTC)?;
         check_ty(l.ty, xr::StructureType::BODY_JOINT_LOCATIONS_HTC)?;
-        if l.joint_locations.is_null() {
-            return Err(INVALID);
-        }
-        let joints = with(|rt| {
-            rt.locate_body_joints(
-                BodyExt::Htc,
-                h(tracker.into_raw())?,
-                h(i.base_space.into_raw())?,
-                i.time.as_nanos(),
-                l.joint_location_count,
-            )
-        })?;
-        // SAFETY: `joint_location_count` (checked = 26) writable joint locations.
-        let out = unsafe {
-            std::slice::from_raw_parts_mut(l.joint_locations, l.joint_location_count as usize)
-        };
+        let t = tracker.into_raw();
+        let count = l.joint_location_count;
+        // SAFETY: the app's `joint_location_count` joint locations.
+        let (joints, out) = unsafe {
+            locate_body(BodyExt::Htc, t, i.base_space, i.time, count, l.joint_locations)
+        }?;
         let combined = write_body_joints(out, joints.as_deref(), |o, flags, pose| {
             *o = xr::BodyJointLocationHTC { location_flags: flags, pose }
         });
@@ -2103,29 +2102,15 @@ unsafe extern "system" fn get_body_skeleton_htc(
 
 // ---- XR_BD_body_tracking -------------------------------------------------------------------
 
-unsafe extern "system" fn create_body_tracker_bd(
-    session: xr::Session,
-    info: *const xr::BodyTrackerCreateInfoBD,
-    out: *mut xr::BodyTrackerBD,
-) -> xr::Result {
-    guard("xrCreateBodyTrackerBD", || {
-        // SAFETY: app-provided pointers, NULL-checked.
-        let i = unsafe { input(info) }?;
-        // SAFETY: as above.
-        let out = unsafe { output(out) }?;
-        check_ty(i.ty, xr::StructureType::BODY_TRACKER_CREATE_INFO_BD)?;
-        let t = with(|rt| rt.create_body_tracker_bd(h(session.into_raw())?, i.joint_set))?;
-        *out = xr::BodyTrackerBD::from_raw(t);
-        OK
-    })
-}
-
-unsafe extern "system" fn destroy_body_tracker_bd(tracker: xr::BodyTrackerBD) -> xr::Result {
-    guard("xrDestroyBodyTrackerBD", || {
-        with(|rt| rt.destroy_body_tracker(BodyExt::Bd, h(tracker.into_raw())?))?;
-        OK
-    })
-}
+body_tracker_lifecycle!(
+    BodyExt::Bd,
+    xr::BodyTrackerBD,
+    xr::BodyTrackerCreateInfoBD,
+    xr::StructureType::BODY_TRACKER_CREATE_INFO_BD,
+    joint_set,
+    create_body_tracker_bd "xrCreateBodyTrackerBD",
+    destroy_body_tracker_bd "xrDestroyBodyTrackerBD"
+);
 
 unsafe extern "system" fn locate_body_joints_bd(
     tracker: xr::BodyTrackerBD,
@@ -2139,22 +2124,11 @@ unsafe extern "system" fn locate_body_joints_bd(
         let l = unsafe { output(locations) }?;
         check_ty(i.ty, xr::StructureType::BODY_JOINTS_LOCATE_INFO_BD)?;
         check_ty(l.ty, xr::StructureType::BODY_JOINT_LOCATIONS_BD)?;
-        if l.joint_locations.is_null() {
-            return Err(INVALID);
-        }
-        let joints = with(|rt| {
-            rt.locate_body_joints(
-                BodyExt::Bd,
-                h(tracker.into_raw())?,
-                h(i.base_space.into_raw())?,
-                i.time.as_nanos(),
-                l.joint_location_count,
-            )
-        })?;
-        // SAFETY: `joint_location_count` (checked = the set's) writable joint locations.
-        let out = unsafe {
-            std::slice::from_raw_parts_mut(l.joint_locations, l.joint_location_count as usize)
-        };
+        let t = tracker.into_raw();
+        let count = l.joint_location_count;
+        // SAFETY: the app's `joint_location_count` joint locations.
+        let (joints, out) =
+            unsafe { locate_body(BodyExt::Bd, t, i.base_space, i.time, count, l.joint_locations) }?;
         write_body_joints(out, joints.as_deref(), |o, flags, pose| {
             *o = xr::BodyJointLocationBD { location_flags: flags, pose }
         });
