@@ -70,10 +70,15 @@
 //! however many samples it yields), have residuals consistent with its noise model per
 //! invariant (3σ of the mean χ²), and, for a pose stream, its rotation must have been tested
 //! (position alone does not tell co-moving body points apart). A committed link stays while the
-//! assignment still gives it and its evidence stays above `keep_llr`. When `base_move_links` committed links of
-//! one system go stale together (short-memory χ̄ above `stale_chi`, onsets within
-//! `base_move_window`), the base moved: every pair of the system restarts and the links are
-//! held until fresh evidence decides. The reported score is the margin.
+//! assignment still gives it and its evidence stays above `keep_llr`. A committed link is also
+//! watched at every stream sample (not only on its informative steps): the short-memory means of
+//! its residual vectors in the stage frame, whose bias a moved base shows on every link within a
+//! few samples (one stage-frame rotation shared by the system's links). When `base_move_links`
+//! committed links of one system go stale together (short-memory χ̄ of the steps or the watch's
+//! normalised bias above `stale_chi`, onsets within `base_move_window`), the base moved: every
+//! pair of the system restarts and the links are held until fresh evidence decides. A link that
+//! stays stale for `base_move_window` while another link of its system keeps fitting is a moved
+//! sensor: it is dropped then, its pair restarted. The reported score is the margin.
 //!
 //! Time base: every comparison is on the runtime's host clock (external samples at
 //! `arrival − latency`); units rad, m, s; evidence in nats.
@@ -362,11 +367,21 @@ impl PositionFit {
         pa: &Vector3<f64>,
         b: &Vector3<f64>,
     ) -> Option<(f64, f64)> {
+        self.predict_vec(ra, pa, b).map(|(r, v)| (r.norm_squared(), v))
+    }
+
+    /// Predictive residual vector (stage frame, m) and the fit's predictive variance (m²), or
+    /// `None` before the fit exists.
+    fn predict_vec(
+        &self,
+        ra: &Matrix3<f64>,
+        pa: &Vector3<f64>,
+        b: &Vector3<f64>,
+    ) -> Option<(Vector3<f64>, f64)> {
         let (theta, cov) = self.theta.as_ref()?;
         let j = self.rows(ra, b);
         let p = pa - self.origin.map_or(Vector3::zeros(), |o| o.0);
-        let r = p - j * theta;
-        Some((r.norm_squared(), (j * cov * j.transpose()).trace()))
+        Some((p - j * theta, (j * cov * j.transpose()).trace()))
     }
 
     fn add(&mut self, ra: &Matrix3<f64>, pa: &Vector3<f64>, b: &Vector3<f64>, s2: f64, gamma: f64) {
@@ -427,6 +442,9 @@ struct Pair {
     tested: f64,
     /// Rotation samples not yet scored, waiting for the system's base.
     unscored: VecDeque<Unscored>,
+    /// The residuals at every sample while the pair is a committed link (reset when it becomes
+    /// one, and with the pair).
+    watch: Watch,
 }
 
 impl Pair {
@@ -452,6 +470,7 @@ impl Pair {
             tested: 0.0,
             vetoed: false,
             unscored: VecDeque::new(),
+            watch: Watch::default(),
         }
     }
 
@@ -562,6 +581,98 @@ struct ExtStream {
     stale_at: Option<Timestamp>,
     /// The link is held through a base move until fresh evidence confirms or refutes it.
     held: bool,
+}
+
+/// Weight of the newest sample in a committed link's [`Watch`].
+const WATCH: f64 = 0.3;
+
+/// Samples a [`Watch`] needs before its bias test counts.
+const WATCH_MIN: u32 = 5;
+
+/// The residuals of a committed link at *every* stream sample (not only on the informative
+/// steps that feed the fits), as short-memory means of the residual vectors in the stage frame
+/// (rad, m). A moved base shifts every sample of every link of the system by one constant
+/// stage-frame rotation `R_Y Δ R_Yᵀ` (and a shift of the positions), which a mean of the
+/// vectors shows within a few samples, long before the squared residuals of the steps exceed
+/// the noise: an 8° bump under 3° of noise is 8° of bias against about 1.4° of noise in the
+/// mean. Each mean is tested against its own variance: the noise part shrinks with averaging,
+/// the systematic part (timing, the fit's own error, the model floor) does not.
+#[derive(Clone, Copy, Debug, Default)]
+struct Watch {
+    rot: Vector3<f64>,
+    rot_noise: f64,
+    rot_sys: f64,
+    n_rot: u32,
+    pos: Vector3<f64>,
+    pos_noise: f64,
+    pos_sys: f64,
+    n_pos: u32,
+    /// Device time of the latest sample watched.
+    last: Option<Timestamp>,
+}
+
+impl Watch {
+    /// Adds one residual vector `r` of noise variance `noise` (its independent part, mean
+    /// squared norm) and systematic variance `sys`.
+    fn add(
+        m: &mut Vector3<f64>,
+        vn: &mut f64,
+        vs: &mut f64,
+        n: &mut u32,
+        r: Vector3<f64>,
+        noise: f64,
+        sys: f64,
+    ) {
+        *m = *m * (1.0 - WATCH) + r * WATCH;
+        *vn = *vn * (1.0 - WATCH).powi(2) + noise * WATCH * WATCH;
+        *vs = *vs * (1.0 - WATCH) + sys * WATCH;
+        *n += 1;
+    }
+
+    fn add_rot(&mut self, r: Vector3<f64>, noise: f64, sys: f64) {
+        Self::add(
+            &mut self.rot,
+            &mut self.rot_noise,
+            &mut self.rot_sys,
+            &mut self.n_rot,
+            r,
+            noise,
+            sys,
+        );
+    }
+
+    fn add_pos(&mut self, r: Vector3<f64>, noise: f64, sys: f64) {
+        Self::add(
+            &mut self.pos,
+            &mut self.pos_noise,
+            &mut self.pos_sys,
+            &mut self.n_pos,
+            r,
+            noise,
+            sys,
+        );
+    }
+
+    /// The larger of the normalised squared means, rotation and position (about 1 or less for
+    /// a link that still fits; 0 until enough samples).
+    fn bias_chi(&self) -> f64 {
+        // Under the noise alone the mean's squared norm is about its noise variance (the
+        // squared weights' sum times the samples' variance) plus what systematic errors
+        // (weighted like the samples, not averaged down) add: about 1, and a bias shows above.
+        let z = |m: &Vector3<f64>, vn: f64, vs: f64, n: u32| {
+            if n < WATCH_MIN || vn + vs <= 0.0 {
+                0.0
+            } else {
+                m.norm_squared() / (vn + vs)
+            }
+        };
+        z(&self.rot, self.rot_noise, self.rot_sys, self.n_rot).max(z(
+            &self.pos,
+            self.pos_noise,
+            self.pos_sys,
+            self.n_pos,
+        ))
+    }
 }
 
 /// The latencies (s) a stream's retained samples were fed at: lowest, highest, and the smallest
@@ -731,6 +842,11 @@ impl Identifier {
                 _ => (0.0, 0.0),
             };
             let timing = sigma_tau_s * sigma_tau_s + jitter_var;
+            if e.linked == Some(pair.device) {
+                let dev_var = (var_a_rot, var_a_pos);
+                Self::watch_link(cfg, e.kind, pair, base, &a, p, dev_var, (omega, speed, timing));
+                pair.watch.last = Some(t_dev);
+            }
             // Each invariant the stream carries is tested on its own informative steps: a pose
             // stream's rotation and its position are two measurements of one rigid link, so a
             // head that translates a lot but turns little still gathers evidence.
@@ -854,7 +970,7 @@ impl Identifier {
             }
             if e.linked == Some(pair.device) {
                 // The onset of staleness: when the fit stopped explaining the samples.
-                if pair.recent_rot.max(pair.recent_pos) > cfg.stale_chi {
+                if pair.recent_rot.max(pair.recent_pos).max(pair.watch.bias_chi()) > cfg.stale_chi {
                     e.stale_at.get_or_insert(t_dev);
                 } else {
                     e.stale_at = None;
@@ -866,13 +982,65 @@ impl Identifier {
         }
     }
 
+    /// Adds a committed link's residuals at this sample to its [`Watch`], against the fit the
+    /// pair is scored with (the known base's X given Y, or its own trusted AX = YB fit) and its
+    /// settled position fit. Nothing is added to the fits.
+    #[allow(clippy::too_many_arguments)]
+    fn watch_link(
+        cfg: &CorrelationConfig,
+        kind: StreamKind,
+        pair: &mut Pair,
+        base: Option<KnownBase>,
+        a: &Isometry3<f64>,
+        p: &Pending,
+        (var_a_rot, var_a_pos): (f64, f64),
+        (omega, speed, timing): (f64, f64, f64),
+    ) {
+        if kind.has_rotation() {
+            let noise = var_a_rot + p.var_rot;
+            let fit = match base.filter(|_| pair.rot.count() > 0) {
+                Some(b) => Some((
+                    pair.rot.x_given_y(&b.y),
+                    b.y,
+                    b.var * pair.rot.base_error_factor(&a.rotation) + noise / pair.rot.weight(),
+                )),
+                None if pair.rot.count() >= cfg.min_fit_samples
+                    && pair.rot.spread() >= cfg.min_fit_spread =>
+                {
+                    Some((pair.rot.x, pair.rot.y, noise * pair.rot.leverage(&a.rotation).min(4.0)))
+                }
+                None => None,
+            };
+            if let Some((x, y, fit_var)) = fit {
+                let sys = omega * omega * timing + cfg.model_floor_rot.powi(2) + fit_var;
+                let r = ((a.rotation * x) * (y * p.pose.rotation).inverse()).scaled_axis();
+                pair.watch.add_rot(r, noise, sys);
+            }
+        }
+        if kind.has_position() && pair.pos.count >= 6 {
+            let ra = a.rotation.to_rotation_matrix().into_inner();
+            let b = &p.pose.translation.vector;
+            if let Some((r, fit_var)) = pair.pos.predict_vec(&ra, &a.translation.vector, b) {
+                let noise = var_a_pos + p.var_pos;
+                let sys = speed * speed * timing + cfg.model_floor_pos.powi(2);
+                // Only a settled fit, as for scoring: one still settling watches its own error.
+                if fit_var <= cfg.settled_fit_ratio * (noise + sys) {
+                    pair.watch.add_pos(r, noise, sys + fit_var);
+                }
+            }
+        }
+    }
+
     /// A moved base (a bumped camera) changes `stage_from_ext` for every stream of the system
     /// at once: every committed link's fit goes stale together (its recent normalised residuals
     /// jump above `stale_chi`). When at least `base_move_links` committed links of one system go
     /// stale with onsets within `base_move_window` of the latest, that is the base, not the
     /// sensors: every pair of the system restarts from scratch (no pair keeps a stale fit, none
     /// gets a head start), and the links are held until fresh evidence confirms or refutes each.
-    /// One stale link alone is a moved sensor and is dropped as usual.
+    /// One stale link alone is a moved sensor ([`Self::drop_moved_sensors`]). Onsets come from
+    /// each link's [`Watch`] at every sample, so a bump shows on all links within a few samples
+    /// of each other, not at each link's next informative step (0.5 s apart and more on a
+    /// skeleton whose hands and head step at different times).
     fn detect_base_move(&mut self) {
         let cfg = &self.cfg;
         let mut systems: Vec<SystemId> = self.ext.iter().map(|e| e.system).collect();
@@ -888,6 +1056,7 @@ impl Identifier {
             let Some(&hi) = stale.iter().max() else { continue };
             let recent = |t: &Timestamp| hi - *t <= cfg.base_move_window;
             if stale.iter().filter(|t| recent(t)).count() < cfg.base_move_links {
+                Self::drop_moved_sensors(cfg, &mut self.ext, sys);
                 continue;
             }
             for e in self.ext.iter_mut().filter(|e| e.system == sys) {
@@ -899,6 +1068,37 @@ impl Identifier {
                     *p = Pair::new(p.device);
                 }
             }
+        }
+    }
+
+    /// A committed link that has stayed stale at every sample for `base_move_window` while
+    /// another committed link of its system kept fitting over the same time is a sensor that
+    /// moved on its own, not the base (which would have shown in every link's [`Watch`] within
+    /// that window): it is dropped now, and its pair restarts, instead of waiting for the
+    /// forgotten evidence to fall below `keep_llr`. A system with one committed link cannot
+    /// tell the two apart and keeps the usual way.
+    fn drop_moved_sensors(cfg: &CorrelationConfig, ext: &mut [ExtStream], sys: SystemId) {
+        let watched = |e: &ExtStream| {
+            e.linked.and_then(|d| e.pairs.iter().find(|p| p.device == d)).and_then(|p| {
+                p.watch.last.filter(|_| p.watch.n_rot.max(p.watch.n_pos) >= WATCH_MIN)
+            })
+        };
+        let fresh: Vec<(StreamId, Timestamp)> = ext
+            .iter()
+            .filter(|e| e.system == sys && !e.held && e.stale_at.is_none())
+            .filter_map(|e| Some((e.id, watched(e)?)))
+            .collect();
+        for e in ext.iter_mut().filter(|e| e.system == sys && !e.held) {
+            let (Some(t0), Some(last)) = (e.stale_at, watched(e)) else { continue };
+            let since = t0 + cfg.base_move_window;
+            if last < since || !fresh.iter().any(|&(id, t)| id != e.id && t >= since) {
+                continue;
+            }
+            if let Some(p) = e.linked.and_then(|d| e.pairs.iter_mut().find(|p| p.device == d)) {
+                p.reset();
+            }
+            e.linked = None;
+            e.stale_at = None;
         }
     }
 
@@ -998,6 +1198,7 @@ impl Identifier {
                         assigned_dev.iter().enumerate().any(|(k2, a)| k2 != k && *a == Some(d));
                     p.llr > -cfg.keep_llr && p.llr < cfg.keep_llr && !taken
                 });
+                let was = e.linked;
                 e.linked = match best {
                     Some((d, m, j)) if m >= cfg.commit_margin && committable(&e.pairs[j]) => {
                         Some(d)
@@ -1005,6 +1206,15 @@ impl Identifier {
                     _ => keep.or(held),
                 };
                 e.held &= held.is_some() && e.linked == held;
+                if e.linked != was {
+                    // A new link's watch starts with it (a pair linked before may carry one).
+                    if let Some(p) =
+                        e.linked.and_then(|d| e.pairs.iter_mut().find(|p| p.device == d))
+                    {
+                        p.watch = Watch::default();
+                    }
+                    e.stale_at = None;
+                }
                 let (device, score) = match (e.linked, best) {
                     (Some(d), Some((bd, m, _))) if bd == d => (Some(d), m),
                     (Some(d), _) => (Some(d), 0.0),
@@ -1656,5 +1866,37 @@ mod tests {
         let s2 = 1e-4;
         assert!(sample_llr(s2, s2, 9.0 * s2) > 1.5);
         assert!(sample_llr(25.0 * s2, s2, 9.0 * s2) < -10.0);
+    }
+
+    /// A committed link's watch: residual vectors of 3° RMS noise about zero never look like a
+    /// bias over 2000 samples, and a constant 8° shift of them (a bumped base) does within six
+    /// samples, although the squared residual alone (8² + 3² against 3²) is hardly twice the
+    /// usual spread of one sample's.
+    #[test]
+    fn a_watch_sees_an_eight_degree_bias_under_three_degrees_of_noise_within_six_samples() {
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let sigma = 3f64.to_radians();
+        let normal = Normal::new(0.0, sigma / 3f64.sqrt()).unwrap();
+        let mut noise = move || {
+            Vector3::new(normal.sample(&mut rng), normal.sample(&mut rng), normal.sample(&mut rng))
+        };
+        let floor = 0.3f64.to_radians().powi(2);
+        let mut w = Watch::default();
+        let mut worst: f64 = 0.0;
+        for _ in 0..2000 {
+            w.add_rot(noise(), sigma * sigma, floor);
+            worst = worst.max(w.bias_chi());
+        }
+        let stale = CorrelationConfig::default().stale_chi;
+        assert!(worst < stale, "noise alone reached {worst}");
+        let bias = Vector3::new(0.0, 8f64.to_radians(), 0.0);
+        let n = (1..=30)
+            .find(|_| {
+                w.add_rot(bias + noise(), sigma * sigma, floor);
+                w.bias_chi() > stale
+            })
+            .expect("the bias is seen");
+        assert!(n <= 6, "seen after {n} samples");
     }
 }

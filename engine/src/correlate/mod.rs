@@ -106,11 +106,14 @@ pub struct CorrelationConfig {
     /// the measurement noise variance (the fit has settled).
     pub settled_fit_ratio: f64,
     /// A committed link's fit is stale when the short-memory mean of its normalised residuals
-    /// exceeds this (a rigid link's is about 1).
+    /// on the informative steps, or the normalised squared short-memory mean of its residual
+    /// vectors at every sample (a bias), exceeds this (a rigid link's are about 1).
     pub stale_chi: f64,
     /// A base move: at least this many committed links of one system whose fits went stale with
     /// onsets within `base_move_window` of each other (a moved sensor goes stale alone); every
     /// pair of the system then restarts and the links are held until fresh evidence decides.
+    /// A link stale at every sample for `base_move_window` while another link of the system kept
+    /// fitting is a moved sensor and is dropped then.
     pub base_move_links: usize,
     pub base_move_window: Duration,
     /// Positive evidence of a pair counts once it has scored this many samples.

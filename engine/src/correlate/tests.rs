@@ -56,7 +56,7 @@ fn shared_scenarios_link_nothing_wrong_and_estimate_latency() {
 }
 
 /// After the reattach of `tracker-moved-and-decoys.toml` (tracker 1 from the left hand to the
-/// right hand at 20 s) the old link is dropped and the new one made quickly.
+/// right hand at 20 s) the old link is dropped within a second and the new one made quickly.
 #[test]
 fn a_moved_tracker_is_dropped_and_found_again() {
     let sc = Scenario::load(&Path::new(SHARED).join("tracker-moved-and-decoys.toml")).unwrap();
@@ -86,7 +86,10 @@ fn a_moved_tracker_is_dropped_and_found_again() {
             assert_eq!(link, Some(left), "linked before the move at {t}");
         }
     }
-    assert!(dropped.is_some_and(|d| d <= 2.0), "old link dropped after {dropped:?} s");
+    // Tracker 0's link keeps fitting while tracker 1's is stale at every sample: a moved
+    // sensor, not the base, so its old link goes within a second, not when its forgotten
+    // evidence runs out (1.8-2.0 s).
+    assert!(dropped.is_some_and(|d| d <= 1.0), "old link dropped after {dropped:?} s");
     assert!(relinked.is_some_and(|d| d <= 3.0), "new link after {relinked:?} s");
 }
 
@@ -458,14 +461,8 @@ segment = "left_lower_arm"
     }
 }
 
-/// A bumped camera (base moved by 8° and 6 cm at 20 s) makes every link's fit stale at once:
-/// the system restarts all its pairs together and holds its links, so a neighbour joint with a
-/// fresher fit (an elbow next to the hand) never takes a hand's device, and the hands stay
-/// linked.
-#[test]
-fn a_bumped_base_restarts_its_pairs_together_and_links_no_neighbour() {
-    let reports = run_text(
-        r#"
+/// Hands and elbows of a 30 Hz camera whose base is bumped at 20 s (8° and 6 cm).
+const BUMPED_ELBOWS: &str = r#"
 name = "bumped-elbows"
 duration_s = 40.0
 seed = 1
@@ -515,10 +512,46 @@ segment = "left_lower_leg"
 [[systems.events]]
 at_s = 20.0
 move_base = { translation = [0.0, 0.0, 0.06], rotation_deg = [0.0, -8.0, 0.0] }
-"#,
-        &[1, 2, 3],
-    );
+"#;
+
+/// A bumped camera (base moved by 8° and 6 cm at 20 s) makes every link's fit stale at once:
+/// the system restarts all its pairs together and holds its links, so a neighbour joint with a
+/// fresher fit (an elbow next to the hand) never takes a hand's device, and the hands stay
+/// linked.
+#[test]
+fn a_bumped_base_restarts_its_pairs_together_and_links_no_neighbour() {
+    let reports = run_text(BUMPED_ELBOWS, &[1, 2, 3]);
     for r in &reports {
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
+        assert_eq!(id.correct_links, Some(2), "seed {}: {id:?}", r.seed);
+    }
+}
+
+/// A bump that hardly shows in the residuals of the informative steps: `kinect-bumped` seed 13
+/// (8° and 5 cm under 3° and 15 mm of noise) left the rotation residual means at 3-5.7 against
+/// the stale threshold 6, and each link's positions showed it only at that link's next 5 cm
+/// step, so the hands and the head went stale 0.5-0.6 s apart and two of the three links were
+/// lost. The links' residuals at every sample, averaged as vectors, show the common shift within
+/// a few samples on every link, and the base move restarts the system together.
+#[test]
+fn a_bump_under_the_noise_keeps_every_link() {
+    let r = run_shared("kinect-bumped.toml", 13);
+    let id = &r.identification;
+    assert_eq!(id.wrong_links, Some(0), "{id:?}");
+    assert_eq!(id.correct_links, Some(id.expected_links), "{id:?}");
+}
+
+/// A bumped base is not taken for moved sensors: on the bumped-elbows scene, with the bump a
+/// rotation alone and a smaller one (5°, no translation), no link is dropped on its own
+/// (every link goes stale together, or none does) and nothing wrong is linked.
+#[test]
+fn a_small_pure_rotation_bump_drops_no_link_as_a_moved_sensor() {
+    let text = BUMPED_ELBOWS.replace(
+        "move_base = { translation = [0.0, 0.0, 0.06], rotation_deg = [0.0, -8.0, 0.0] }",
+        "move_base = { rotation_deg = [0.0, 5.0, 0.0] }",
+    );
+    for r in run_text(&text, &[4, 5, 6]) {
         let id = &r.identification;
         assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
         assert_eq!(id.correct_links, Some(2), "seed {}: {id:?}", r.seed);
