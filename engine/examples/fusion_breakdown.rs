@@ -12,7 +12,9 @@
 //! frame-to-frame jump beyond the true motion and when it happened. `BIAS=1` also prints each
 //! segment's mean error vector in its true frame and in stage space (Y up); `ORACLE=1` runs
 //! the real fusion stage behind oracle latency, identification and calibration (to tell fusion
-//! errors from theirs).
+//! errors from theirs). `START=S` scores from S seconds instead of 10 (the report scores from
+//! calibration's convergence, which the first seconds' placement of the trackers weighs on);
+//! `BINS=1` prints the hips', feet's and left knee's errors every ~0.26 s of the first 12 s.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -112,6 +114,16 @@ impl RunHooks for Hooks {
                 }
             }
         }
+        if std::env::var("BINS").is_ok() && t < 12.0 && (t * 90.0).round() as i64 % 23 == 0 {
+            let e = |s: Segment| (fused[s.index()] - real[s.index()]).norm() * 1e3;
+            eprintln!(
+                "t={t:.2} hips {:.0} lfoot {:.0} rfoot {:.0} lknee {:.0}",
+                e(Segment::Hips),
+                e(Segment::LeftFoot),
+                e(Segment::RightFoot),
+                e(Segment::LeftLowerLeg)
+            );
+        }
         if scoring {
             for s in Segment::ALL {
                 let i = s.index();
@@ -176,7 +188,7 @@ fn main() {
         latest: HashMap::new(),
         acc: vec![Acc::default(); SEGMENT_COUNT],
         prev: None,
-        start_s: 10.0,
+        start_s: std::env::var("START").ok().and_then(|v| v.parse().ok()).unwrap_or(10.0),
     };
     if std::env::var("BONES").is_ok() {
         let mut ps = SegmentPoses::new();

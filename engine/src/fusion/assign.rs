@@ -67,6 +67,15 @@ const HAND_DISTANCE_SIGMA: f64 = 0.08;
 pub const EVIDENCE_TAU_S: f64 = 3.0;
 /// Evidence (s of samples) needed before anything is committed.
 const MIN_EVIDENCE_S: f64 = 2.0;
+/// Evidence (s) needed before a foot is committed: about one stride, after which a lifted
+/// foot's height quantile has come down to the floor, which no other candidate's does (the
+/// margin and "not on the body" tests still decide; a decoy is kept off by them, not by
+/// waiting). Until a foot is placed its leg hangs from the template while the user walks:
+/// 300-700 mm off on lighthouse seed 1 in the 2 s after calibration. Torso trackers keep
+/// [`MIN_EVIDENCE_S`]: the belt and the chest differ by their mean height under the lean and the
+/// heading's wobble, which takes longer to average (at 1 s the belt tracker of tracker-moved on
+/// other clips went to the chest more often: seed 2 on cmu_01_01 79 -> 84 mm).
+const MIN_FOOT_EVIDENCE_S: f64 = 1.0;
 /// Cost of "not on the body": a tracker whose best mean squared normalised distance (three
 /// dimensions) is above this is on none of the candidates.
 pub const NOT_ON_BODY_COST: f64 = 16.0;
@@ -205,13 +214,17 @@ impl Assigner {
             *m2 += w * (dist * dist - *m2);
         }
         self.evidence_s = (self.evidence_s + dt).min(EVIDENCE_TAU_S);
-        if self.evidence_s < MIN_EVIDENCE_S.min(EVIDENCE_TAU_S) {
+        if self.evidence_s < MIN_FOOT_EVIDENCE_S.min(EVIDENCE_TAU_S) {
             return self.assigned;
         }
         let cost = self.costs();
         let mut order: Vec<usize> = (0..CANDIDATES.len()).collect();
         order.sort_by(|a, b| cost[*a].total_cmp(&cost[*b]));
         let (best, second) = (order[0], order[1]);
+        let foot = matches!(CANDIDATES[best], Segment::LeftFoot | Segment::RightFoot);
+        if !foot && self.evidence_s < MIN_EVIDENCE_S.min(EVIDENCE_TAU_S) {
+            return self.assigned;
+        }
         let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
         // Dropped only when clearly off the body: a foot's cost comes near the "not on the
         // body" cost in a stride, and each drop restarts the mount's learning. (A margin against
@@ -305,6 +318,23 @@ mod tests {
         assert_eq!(a[1].assigned(), Some(Segment::LeftFoot));
         assert_eq!(a[2].assigned(), Some(Segment::RightFoot));
         assert_eq!(a[3].assigned(), None);
+    }
+
+    #[test]
+    fn a_walks_feet_are_placed_after_a_second_and_a_half() {
+        // One and a half strides of this walk: a lifted foot's quantile has come down, the
+        // evidence is clear ([`MIN_FOOT_EVIDENCE_S`]).
+        let mut a: Vec<Assigner> = (0..4).map(|_| Assigner::default()).collect();
+        let decoy = Vector3::new(0.3, 0.8, 0.0);
+        run(&mut a, 0.0, 1.5, |t| {
+            let [h, l, r] = Walk::trackers(t);
+            vec![h, l, r, decoy]
+        });
+        assert_eq!(a[1].assigned(), Some(Segment::LeftFoot));
+        assert_eq!(a[2].assigned(), Some(Segment::RightFoot));
+        assert_eq!(a[3].assigned(), None);
+        // The belt waits for the torso's evidence.
+        assert_eq!(a[0].assigned(), None);
     }
 
     #[test]
