@@ -26,7 +26,12 @@
 //!   on equal data.
 //!   The rotation samples a pair took before the base was known (at most `MAX_UNSCORED`, since
 //!   its last reset) are scored against it, in order, as soon as it is: the base is a constant
-//!   of the system, so the motion before the first link is evidence too.
+//!   of the system, so the motion before the first link is evidence too. Such a test needs no
+//!   spread, only independent samples, so with the base known (and, for the samples kept for
+//!   it, before) a pair samples at `known_base_rotation_step` (1°) instead of
+//!   `min_rotation_step`; the noise rule (`step_noise_ratio` times the pair's noise) still
+//!   holds, so a 3° skeleton joint samples as before. The pair's own AX = YB fit, whose memory
+//!   is counted in samples, takes only the coarse steps.
 //! - **Evidence**: each new sample's *predictive* residual `r = Log((R_A R_X)ᵀ R_Y R_B)` against
 //!   the fit of the previous samples, so a fit cannot explain away the sample it is tested on.
 //!   Linked: `r ~ N(0, s²/3·I)`, `s² = σ_A² + σ_B² + ‖ω_A‖²(σ_τ² + σ_jitter²) + floor²`
@@ -398,6 +403,10 @@ struct Pair {
     /// Device and stream poses at the pair's previous rotation / position sample.
     last_a: Option<Isometry3<f64>>,
     last_b: Option<Isometry3<f64>>,
+    /// Device and stream poses at the pair's previous rotation sample of any kind, including
+    /// those kept only for a base (at the known-base step).
+    last_a_fine: Option<Isometry3<f64>>,
+    last_b_fine: Option<Isometry3<f64>>,
     last_a_pos: Option<Isometry3<f64>>,
     last_b_pos: Option<Isometry3<f64>>,
     llr: f64,
@@ -437,6 +446,8 @@ impl Pair {
             pos: PositionFit::default(),
             last_a: None,
             last_b: None,
+            last_a_fine: None,
+            last_b_fine: None,
             last_a_pos: None,
             last_b_pos: None,
             llr: 0.0,
@@ -491,6 +502,14 @@ impl Pair {
         self.chi_w = self.chi_w * cfg.forgetting + 1.0;
         self.recent_rot = (1.0 - RECENT) * self.recent_rot + RECENT * r2 / s2;
         l
+    }
+
+    /// Keeps a rotation sample for the system's base (the newest `MAX_UNSCORED`).
+    fn keep_unscored(&mut self, u: Unscored) {
+        if self.unscored.len() == MAX_UNSCORED {
+            self.unscored.pop_front();
+        }
+        self.unscored.push_back(u);
     }
 
     /// Scores, in order, the rotation samples the pair took before its system's base was known,
@@ -737,27 +756,65 @@ impl Identifier {
             let mut l_sum: Option<f64> = None;
             if e.kind.has_rotation() {
                 let da = pair.last_a.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
-                let noise = (var_a_rot + p.var_rot).sqrt();
-                let step_a = cfg.min_rotation_step.max(cfg.step_noise_ratio * noise);
-                let step_b = step_a.max(4.0 * p.var_rot.sqrt());
                 let db =
                     pair.last_b.map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
+                let noise = (var_a_rot + p.var_rot).sqrt();
+                let young = pair.rot.count() < cfg.min_fit_samples;
+                // A pair of a system whose base is known is tested for a constant X alone,
+                // which one axis of motion already shows and one earlier sample already
+                // fits; its own AX = YB fit, which needs rotation about two axes and is then
+                // still less certain, is not used.
+                let known = base.filter(|_| pair.rot.count() > 0);
+                let own = !young
+                    && known.is_none()
+                    && pair.rot.spread() >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
+                // Device and stream steps for a floor: at least `step_noise_ratio` times the
+                // pair's noise, and a stream-triggered one 4σ of the stream's own.
+                let steps = |floor: f64| {
+                    let step_a = floor.max(cfg.step_noise_ratio * noise);
+                    (step_a, step_a.max(4.0 * p.var_rot.sqrt()))
+                };
+                // With the base known a smaller turn is already a new test of the constant X.
+                let (step_a, step_b) = steps(if known.is_some() {
+                    cfg.known_base_rotation_step
+                } else {
+                    cfg.min_rotation_step
+                });
                 let device_triggered = da >= step_a;
-                if device_triggered || db >= step_b {
-                    let young = pair.rot.count() < cfg.min_fit_samples;
-                    // A pair of a system whose base is known is tested for a constant X alone,
-                    // which one axis of motion already shows and one earlier sample already
-                    // fits; its own AX = YB fit, which needs rotation about two axes and is then
-                    // still less certain, is not used.
-                    let known = base.filter(|_| pair.rot.count() > 0);
-                    let own = !young
-                        && known.is_none()
-                        && pair.rot.spread()
-                            >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
-                    let s2 = var_a_rot
-                        + p.var_rot
-                        + omega * omega * timing
-                        + cfg.model_floor_rot * cfg.model_floor_rot;
+                let s2 = var_a_rot
+                    + p.var_rot
+                    + omega * omega * timing
+                    + cfg.model_floor_rot * cfg.model_floor_rot;
+                // A pair of a system with positions (which gets a base at its first link) that
+                // cannot score yet keeps samples for the base at the known-base step too, as
+                // they would have been taken had the base been known: a head that turns slowly
+                // before the hand's link otherwise brings only a few to it. Its own AX = YB fit
+                // still takes only the coarse steps (its memory is counted in samples).
+                let (fine_a, fine_b) = steps(cfg.known_base_rotation_step);
+                let dfa =
+                    pair.last_a_fine.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
+                let dfb = pair
+                    .last_b_fine
+                    .map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
+                let coarse = device_triggered || db >= step_b;
+                if !coarse
+                    && known.is_none()
+                    && !own
+                    && e.kind.has_position()
+                    && pair.rot.count() > 0
+                    && (dfa >= fine_a || dfb >= fine_b)
+                {
+                    pair.keep_unscored(Unscored {
+                        a: a.rotation,
+                        b: p.pose.rotation,
+                        s2,
+                        device_triggered: dfa >= fine_a,
+                        time: t_dev,
+                    });
+                    pair.last_a_fine = Some(a);
+                    pair.last_b_fine = Some(p.pose);
+                }
+                if coarse {
                     // The fit's own error adds to the prediction's (regression leverage; with Y
                     // known every sample tells X alike, so it is 1/W), and so does the known
                     // base's.
@@ -777,10 +834,7 @@ impl Identifier {
                             ))
                         }
                         None => {
-                            if pair.unscored.len() == MAX_UNSCORED {
-                                pair.unscored.pop_front();
-                            }
-                            pair.unscored.push_back(Unscored {
+                            pair.keep_unscored(Unscored {
                                 a: a.rotation,
                                 b: p.pose.rotation,
                                 s2,
@@ -797,6 +851,8 @@ impl Identifier {
                     pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
                     pair.last_a = Some(a);
                     pair.last_b = Some(p.pose);
+                    pair.last_a_fine = Some(a);
+                    pair.last_b_fine = Some(p.pose);
                 }
             }
             if e.kind.has_position() {

@@ -72,6 +72,11 @@ pub struct CorrelationConfig {
     pub min_rotation_step: f64,
     /// ... and by at least this many times the pair's combined rotation noise.
     pub step_noise_ratio: f64,
+    /// The same floor for a pair whose system's base is known, and for the samples a pair of a
+    /// system with positions keeps for its base before (rad): each is then an absolute test of
+    /// one constant X (residual against `R_Y`, not a step of an AX = YB fit), so a smaller turn
+    /// already adds an independent test; the noise rule below still holds.
+    pub known_base_rotation_step: f64,
     /// The fit's spread threshold is also at least this many times the pair's noise.
     pub spread_noise_ratio: f64,
     /// A pair is committed only if the mean of its normalised residuals is within this many
@@ -161,6 +166,7 @@ impl Default for CorrelationConfig {
             min_speed_std: 0.05,
             min_unlinked_correlation: 0.6,
             min_rotation_step: 5f64.to_radians(),
+            known_base_rotation_step: 1f64.to_radians(),
             step_noise_ratio: 2.0,
             spread_noise_ratio: 2.0,
             consistency_sigmas: 3.0,

@@ -55,6 +55,24 @@ fn shared_scenarios_link_nothing_wrong_and_estimate_latency() {
     }
 }
 
+/// Issue 3: a 6DoF tracker on a slowly turning head links within 2 s of the first motion. Once
+/// the hand's link gives the lighthouse base, the head is a constant-X test, whose samples are
+/// taken (and were kept before the base) at the known-base step of 1°, not only at the 5° steps
+/// an AX = YB fit needs: it was 2.1 s (lighthouse) and 2.4 s (moved tracker) with 5° steps only.
+#[test]
+fn a_six_dof_head_links_within_two_seconds() {
+    for name in ["headset-and-lighthouse-trackers.toml", "tracker-moved-and-decoys.toml"] {
+        let r = run_shared(name, 1);
+        let head: Vec<_> =
+            r.identification.links.iter().filter(|l| l.truth.as_deref() == Some("head")).collect();
+        assert!(!head.is_empty(), "{name}: no head tracker");
+        for l in head {
+            let t = l.first_correct_s;
+            assert!(t.is_some_and(|t| t <= 2.0), "{name}: head linked after {t:?} s");
+        }
+    }
+}
+
 /// After the reattach of `tracker-moved-and-decoys.toml` (tracker 1 from the left hand to the
 /// right hand at 20 s) the old link is dropped and the new one made quickly.
 #[test]
