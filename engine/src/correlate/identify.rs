@@ -399,6 +399,9 @@ impl PositionFit {
 struct Pair {
     device: StreamId,
     rot: RotationFit,
+    /// Every rotation sample the pair took (at the known-base step where that applies), for
+    /// the constant X given a known base; `rot` takes the coarse steps only.
+    xfit: RotationFit,
     pos: PositionFit,
     /// Device and stream poses at the pair's previous rotation / position sample.
     last_a: Option<Isometry3<f64>>,
@@ -443,6 +446,7 @@ impl Pair {
         Pair {
             device,
             rot: RotationFit::default(),
+            xfit: RotationFit::default(),
             pos: PositionFit::default(),
             last_a: None,
             last_b: None,
@@ -755,16 +759,20 @@ impl Identifier {
             // head that translates a lot but turns little still gathers evidence.
             let mut l_sum: Option<f64> = None;
             if e.kind.has_rotation() {
-                let da = pair.last_a.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
-                let db =
-                    pair.last_b.map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
+                let angle = |l: Option<Isometry3<f64>>, r: &UnitQuaternion<f64>| {
+                    l.map_or(f64::INFINITY, |l| l.rotation.angle_to(r))
+                };
+                let (da, db) =
+                    (angle(pair.last_a, &a.rotation), angle(pair.last_b, &p.pose.rotation));
+                let dfa = angle(pair.last_a_fine, &a.rotation);
+                let dfb = angle(pair.last_b_fine, &p.pose.rotation);
                 let noise = (var_a_rot + p.var_rot).sqrt();
                 let young = pair.rot.count() < cfg.min_fit_samples;
                 // A pair of a system whose base is known is tested for a constant X alone,
                 // which one axis of motion already shows and one earlier sample already
                 // fits; its own AX = YB fit, which needs rotation about two axes and is then
                 // still less certain, is not used.
-                let known = base.filter(|_| pair.rot.count() > 0);
+                let known = base.filter(|_| pair.xfit.count() > 0);
                 let own = !young
                     && known.is_none()
                     && pair.rot.spread() >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
@@ -774,57 +782,36 @@ impl Identifier {
                     let step_a = floor.max(cfg.step_noise_ratio * noise);
                     (step_a, step_a.max(4.0 * p.var_rot.sqrt()))
                 };
-                // With the base known a smaller turn is already a new test of the constant X.
-                let (step_a, step_b) = steps(if known.is_some() {
-                    cfg.known_base_rotation_step
-                } else {
-                    cfg.min_rotation_step
-                });
-                let device_triggered = da >= step_a;
-                let s2 = var_a_rot
-                    + p.var_rot
-                    + omega * omega * timing
-                    + cfg.model_floor_rot * cfg.model_floor_rot;
-                // A pair of a system with positions (which gets a base at its first link) that
-                // cannot score yet keeps samples for the base at the known-base step too, as
-                // they would have been taken had the base been known: a head that turns slowly
-                // before the hand's link otherwise brings only a few to it. Its own AX = YB fit
-                // still takes only the coarse steps (its memory is counted in samples).
+                let (step_a, step_b) = steps(cfg.min_rotation_step);
                 let (fine_a, fine_b) = steps(cfg.known_base_rotation_step);
-                let dfa =
-                    pair.last_a_fine.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
-                let dfb = pair
-                    .last_b_fine
-                    .map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
-                let coarse = device_triggered || db >= step_b;
-                if !coarse
-                    && known.is_none()
-                    && !own
-                    && e.kind.has_position()
-                    && pair.rot.count() > 0
-                    && (dfa >= fine_a || dfb >= fine_b)
-                {
-                    pair.keep_unscored(Unscored {
-                        a: a.rotation,
-                        b: p.pose.rotation,
-                        s2,
-                        device_triggered: dfa >= fine_a,
-                        time: t_dev,
-                    });
-                    pair.last_a_fine = Some(a);
-                    pair.last_b_fine = Some(p.pose);
-                }
-                if coarse {
+                // The pair's own AX = YB fit takes the coarse steps only (its memory is counted
+                // in samples, and its spread decides which link gives the base).
+                let coarse = da >= step_a || db >= step_b;
+                // A constant-X test against a known base, and the samples a pair of a system
+                // with positions (which gets a base at its first link) keeps for one, take the
+                // known-base step: a smaller turn is already a new test of the constant X, and
+                // a head that turns slowly before the hand's link brings more samples to it.
+                let fine = known.is_some() || (!own && e.kind.has_position());
+                let (take, device_triggered) = if fine {
+                    (dfa >= fine_a || dfb >= fine_b, dfa >= fine_a)
+                } else {
+                    (coarse, da >= step_a)
+                };
+                if take {
+                    let s2 = var_a_rot
+                        + p.var_rot
+                        + omega * omega * timing
+                        + cfg.model_floor_rot * cfg.model_floor_rot;
                     // The fit's own error adds to the prediction's (regression leverage; with Y
                     // known every sample tells X alike, so it is 1/W), and so does the known
                     // base's.
                     let scored = match known {
                         Some(b) => {
                             pair.replay_unscored(cfg, &b);
-                            let x = pair.rot.x_given_y(&b.y);
+                            let x = pair.xfit.x_given_y(&b.y);
                             let r = (a.rotation * x).angle_to(&(b.y * p.pose.rotation));
-                            let base_var = b.var * pair.rot.base_error_factor(&a.rotation);
-                            Some(((s2 + base_var) * (1.0 + 1.0 / pair.rot.weight()), r * r))
+                            let base_var = b.var * pair.xfit.base_error_factor(&a.rotation);
+                            Some(((s2 + base_var) * (1.0 + 1.0 / pair.xfit.weight()), r * r))
                         }
                         None if own => {
                             pair.unscored.clear();
@@ -848,11 +835,14 @@ impl Identifier {
                         *l_sum.get_or_insert(0.0) +=
                             pair.score_rotation(cfg, r2, s2, device_triggered);
                     }
+                    pair.xfit.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
+                    pair.last_a_fine = Some(a);
+                    pair.last_b_fine = Some(p.pose);
+                }
+                if coarse {
                     pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
                     pair.last_a = Some(a);
                     pair.last_b = Some(p.pose);
-                    pair.last_a_fine = Some(a);
-                    pair.last_b_fine = Some(p.pose);
                 }
             }
             if e.kind.has_position() {
