@@ -26,7 +26,12 @@
 //!   on equal data.
 //!   The rotation samples a pair took before the base was known (at most `MAX_UNSCORED`, since
 //!   its last reset) are scored against it, in order, as soon as it is: the base is a constant
-//!   of the system, so the motion before the first link is evidence too.
+//!   of the system, so the motion before the first link is evidence too. Such a test needs no
+//!   spread, only independent samples, so with the base known (and, for the samples kept for
+//!   it, before) a pair samples at `known_base_rotation_step` (1°) instead of
+//!   `min_rotation_step`; the noise rule (`step_noise_ratio` times the pair's noise) still
+//!   holds, so a 3° skeleton joint samples as before. The pair's own AX = YB fit, whose memory
+//!   is counted in samples, takes only the coarse steps.
 //! - **Evidence**: each new sample's *predictive* residual `r = Log((R_A R_X)ᵀ R_Y R_B)` against
 //!   the fit of the previous samples, so a fit cannot explain away the sample it is tested on.
 //!   Linked: `r ~ N(0, s²/3·I)`, `s² = σ_A² + σ_B² + ‖ω_A‖²(σ_τ² + σ_jitter²) + floor²`
@@ -409,10 +414,17 @@ impl PositionFit {
 struct Pair {
     device: StreamId,
     rot: RotationFit,
+    /// Every rotation sample the pair took (at the known-base step where that applies), for
+    /// the constant X given a known base; `rot` takes the coarse steps only.
+    xfit: RotationFit,
     pos: PositionFit,
     /// Device and stream poses at the pair's previous rotation / position sample.
     last_a: Option<Isometry3<f64>>,
     last_b: Option<Isometry3<f64>>,
+    /// Device and stream poses at the pair's previous rotation sample of any kind, including
+    /// those kept only for a base (at the known-base step).
+    last_a_fine: Option<Isometry3<f64>>,
+    last_b_fine: Option<Isometry3<f64>>,
     last_a_pos: Option<Isometry3<f64>>,
     last_b_pos: Option<Isometry3<f64>>,
     llr: f64,
@@ -452,9 +464,12 @@ impl Pair {
         Pair {
             device,
             rot: RotationFit::default(),
+            xfit: RotationFit::default(),
             pos: PositionFit::default(),
             last_a: None,
             last_b: None,
+            last_a_fine: None,
+            last_b_fine: None,
             last_a_pos: None,
             last_b_pos: None,
             llr: 0.0,
@@ -510,6 +525,14 @@ impl Pair {
         self.chi_w = self.chi_w * cfg.forgetting + 1.0;
         self.recent_rot = (1.0 - RECENT) * self.recent_rot + RECENT * r2 / s2;
         l
+    }
+
+    /// Keeps a rotation sample for the system's base (the newest `MAX_UNSCORED`).
+    fn keep_unscored(&mut self, u: Unscored) {
+        if self.unscored.len() == MAX_UNSCORED {
+            self.unscored.pop_front();
+        }
+        self.unscored.push_back(u);
     }
 
     /// Scores, in order, the rotation samples the pair took before its system's base was known,
@@ -852,24 +875,45 @@ impl Identifier {
             // head that translates a lot but turns little still gathers evidence.
             let mut l_sum: Option<f64> = None;
             if e.kind.has_rotation() {
-                let da = pair.last_a.map_or(f64::INFINITY, |l| l.rotation.angle_to(&a.rotation));
+                let angle = |l: Option<Isometry3<f64>>, r: &UnitQuaternion<f64>| {
+                    l.map_or(f64::INFINITY, |l| l.rotation.angle_to(r))
+                };
+                let (da, db) =
+                    (angle(pair.last_a, &a.rotation), angle(pair.last_b, &p.pose.rotation));
+                let dfa = angle(pair.last_a_fine, &a.rotation);
+                let dfb = angle(pair.last_b_fine, &p.pose.rotation);
                 let noise = (var_a_rot + p.var_rot).sqrt();
-                let step_a = cfg.min_rotation_step.max(cfg.step_noise_ratio * noise);
-                let step_b = step_a.max(4.0 * p.var_rot.sqrt());
-                let db =
-                    pair.last_b.map_or(f64::INFINITY, |l| l.rotation.angle_to(&p.pose.rotation));
-                let device_triggered = da >= step_a;
-                if device_triggered || db >= step_b {
-                    let young = pair.rot.count() < cfg.min_fit_samples;
-                    // A pair of a system whose base is known is tested for a constant X alone,
-                    // which one axis of motion already shows and one earlier sample already
-                    // fits; its own AX = YB fit, which needs rotation about two axes and is then
-                    // still less certain, is not used.
-                    let known = base.filter(|_| pair.rot.count() > 0);
-                    let own = !young
-                        && known.is_none()
-                        && pair.rot.spread()
-                            >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
+                let young = pair.rot.count() < cfg.min_fit_samples;
+                // A pair of a system whose base is known is tested for a constant X alone,
+                // which one axis of motion already shows and one earlier sample already
+                // fits; its own AX = YB fit, which needs rotation about two axes and is then
+                // still less certain, is not used.
+                let known = base.filter(|_| pair.xfit.count() > 0);
+                let own = !young
+                    && known.is_none()
+                    && pair.rot.spread() >= cfg.min_fit_spread.max(cfg.spread_noise_ratio * noise);
+                // Device and stream steps for a floor: at least `step_noise_ratio` times the
+                // pair's noise, and a stream-triggered one 4σ of the stream's own.
+                let steps = |floor: f64| {
+                    let step_a = floor.max(cfg.step_noise_ratio * noise);
+                    (step_a, step_a.max(4.0 * p.var_rot.sqrt()))
+                };
+                let (step_a, step_b) = steps(cfg.min_rotation_step);
+                let (fine_a, fine_b) = steps(cfg.known_base_rotation_step);
+                // The pair's own AX = YB fit takes the coarse steps only (its memory is counted
+                // in samples, and its spread decides which link gives the base).
+                let coarse = da >= step_a || db >= step_b;
+                // A constant-X test against a known base, and the samples a pair of a system
+                // with positions (which gets a base at its first link) keeps for one, take the
+                // known-base step: a smaller turn is already a new test of the constant X, and
+                // a head that turns slowly before the hand's link brings more samples to it.
+                let fine = known.is_some() || (!own && e.kind.has_position());
+                let (take, device_triggered) = if fine {
+                    (dfa >= fine_a || dfb >= fine_b, dfa >= fine_a)
+                } else {
+                    (coarse, da >= step_a)
+                };
+                if take {
                     let s2 = var_a_rot
                         + p.var_rot
                         + omega * omega * timing
@@ -880,10 +924,10 @@ impl Identifier {
                     let scored = match known {
                         Some(b) => {
                             pair.replay_unscored(cfg, &b);
-                            let x = pair.rot.x_given_y(&b.y);
+                            let x = pair.xfit.x_given_y(&b.y);
                             let r = (a.rotation * x).angle_to(&(b.y * p.pose.rotation));
-                            let base_var = b.var * pair.rot.base_error_factor(&a.rotation);
-                            Some(((s2 + base_var) * (1.0 + 1.0 / pair.rot.weight()), r * r))
+                            let base_var = b.var * pair.xfit.base_error_factor(&a.rotation);
+                            Some(((s2 + base_var) * (1.0 + 1.0 / pair.xfit.weight()), r * r))
                         }
                         None if own => {
                             pair.unscored.clear();
@@ -893,10 +937,7 @@ impl Identifier {
                             ))
                         }
                         None => {
-                            if pair.unscored.len() == MAX_UNSCORED {
-                                pair.unscored.pop_front();
-                            }
-                            pair.unscored.push_back(Unscored {
+                            pair.keep_unscored(Unscored {
                                 a: a.rotation,
                                 b: p.pose.rotation,
                                 s2,
@@ -910,6 +951,11 @@ impl Identifier {
                         *l_sum.get_or_insert(0.0) +=
                             pair.score_rotation(cfg, r2, s2, device_triggered);
                     }
+                    pair.xfit.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
+                    pair.last_a_fine = Some(a);
+                    pair.last_b_fine = Some(p.pose);
+                }
+                if coarse {
                     pair.rot.add(&a.rotation, &p.pose.rotation, cfg.forgetting);
                     pair.last_a = Some(a);
                     pair.last_b = Some(p.pose);
