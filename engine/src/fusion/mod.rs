@@ -26,11 +26,12 @@
 //!   its name (Kinect joints, VMC bones, IMU body parts; [`crate::skeleton::segment_for_name`]).
 //!   Named skeleton joints define their segment's frame; orientation-only IMUs define theirs
 //!   too, with their bones laid out from the start pose (an IMU leg's knee bend at the start
-//!   corrected from the knee's hinge, [`knee_hinge`]); a linked tracker's offset on its
-//!   segment is learned from the data before it is fused. The runtime devices' offsets on head
-//!   and hands are learned from named skeleton joints when there are any, else taken from the
-//!   body template (the head joint below and behind the eyes, in the headset's own frame;
-//!   hands at the controllers).
+//!   corrected from the knee's hinge, [`knee_hinge`]; the torso's length, when the hips and
+//!   legs are IMUs only, from the head's motion over a planted foot, [`body_size`]); a linked
+//!   tracker's offset on its segment is learned from the data before it is fused. The runtime
+//!   devices' offsets on head and hands are learned from named skeleton joints when there are
+//!   any, else taken from the body template (the head joint below and behind the eyes, in the
+//!   headset's own frame; hands at the controllers).
 //! - A tracker with neither a name nor a link is placed by its movement ([`assign`]): the
 //!   segment it is worn on, or none (a decoy). Its mount rotation on that segment is learned
 //!   first (against the headset's heading for the torso and legs, whose rest frames face it on
@@ -64,6 +65,7 @@
 pub mod arm_ik;
 pub mod arm_reach;
 pub mod assign;
+pub mod body_size;
 pub mod filter;
 pub mod fingers;
 pub mod hips_lever;
@@ -171,6 +173,9 @@ pub struct FusionConfig {
     /// Correct an IMU leg's start layout for a bent-knee start from the knee's hinge
     /// ([`knee_hinge`]; on by default).
     pub learn_knees: bool,
+    /// Learn an orientation-only body's torso and leg lengths from the head's motion over a
+    /// planted foot and the floor ([`body_size`]; on by default).
+    pub learn_body_size: bool,
     /// Place an arm nothing but its controller sees by two-bone inverse kinematics between the
     /// shoulder joint and the controller ([`arm_ik`]; on by default).
     pub arm_ik: bool,
@@ -212,6 +217,7 @@ impl Default for FusionConfig {
             native_body: NativeBodyConfig::default(),
             learn_elbows: true,
             learn_knees: true,
+            learn_body_size: true,
             arm_ik: true,
         }
     }
@@ -364,6 +370,10 @@ pub struct SkeletonFusion {
     knees: [knee_hinge::KneeHinge; 2],
     /// Per hips tracker: where it sits on the hips, across the body ([`hips_lever::HipsLever`]).
     hips_levers: BTreeMap<StreamId, hips_lever::HipsLever>,
+    /// The torso's and legs' lengths of a body whose hips and legs only IMUs see
+    /// ([`body_size`]), with whether the present body is one; kept across restarts.
+    body_size: Option<body_size::BodySize>,
+    imu_body: bool,
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -507,6 +517,8 @@ impl SkeletonFusion {
             elbows: [None; 2],
             knees: Default::default(),
             hips_levers: BTreeMap::new(),
+            body_size: None,
+            imu_body: false,
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -913,13 +925,51 @@ impl SkeletonFusion {
                 }
             }
         }
+        // Hips, thighs and shins seen by orientations only (no position source for any of
+        // them, nor for the torso): their lengths are the template's until [`body_size`] knows.
+        let imu = |s: Segment| matches!(latest[s.index()], Some((_, StreamKind::Orientation)));
+        let placed = |s: Segment| {
+            matches!(latest[s.index()], Some((_, StreamKind::Pose | StreamKind::Position)))
+        };
+        self.imu_body = self.config.learn_body_size
+            && [Segment::Hips, LEGS[0].0, LEGS[0].1, LEGS[1].0, LEGS[1].1].into_iter().all(imu)
+            && !Segment::ALL.into_iter().any(placed);
+        if let (true, Some(t)) = (self.imu_body, self.template.as_ref()) {
+            let ankle = [Segment::Hips, LEGS[0].0, LEGS[0].1, LEGS[0].2]
+                .iter()
+                .map(|s| t.bones[s.index()].y)
+                .sum::<f64>();
+            self.body_size
+                .get_or_insert_with(|| body_size::BodySize::new(ankle, t.scale))
+                .restart();
+        }
         self.body = Some(body);
+        self.apply_body_size();
         self.blend.reset();
         self.t_f = ctx.now;
         for s in Segment::ALL {
             self.apply_learned_bone(s.index());
         }
         true
+    }
+
+    /// The template's bone lengths per segment.
+    fn template_lengths(&self) -> Option<[f64; SEGMENT_COUNT]> {
+        let t = self.template.as_ref()?;
+        Some(std::array::from_fn(|i| t.bones[i].norm()))
+    }
+
+    /// Lays the present IMU body's torso and legs out at the lengths [`body_size`] learned.
+    fn apply_body_size(&mut self) {
+        if !self.imu_body {
+            return;
+        }
+        let Some(len) = self.template_lengths() else { return };
+        // The template's lengths while there is no answer (or it was withdrawn).
+        let scales = self.body_size.as_ref().and_then(|b| b.scales()).unwrap_or((1.0, 1.0));
+        if let Some(body) = self.body.as_mut() {
+            body_size::apply(body, &len, scales);
+        }
     }
 
     /// Learns `segment_from_device` of anchor `ai` from a measurement of its segment's joint.
@@ -1096,6 +1146,7 @@ impl SkeletonFusion {
                     if let Some(body) = self.body.as_mut() {
                         set_leg(body, side, &k, &a);
                     }
+                    self.apply_body_size();
                 }
             }
             Semantics::NativeJoint => {
@@ -1709,6 +1760,15 @@ impl SkeletonFusion {
         if self.last_anchor_t.is_none_or(|a| t_adv - a >= anchor_every) {
             self.apply_anchors(ctx, t_adv);
             self.last_anchor_t = Some(t_adv);
+        }
+        if self.imu_body {
+            let len = self.template_lengths();
+            if let (Some(b), Some(body), Some(len)) =
+                (self.body_size.as_mut(), self.body.as_ref(), len)
+            {
+                b.observe(t_adv.as_secs_f64(), body, &len);
+            }
+            self.apply_body_size();
         }
         // The tracker anchors after this step's information (a source may have become precise
         // or been assigned): the output and the blend's exact joints use the same ones.

@@ -1147,7 +1147,10 @@ fn an_imu_suit_corrects_a_bent_knee_start_from_the_knee_hinge() {
     let joints =
         [Segment::LeftLowerLeg, Segment::LeftFoot, Segment::RightLowerLeg, Segment::RightFoot];
     let run = |learn_knees: bool| {
-        let config = FusionConfig { learn_knees, ..FusionConfig::default() };
+        // The hinge alone: the learned torso length ([`super::body_size`]) moves the hip
+        // joints, and with them every leg joint, the same way with and without it.
+        let config =
+            FusionConfig { learn_knees, learn_body_size: false, ..FusionConfig::default() };
         mean_joint_errors_after_10_s(&sim, config, joints)
     };
     let (hinged, laid_out) = (run(true), run(false));
@@ -1178,4 +1181,34 @@ fn an_imu_suit_learns_its_elbows_from_the_controllers() {
     for (l, o) in learned.iter().zip(&laid_out) {
         assert!(*l < 1.2 * o, "learned {learned:?}, laid out {laid_out:?}");
     }
+}
+
+#[test]
+fn an_imu_suit_learns_a_short_torso_from_the_head_over_its_planted_feet() {
+    // cmu_131_02's subject: head-to-hips 0.38 m against the template's 0.48-0.50 m, so the
+    // template's hips and hip joints sit 7-12 cm low. The answer needs ~300 stance rows (10-20
+    // s of walking), so the errors are taken over 30-60 s.
+    let sim = imu_suit_on("cmu_131_02", 60.0, 3, (60.0, 40.0), 12.0);
+    let joints = [Segment::Hips, Segment::Spine, Segment::LeftUpperLeg, Segment::RightUpperLeg];
+    let run = |learn_body_size: bool| {
+        let config = FusionConfig { learn_body_size, ..FusionConfig::default() };
+        let (mut sum, mut n) = ([0.0; 4], 0.0);
+        run_with_oracle_config(&sim, 60.0, config, |t, _, sk| {
+            if t < 30.0 {
+                return;
+            }
+            for (e, s) in sum.iter_mut().zip(joints) {
+                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
+            }
+            n += 1.0;
+        });
+        assert!(n > 2000.0, "{n}");
+        sum.map(|s| s / n)
+    };
+    let (learned, template) = (run(true), run(false));
+    println!("mean hips/spine/hip joint error (m): learned {learned:.3?}, template {template:.3?}");
+    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
+    assert!(mean(learned) < 0.9 * mean(template), "learned {learned:?}, template {template:?}");
+    assert!(learned[0] < template[0], "learned {learned:?}, template {template:?}");
 }
