@@ -28,8 +28,10 @@
 //! plus the glide: it differs from the output's previous step by at most
 //! `free + 2·max_accel·dt²` (15 mm per 90 Hz frame), whatever the filter or the anchors do, as
 //! long as the offset stays under `max_offset_m`.
-//! Joints copied from the runtime (head, controllers) or marked `exact` (a precise tracker's
-//! joint) pass through untouched: they are the anchors the user sees.
+//! Joints copied from the runtime (head, controllers) pass through untouched: they are the
+//! anchors the user sees. Joints marked `exact` (a precise tracker's joint) are their device's
+//! pose too, except just after they become exact: the way from the previous output to the
+//! device glides away like any correction, then they pass through untouched.
 
 use nalgebra::{Isometry3, Translation3, Vector3};
 
@@ -103,6 +105,8 @@ struct JointBlend {
     /// The velocity of the motion that passed through at the previous call (m/s, rad/s;
     /// `None`: no motion seen yet since a restart).
     u: Option<(Vector3<f64>, Vector3<f64>)>,
+    /// Whether the joint was `exact` at the previous call.
+    exact: bool,
 }
 
 /// The blending state of every body segment.
@@ -191,7 +195,10 @@ impl OutputBlend {
             self.reset();
             for j in joints.iter() {
                 if let Some(seg) = j.body_segment().filter(|_| j.source != JointSource::Runtime) {
-                    self.joints[seg.index()].last_x = Some(j.stage_from_joint);
+                    // A restart has no previous output to glide from: an exact joint is exact.
+                    let i = seg.index();
+                    self.joints[i].last_x = Some(j.stage_from_joint);
+                    self.joints[i].exact = self.exact[i];
                 }
             }
             self.last = Some(t);
@@ -210,7 +217,9 @@ impl OutputBlend {
                 continue;
             }
             if self.exact[i] {
-                self.joints[i] = Self::passed_through(&self.joints[i], j, dt, lp5, lp1);
+                let max_speed = c.max_speed + self.joints[i].speed;
+                self.joints[i] =
+                    Self::passed_through(&self.joints[i], j, dt, (lp5, lp1), max_speed, &c);
                 continue;
             }
             let (Some(x0), x) = (before.get(i), j.stage_from_joint) else { continue };
@@ -266,7 +275,17 @@ impl OutputBlend {
             let max_speed = if self.precise[i] { c.max_speed + speed } else { c.max_speed };
             let (o_p, v_p) = glide(o_p, prev.v_p, decay, max_speed, c.max_accel, dt);
             let (o_r, v_r) = glide(o_r, prev.v_r, decay, c.max_rate, c.max_rate_accel, dt);
-            let b = JointBlend { o_p, o_r, v_p, v_r, velocity, speed, last_x: Some(x), u };
+            let b = JointBlend {
+                o_p,
+                o_r,
+                v_p,
+                v_r,
+                velocity,
+                speed,
+                last_x: Some(x),
+                u,
+                exact: false,
+            };
             j.stage_from_joint = Isometry3::from_parts(
                 Translation3::from(x.translation.vector + b.o_p),
                 so3::exp(&b.o_r) * x.rotation,
@@ -276,26 +295,64 @@ impl OutputBlend {
         self.last = Some(t);
     }
 
-    /// The state of an `exact` joint, passed through untouched: its pose and motion are kept as
-    /// if they had been the output's glide, so that when it stops being exact (its tracker drops
-    /// out) the filter's pose is blended in from where the joint was, not snapped to.
+    /// The state of an `exact` joint, reported as its device shows it: its pose and motion are
+    /// kept as if they had been the output's glide, so that when it stops being exact (its
+    /// tracker drops out) the filter's pose is blended in from where the joint was, not snapped
+    /// to. The other way round likewise: a joint that becomes exact (a foot tracker placed on
+    /// its foot, a tracker back after a dropout) starts from its previous output, and the
+    /// distance to the device's pose glides away like any correction (same time constant and
+    /// bounds, at the precise joint's speed bound); once it is gone, under 10 µm and 10 µrad,
+    /// the joint is the device's pose untouched.
     fn passed_through(
         prev: &JointBlend,
-        j: &FusedJoint,
+        j: &mut FusedJoint,
         dt: f64,
-        lp5: f64,
-        lp1: f64,
+        (lp5, lp1): (f64, f64),
+        max_speed: f64,
+        c: &BlendConfig,
     ) -> JointBlend {
         let x = j.stage_from_joint;
-        let u = prev.last_x.filter(|_| dt > 0.0).map(|l| {
+        let velocity = prev.velocity + lp5 * (j.linear_velocity - prev.velocity);
+        let speed = prev.speed + lp1 * (velocity.norm() - prev.speed);
+        let moved = |l: &Isometry3<f64>| {
             (
                 (x.translation.vector - l.translation.vector) / dt,
                 so3::log(&(x.rotation * l.rotation.inverse())) / dt,
             )
-        });
-        let velocity = prev.velocity + lp5 * (j.linear_velocity - prev.velocity);
-        let speed = prev.speed + lp1 * (velocity.norm() - prev.speed);
-        JointBlend { velocity, speed, last_x: Some(x), u, ..JointBlend::default() }
+        };
+        let (o_p, o_r, u) = match prev.last_x.filter(|_| dt > 0.0) {
+            // Just became exact: the offset is the whole way from the previous output (the
+            // filter's pose then plus its offset) to the device's pose; the motion that passed
+            // is the glide's.
+            Some(l) if !prev.exact => (
+                l.translation.vector + prev.o_p - x.translation.vector,
+                so3::log(&(so3::exp(&prev.o_r) * l.rotation * x.rotation.inverse())),
+                prev.u,
+            ),
+            Some(l) => (prev.o_p, prev.o_r, Some(moved(&l))),
+            None => (Vector3::zeros(), Vector3::zeros(), None),
+        };
+        let o_p = limit(o_p, c.max_offset_m);
+        let o_r = limit(o_r, c.max_offset_rad);
+        let tau = c.tau_s / (1.0 + speed / c.speed_scale);
+        let decay = if tau > 0.0 { (-dt / tau).exp() } else { 0.0 };
+        let (o_p, v_p) = glide(o_p, prev.v_p, decay, max_speed, c.max_accel, dt);
+        let (o_r, v_r) = glide(o_r, prev.v_r, decay, c.max_rate, c.max_rate_accel, dt);
+        let gone = |o: Vector3<f64>, v: Vector3<f64>| {
+            if o.norm() < 1e-5 {
+                (Vector3::zeros(), Vector3::zeros())
+            } else {
+                (o, v)
+            }
+        };
+        let ((o_p, v_p), (o_r, v_r)) = (gone(o_p, v_p), gone(o_r, v_r));
+        if o_p != Vector3::zeros() || o_r != Vector3::zeros() {
+            j.stage_from_joint = Isometry3::from_parts(
+                Translation3::from(x.translation.vector + o_p),
+                so3::exp(&o_r) * x.rotation,
+            );
+        }
+        JointBlend { o_p, o_r, v_p, v_r, velocity, speed, last_x: Some(x), u, exact: true }
     }
 }
 
@@ -397,6 +454,49 @@ mod tests {
             }
             if k > 135 {
                 assert!((y - x).norm() < 1e-3, "{k}: {}", (y - x).norm());
+            }
+        }
+        assert!(worst < 0.02, "{worst}");
+    }
+
+    /// A joint that becomes exact 60 mm (and 20°) from where its output was (a foot tracker placed
+    /// on its foot, or back after a dropout) glides onto the device's pose within the per-frame
+    /// bound and then is that pose exactly; it had snapped there in one frame.
+    #[test]
+    fn a_joint_that_becomes_exact_glides_onto_its_device() {
+        let mut b = OutputBlend::default();
+        let idx = Segment::LeftFoot.index();
+        let v = Vector3::new(1.0, 0.0, 0.0);
+        let off = Vector3::new(0.0, 0.06, 0.0);
+        let truth = |k: usize| v * (k as f64 / 90.0);
+        let turn = nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.35));
+        let (mut prev, mut worst) = (None::<Vector3<f64>>, 0.0f64);
+        for k in 0..200usize {
+            b.exact[idx] = k >= 45;
+            // The filter's estimate 60 mm off until the tracker's pose is handed, exact.
+            let x = if k < 45 { truth(k) + off } else { truth(k) };
+            let mut bs = vec![Isometry3::identity(); SEGMENT_COUNT];
+            let pose = |p: Vector3<f64>| {
+                let r = if k < 45 { Default::default() } else { turn };
+                Isometry3::from_parts(Translation3::from(p), r)
+            };
+            bs[idx] = pose(x);
+            let mut js = [joint(x, v)];
+            js[0].stage_from_joint = pose(x);
+            let t = Timestamp::from_secs_f64(k as f64 / 90.0);
+            b.apply(t, &mut js, (k > 0).then_some(&bs[..]));
+            let y = js[0].stage_from_joint;
+            let p = y.translation.vector;
+            if let Some(q) = prev {
+                worst = worst.max(((p - q) - v / 90.0).norm());
+            }
+            prev = Some(p);
+            if k == 45 {
+                assert!((p - truth(k)).norm() > 0.05, "no snap onto the device: {}", p - truth(k));
+                assert!(y.rotation.angle_to(&turn) > 0.3, "nor in rotation");
+            }
+            if k > 135 {
+                assert_eq!(y, pose(x), "{k}: the device's pose exactly once the glide is over");
             }
         }
         assert!(worst < 0.02, "{worst}");
