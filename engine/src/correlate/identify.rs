@@ -630,7 +630,8 @@ struct Watch {
     pos_noise: f64,
     pos_sys: f64,
     n_pos: u32,
-    /// Device time of the latest sample watched.
+    /// Device times of the first and the latest sample watched.
+    first: Option<Timestamp>,
     last: Option<Timestamp>,
 }
 
@@ -868,6 +869,7 @@ impl Identifier {
             if e.linked == Some(pair.device) {
                 let dev_var = (var_a_rot, var_a_pos);
                 Self::watch_link(cfg, e.kind, pair, base, &a, p, dev_var, (omega, speed, timing));
+                pair.watch.first.get_or_insert(t_dev);
                 pair.watch.last = Some(t_dev);
             }
             // Each invariant the stream carries is tested on its own informative steps: a pose
@@ -1124,20 +1126,27 @@ impl Identifier {
     /// forgotten evidence to fall below `keep_llr`. A system with one committed link cannot
     /// tell the two apart and keeps the usual way.
     fn drop_moved_sensors(cfg: &CorrelationConfig, ext: &mut [ExtStream], sys: SystemId) {
+        // The first and latest samples a committed link's watch has seen.
         let watched = |e: &ExtStream| {
             e.linked.and_then(|d| e.pairs.iter().find(|p| p.device == d)).and_then(|p| {
-                p.watch.last.filter(|_| p.watch.n_rot.max(p.watch.n_pos) >= WATCH_MIN)
+                let w = &p.watch;
+                Some((w.first?, w.last?)).filter(|_| w.n_rot.max(w.n_pos) >= WATCH_MIN)
             })
         };
-        let fresh: Vec<(StreamId, Timestamp)> = ext
+        let fresh: Vec<(StreamId, Timestamp, Timestamp)> = ext
             .iter()
             .filter(|e| e.system == sys && !e.held && e.stale_at.is_none())
-            .filter_map(|e| Some((e.id, watched(e)?)))
+            .filter_map(|e| watched(e).map(|(first, last)| (e.id, first, last)))
             .collect();
         for e in ext.iter_mut().filter(|e| e.system == sys && !e.held) {
-            let (Some(t0), Some(last)) = (e.stale_at, watched(e)) else { continue };
+            let (Some(t0), Some((_, last))) = (e.stale_at, watched(e)) else { continue };
             let since = t0 + cfg.base_move_window;
-            if last < since || !fresh.iter().any(|&(id, t)| id != e.id && t >= since) {
+            // Another link must have fitted over the whole time: one committed since the onset
+            // (a moved tracker relinked meanwhile) says nothing about the base then.
+            let kept_fitting = |&(id, first, l): &(StreamId, Timestamp, Timestamp)| {
+                id != e.id && first <= t0 && l >= since
+            };
+            if last < since || !fresh.iter().any(kept_fitting) {
                 continue;
             }
             if let Some(p) = e.linked.and_then(|d| e.pairs.iter_mut().find(|p| p.device == d)) {

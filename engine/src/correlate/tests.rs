@@ -77,13 +77,23 @@ fn a_six_dof_head_links_within_two_seconds() {
 /// right hand at 20 s) the old link is dropped within a second and the new one made quickly.
 #[test]
 fn a_moved_tracker_is_dropped_and_found_again() {
+    // Seed 4: the head's link had been dropped as a moved sensor after the relink (the relinked
+    // tracker's brand-new link counted as one that kept fitting).
+    for seed in [1, 4] {
+        moved_tracker_run(seed);
+    }
+}
+
+fn moved_tracker_run(seed: u64) {
     let sc = Scenario::load(&Path::new(SHARED).join("tracker-moved-and-decoys.toml")).unwrap();
-    let sim = Simulation::new(&sc, 1).unwrap();
+    let sim = Simulation::new(&sc, seed).unwrap();
     let mut engine = Engine::new(EngineConfig::default(), Stages::standard());
     sim.register(&mut engine);
     let tracker = sim.systems[0].sensors.iter().find(|s| s.name == "1").unwrap().stream;
     let left = sim.devices.iter().find(|d| d.name == "left_hand").unwrap().stream;
     let right = sim.devices.iter().find(|d| d.name == "right_hand").unwrap().stream;
+    let head_tracker = sim.systems[0].sensors.iter().find(|s| s.name == "0").unwrap().stream;
+    let head = sim.devices.iter().find(|d| d.name == "head").unwrap().stream;
     let samples = sim.generate();
     let (mut next, mut dropped, mut relinked) = (0, None, None);
     for k in 0..=(30.0 * sim.runtime_rate_hz) as usize {
@@ -93,7 +103,12 @@ fn a_moved_tracker_is_dropped_and_found_again() {
             next += 1;
         }
         let t = now.as_secs_f64();
-        let link = engine.step(now).link_of(tracker).and_then(|l| l.linked_device());
+        let snap = engine.step(now);
+        let link = snap.link_of(tracker).and_then(|l| l.linked_device());
+        if t > 15.0 {
+            let head_link = snap.link_of(head_tracker).and_then(|l| l.linked_device());
+            assert_eq!(head_link, Some(head), "seed {seed}: the head tracker's link kept at {t}");
+        }
         if t > 20.0 && dropped.is_none() && link != Some(left) {
             dropped = Some(t - 20.0);
         }
@@ -107,8 +122,8 @@ fn a_moved_tracker_is_dropped_and_found_again() {
     // Tracker 0's link keeps fitting while tracker 1's is stale at every sample: a moved
     // sensor, not the base, so its old link goes within a second, not when its forgotten
     // evidence runs out (1.8-2.0 s).
-    assert!(dropped.is_some_and(|d| d <= 1.0), "old link dropped after {dropped:?} s");
-    assert!(relinked.is_some_and(|d| d <= 3.0), "new link after {relinked:?} s");
+    assert!(dropped.is_some_and(|d| d <= 1.0), "seed {seed}: old link dropped after {dropped:?} s");
+    assert!(relinked.is_some_and(|d| d <= 3.0), "seed {seed}: new link after {relinked:?} s");
 }
 
 /// A still user (procedural idle: less than a centimetre and a degree) for ten minutes, with a
