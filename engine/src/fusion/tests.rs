@@ -1051,9 +1051,22 @@ fn mean_joint_errors_after_10_s<const N: usize>(
     config: FusionConfig,
     segments: [Segment; N],
 ) -> [f64; N] {
+    let (errors, n) = mean_joint_errors(sim, (10.0, 30.0), config, segments);
+    assert!(n > 1700.0, "{n}");
+    errors
+}
+
+/// The mean distance (m) of each of `segments`' fused joints from the truth over an oracle run
+/// with `config` to `to_s`, scored from `from_s` on, and the number of frames scored.
+fn mean_joint_errors<const N: usize>(
+    sim: &Arc<Simulation>,
+    (from_s, to_s): (f64, f64),
+    config: FusionConfig,
+    segments: [Segment; N],
+) -> ([f64; N], f64) {
     let (mut sum, mut n) = ([0.0; N], 0.0);
-    run_with_oracle_config(sim, 30.0, config, |t, _, sk| {
-        if t < 10.0 {
+    run_with_oracle_config(sim, to_s, config, |t, _, sk| {
+        if t < from_s {
             return;
         }
         for (e, s) in sum.iter_mut().zip(segments) {
@@ -1062,8 +1075,7 @@ fn mean_joint_errors_after_10_s<const N: usize>(
         }
         n += 1.0;
     });
-    assert!(n > 1700.0, "{n}");
-    sum.map(|s| s / n)
+    (sum.map(|s| s / n), n)
 }
 
 /// An orientation-only suit (IMUs on the torso, legs and upper arms, each strapped on at a
@@ -1192,19 +1204,9 @@ fn an_imu_suit_learns_a_short_torso_from_the_head_over_its_planted_feet() {
     let joints = [Segment::Hips, Segment::Spine, Segment::LeftUpperLeg, Segment::RightUpperLeg];
     let run = |learn_body_size: bool| {
         let config = FusionConfig { learn_body_size, ..FusionConfig::default() };
-        let (mut sum, mut n) = ([0.0; 4], 0.0);
-        run_with_oracle_config(&sim, 60.0, config, |t, _, sk| {
-            if t < 30.0 {
-                return;
-            }
-            for (e, s) in sum.iter_mut().zip(joints) {
-                let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
-                *e += (fused - sim.motion.segment_pose(s, t).translation.vector).norm();
-            }
-            n += 1.0;
-        });
+        let (errors, n) = mean_joint_errors(&sim, (30.0, 60.0), config, joints);
         assert!(n > 2000.0, "{n}");
-        sum.map(|s| s / n)
+        errors
     };
     let (learned, template) = (run(true), run(false));
     println!("mean hips/spine/hip joint error (m): learned {learned:.3?}, template {template:.3?}");
