@@ -50,11 +50,13 @@
 //!   `gate_min_correlation` times what a rigid pair could reach given both streams' noise is
 //!   vetoed (never gains positive evidence); a noise-dominated stream is never vetoed.
 //! - Samples that arrive before the system's latency is known wait (up to `max_pending`) and
-//!   are scored once it is. Until the system has a committed link, the samples already fed
-//!   (the last `max_pending`) are kept, and fed again, every pair of the stream restarting, when
-//!   the latency estimate moves from the values they were fed at by more than `refeed_sigmas`
-//!   sigmas: a first estimate can be tens of ms off while claiming a frame-scale sigma, and the
-//!   samples it placed would weigh on the fits for dozens of samples.
+//!   are scored once it is. Until a stream has a committed link itself, the samples already fed
+//!   to it (the last `max_pending`) are kept, and fed again, every pair of the stream restarting,
+//!   when the latency estimate moves from the values they were fed at by more than
+//!   `refeed_sigmas` sigmas (of the difference before the system has a link, of the sigma they
+//!   were scored with after it, when the links fuse the latency): a first estimate can be tens
+//!   of ms off while claiming a frame-scale sigma, and the samples it placed would weigh on the
+//!   fits for dozens of samples.
 //! - A pair whose evidence falls below `reset_llr` restarts its fit (a moved sensor is fitted
 //!   afresh instead of fighting its old data).
 //!
@@ -711,6 +713,26 @@ struct FedAt {
 impl FedAt {
     fn with(self, latency: f64, sigma: f64) -> Self {
         FedAt { lo: self.lo.min(latency), hi: self.hi.max(latency), sigma: self.sigma.min(sigma) }
+    }
+
+    /// Whether the samples must be fed again now that the estimate is `latency` ± `sigma` (s).
+    /// Before the system has a link: when it moved by more than `refeed_sigmas` sigmas of the
+    /// difference (or a grid step). After it (for a stream not linked itself): when it moved by
+    /// more than `refeed_sigmas` of the sigma the samples were *scored* with, or a grid step.
+    /// The system's links then fuse the latency, so the estimate is the better one, and the
+    /// samples' residuals hold a timing error their noise model did not allow for: a 30 Hz
+    /// head fed at 59.2 ± 0.98 ms while the truth is 65 ms fails the consistency check for
+    /// seconds after the hands linked.
+    fn moved_beyond(
+        &self,
+        latency: f64,
+        sigma: f64,
+        system_linked: bool,
+        refeed_sigmas: f64,
+    ) -> bool {
+        let moved = (latency - self.lo).abs().max((latency - self.hi).abs());
+        let scale = if system_linked { self.sigma } else { self.sigma.hypot(sigma) };
+        moved > (refeed_sigmas * scale).min(GRID_NS as f64 * 1e-9)
     }
 }
 
@@ -1563,7 +1585,9 @@ impl IdentificationStage for Identifier {
                 l.state != EstimateState::Unknown && l.sigma <= cfg.max_latency_sigma
             };
             let unlinked = !linked_systems.contains(&e.system);
-            if !unlinked {
+            // A stream linked itself rests on its samples; one not yet linked keeps them.
+            let own_unlinked = e.linked.is_none();
+            if !own_unlinked {
                 e.fed.clear();
                 e.fed_at = None;
             }
@@ -1571,15 +1595,13 @@ impl IdentificationStage for Identifier {
             // few windows, can be tens of ms off while claiming frame-scale sigmas) were
             // compared with the wrong device poses: their residuals hold `‖ω‖ Δτ`, which the
             // noise model did not allow for, and they would weigh on the fits for dozens of
-            // samples. Before any link of the system exists (nothing committed rests on them),
-            // every pair of the stream restarts and they are fed again at the new latency.
-            // After that the latency is fused over the links and a move is a real change,
-            // which the links' staleness handles.
+            // samples. While the stream is not linked itself (nothing committed rests on its
+            // pairs), every pair of the stream restarts and they are fed again at the new
+            // latency (see `FedAt::moved_beyond` for when). A linked stream's samples are not
+            // kept: a later move is a real change, which the links' staleness handles.
             if let (Some(l), Some(at)) = (lat.filter(usable), e.fed_at) {
                 let (tau, sigma) = (l.latency.as_secs_f64(), l.sigma.as_secs_f64());
-                let moved = (tau - at.lo).abs().max((tau - at.hi).abs());
-                let limit = (cfg.refeed_sigmas * at.sigma.hypot(sigma)).min(GRID_NS as f64 * 1e-9);
-                if unlinked && moved > limit {
+                if own_unlinked && at.moved_beyond(tau, sigma, !unlinked, cfg.refeed_sigmas) {
                     for p in &mut e.pairs {
                         *p = Pair::new(p.device);
                     }
@@ -1617,7 +1639,7 @@ impl IdentificationStage for Identifier {
                     break;
                 }
                 e.pending.pop_front();
-                if unlinked {
+                if own_unlinked {
                     e.fed.push_back(p);
                     e.fed_at = Some(
                         e.fed_at.map_or(FedAt { lo: tau, hi: tau, sigma }, |f| f.with(tau, sigma)),
@@ -1645,6 +1667,22 @@ impl IdentificationStage for Identifier {
 
 #[cfg(test)]
 mod tests {
+    /// Before the system has a link, samples fed at 59.2 ± 0.98 ms are not fed again for a move
+    /// to 62.5 ± 3.2 ms (3.3 ms, within 3σ of the difference); once the system has a link (the
+    /// latency then fused over it) they are, the move being over 3× the sigma they were scored
+    /// with; a move within it never, and a grid step always.
+    #[test]
+    fn a_latency_move_refeeds_an_unlinked_stream_after_the_first_link() {
+        use super::FedAt;
+        let at = FedAt { lo: 59.2e-3, hi: 59.2e-3, sigma: 0.98e-3 };
+        assert!(!at.moved_beyond(62.5e-3, 3.2e-3, false, 3.0));
+        assert!(at.moved_beyond(62.5e-3, 3.2e-3, true, 3.0));
+        assert!(!at.moved_beyond(61.5e-3, 3.2e-3, true, 3.0));
+        let wide = FedAt { lo: 59.2e-3, hi: 59.2e-3, sigma: 5e-3 };
+        assert!(wide.moved_beyond(69.5e-3, 5e-3, false, 3.0));
+        assert!(wide.moved_beyond(69.5e-3, 5e-3, true, 3.0));
+    }
+
     use super::*;
     use crate::math::random_rotation_up_to;
     use rand::SeedableRng;
