@@ -608,6 +608,34 @@ struct ExtStream {
     held: bool,
 }
 
+impl ExtStream {
+    /// A stream just registered: one fresh pair per device in `pairs`, nothing fed, no link.
+    fn new(id: StreamId, system: SystemId, kind: StreamKind, pairs: Vec<Pair>) -> Self {
+        ExtStream {
+            id,
+            system,
+            kind,
+            pairs,
+            pending: VecDeque::new(),
+            fed: VecDeque::new(),
+            fed_at: None,
+            linked: None,
+            link: Link {
+                stream: id,
+                device: None,
+                state: LinkState::Candidate,
+                score: 0.0,
+                device_from_sensor: None,
+            },
+            last_arrival: None,
+            interval_mean: 0.0,
+            interval_var: 0.0,
+            stale_at: None,
+            held: false,
+        }
+    }
+}
+
 /// Weight of the newest sample in a committed link's [`Watch`].
 const WATCH: f64 = 0.3;
 
@@ -808,28 +836,8 @@ impl Identifier {
             if self.ext.iter().any(|e| e.id == id) {
                 continue;
             }
-            self.ext.push(ExtStream {
-                id,
-                system,
-                kind: s.info.kind,
-                pairs: self.devices.iter().map(|d| Pair::new(d.0)).collect(),
-                pending: VecDeque::new(),
-                fed: VecDeque::new(),
-                fed_at: None,
-                linked: None,
-                link: Link {
-                    stream: id,
-                    device: None,
-                    state: LinkState::Candidate,
-                    score: 0.0,
-                    device_from_sensor: None,
-                },
-                last_arrival: None,
-                interval_mean: 0.0,
-                interval_var: 0.0,
-                stale_at: None,
-                held: false,
-            });
+            let pairs = self.devices.iter().map(|d| Pair::new(d.0)).collect();
+            self.ext.push(ExtStream::new(id, system, s.info.kind, pairs));
         }
     }
 
@@ -1836,28 +1844,7 @@ mod tests {
 
     /// A pose stream of one system with one pair per device, for the decision tests.
     fn ext_stream(id: u32, pairs: Vec<Pair>) -> ExtStream {
-        ExtStream {
-            id: StreamId(id),
-            system: SystemId(0),
-            kind: StreamKind::Pose,
-            pairs,
-            pending: VecDeque::new(),
-            fed: VecDeque::new(),
-            fed_at: None,
-            linked: None,
-            link: Link {
-                stream: StreamId(id),
-                device: None,
-                state: LinkState::Candidate,
-                score: 0.0,
-                device_from_sensor: None,
-            },
-            last_arrival: None,
-            interval_mean: 0.0,
-            interval_var: 0.0,
-            stale_at: None,
-            held: false,
-        }
+        ExtStream::new(StreamId(id), SystemId(0), StreamKind::Pose, pairs)
     }
 
     /// A pair on `device` scored as a pose stream would be: `n_rot` rotation samples whose
