@@ -196,7 +196,12 @@ impl Assigner {
         let h = tracker.y / eyes.y * TEMPLATE_EYE_HEIGHT_M;
         let f = Vector3::new(left.dot(&d) / scale, h, fwd.dot(&d) / scale);
         let first = self.evidence_s == 0.0;
-        let w = if first { 1.0 } else { (dt / EVIDENCE_TAU_S).min(1.0) };
+        // A plain mean of the samples so far until there are [`EVIDENCE_TAU_S`] of them, then
+        // exponential: an exponential mean started at the first sample still gave that one
+        // sample 70 % of the weight after a second (e^(-1/3)), so a foot whose evidence began
+        // with the foot lifted or far forward in a stride looked like no candidate for two
+        // seconds (lighthouse seed 1: its feet placed 2 s after calibration instead of 1-1.5).
+        let w = if first { 1.0 } else { dt / (self.evidence_s + dt).min(EVIDENCE_TAU_S) };
         let height = if first {
             f.y
         } else {
@@ -335,6 +340,21 @@ mod tests {
         assert_eq!(a[3].assigned(), None);
         // The belt waits for the torso's evidence.
         assert_eq!(a[0].assigned(), None);
+    }
+
+    #[test]
+    fn the_first_sample_does_not_outweigh_the_following_ones() {
+        // The evidence's first sample lies 0.6 m to the side (an early calibration answer, the
+        // tracker still in the hand); 1.5 s of the walk later the foot must be found from
+        // those 1.5 s, not from that one sample (the exponential mean from the first sample
+        // still gave it 60 % of the weight and placed nothing).
+        let mut a = vec![Assigner::default()];
+        run(&mut a, 0.0, 0.5 / 90.0, |t| vec![Walk::trackers(t)[1]]);
+        let t = 1.0 / 90.0;
+        let glitch = Walk::trackers(t)[1] + Vector3::new(0.6, 0.0, 0.0);
+        a[0].add(t, &glitch, &Walk::eyes(t), &Vector3::x(), Walk::hands(t), 1.0);
+        run(&mut a, 2.0 / 90.0, 1.5, |t| vec![Walk::trackers(t)[1]]);
+        assert_eq!(a[0].assigned(), Some(Segment::LeftFoot));
     }
 
     #[test]
