@@ -145,6 +145,14 @@ struct SensorTrack {
     moved: Option<(f64, StreamId, StreamId)>,
     relinked_after: Option<f64>,
     old_dropped_after: Option<f64>,
+    /// The fusion's segment assignment: ever made, the current one and since when, the first
+    /// time it was the true segment, and the time spent on another segment.
+    ever_assigned: bool,
+    assigned: Option<(Segment, f64)>,
+    first_right_assignment: Option<f64>,
+    wrong_assignment_s: f64,
+    /// The sensor's true segment in the newest frame that had a sample of it.
+    true_segment: Option<Segment>,
 }
 
 /// Tracks "first time after which the error stays under the bounds" over one interval.
@@ -301,6 +309,29 @@ impl Evaluator {
         self.observe_links(snap, truth, t, dt);
         self.observe_systems(snap, truth, t);
         self.observe_fusion(snap, truth, t);
+        self.observe_assignments(snap, truth, t, dt);
+    }
+
+    /// The fusion's tracker assignments against each sensor's true segment (none for a decoy:
+    /// it is on no segment of this user).
+    fn observe_assignments(&mut self, snap: &Snapshot, truth: &TruthFrame, t: f64, dt: f64) {
+        for (i, s) in self.setup.sensors.iter().enumerate() {
+            let tr = &mut self.sensors[i];
+            if let Some(obs) = truth.sensor_latest.get(i).copied().flatten() {
+                tr.true_segment = obs.segment.filter(|_| !s.decoy);
+            }
+            let now = snap.assignments.iter().find(|a| a.stream == s.stream).map(|a| a.segment);
+            if now != tr.assigned.map(|a| a.0) {
+                tr.assigned = now.map(|seg| (seg, t));
+            }
+            let Some(seg) = now else { continue };
+            tr.ever_assigned = true;
+            if Some(seg) == tr.true_segment {
+                tr.first_right_assignment.get_or_insert(t);
+            } else {
+                tr.wrong_assignment_s += dt;
+            }
+        }
     }
 
     /// Finds the first motion: a device's true speed over the last baseline above the thresholds
@@ -652,6 +683,25 @@ impl Evaluator {
             }
         }
 
+        let assignments: Vec<AssignmentReport> = setup
+            .sensors
+            .iter()
+            .zip(self.sensors.iter())
+            .filter(|(_, tr)| tr.ever_assigned)
+            .map(|(s, tr)| AssignmentReport {
+                system: setup
+                    .systems
+                    .iter()
+                    .find(|x| x.id == s.system)
+                    .map_or(String::new(), |x| x.name.clone()),
+                sensor: s.name.clone(),
+                segment: tr.assigned.map(|a| a.0.name().to_string()),
+                truth: tr.true_segment.map(|x| x.name().to_string()),
+                assigned_s: tr.assigned.map(|a| a.1),
+                first_right_s: tr.first_right_assignment,
+                wrong_s: tr.wrong_assignment_s,
+            })
+            .collect();
         let fusion = if self.any_fusion {
             // Frames after every system that converged had converged.
             let start =
@@ -680,9 +730,10 @@ impl Evaluator {
                 fused_on_external_joints_mean_error_mm: mean(&fused_ext).map(|m| m * 1e3),
                 runtime_only_mean_error_mm: None,
                 mean_rotation_error_deg: mean(&rot).map(f64::to_degrees),
+                assignments,
             }
         } else {
-            FusionReport::default()
+            FusionReport { assignments, ..FusionReport::default() }
         };
 
         Report {

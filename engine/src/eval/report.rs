@@ -122,6 +122,26 @@ pub struct FusionReport {
     pub fused_on_external_joints_mean_error_mm: Option<f64>,
     pub runtime_only_mean_error_mm: Option<f64>,
     pub mean_rotation_error_deg: Option<f64>,
+    /// Every sensor the fusion placed on a segment from the user's movement at some time.
+    #[serde(default)]
+    pub assignments: Vec<AssignmentReport>,
+}
+
+/// One unnamed tracker's segment assignment over the run (host seconds from the run's start).
+#[derive(Clone, PartialEq, Debug, Default, Serialize, Deserialize)]
+pub struct AssignmentReport {
+    pub system: String,
+    pub sensor: String,
+    /// The segment at the end, if any.
+    pub segment: Option<String>,
+    /// The sensor's true segment at the end (none for a decoy).
+    pub truth: Option<String>,
+    /// Since when the final assignment has held.
+    pub assigned_s: Option<f64>,
+    /// The first time it was assigned to its true segment.
+    pub first_right_s: Option<f64>,
+    /// Time spent assigned to a segment other than its true one (s).
+    pub wrong_s: f64,
 }
 
 #[derive(Clone, PartialEq, Debug, Default, Serialize, Deserialize)]

@@ -264,3 +264,83 @@ fn a_jump_is_a_step_beyond_the_motion() {
     // Without a previous step the truth alone is the reference.
     assert!((jump_beyond_motion(&v(0.02, 0.0), &v(0.0, 0.0), None) - 0.02).abs() < 1e-12);
 }
+
+/// The fusion's tracker assignments are reported per sensor against its true segment: when the
+/// final one was made, the first right one, and the time spent on a wrong segment (a decoy has
+/// no true segment, so any placement of it is wrong).
+#[test]
+fn tracker_assignments_are_scored_against_the_true_segment() {
+    use super::*;
+    use crate::pipeline::{Snapshot, StagePresence, TrackerAssignment};
+    let (foot, decoy) = (StreamId(1), StreamId(2));
+    let setup = EvalSetup {
+        scenario: "assignments".into(),
+        seed: 1,
+        duration_s: 4.0,
+        devices: vec![],
+        systems: vec![EvalSystem {
+            id: SystemId(0),
+            name: "lighthouse".into(),
+            kind: StreamKind::Pose,
+            true_latency_ms: 0.0,
+            move_events_s: vec![],
+            reattach_events_s: vec![],
+        }],
+        sensors: [(foot, false), (decoy, true)]
+            .iter()
+            .map(|&(s, d)| EvalSensor {
+                stream: s,
+                system: SystemId(0),
+                name: format!("s{}", s.0),
+                decoy: d,
+            })
+            .collect(),
+        working_centroid: Vector3::zeros(),
+        translation_bound_m: 0.02,
+        rotation_bound_rad: 0.02,
+    };
+    let mut ev = Evaluator::new(setup);
+    let obs = |segment| SensorObservation {
+        measured: Measurement::Position { position: Vector3::zeros(), cov: Default::default() },
+        true_point_in_stage: Vector3::zeros(),
+        true_point_now_in_stage: Vector3::zeros(),
+        segment: Some(segment),
+    };
+    for k in 0..=360 {
+        let t = k as f64 / 90.0;
+        let mut snap = Snapshot::empty(StagePresence { fusion: true, ..Default::default() });
+        // The foot first taken for a knee (1-1.5 s), then its foot; the decoy (worn by someone
+        // else on their hips) placed on our hips for 2-2.5 s, then dropped.
+        let foot_on = match t {
+            t if t < 1.0 => None,
+            t if t < 1.5 => Some(Segment::LeftLowerLeg),
+            _ => Some(Segment::LeftFoot),
+        };
+        let decoy_on = (2.0..2.5).contains(&t).then_some(Segment::Hips);
+        snap.assignments = [(foot, foot_on), (decoy, decoy_on)]
+            .iter()
+            .filter_map(|&(stream, s)| Some(TrackerAssignment { stream, segment: s? }))
+            .collect();
+        let truth = TruthFrame {
+            time: crate::time::Timestamp::from_secs_f64(t),
+            segments: vec![],
+            stage_from_ext: vec![Isometry3::identity()],
+            sensor_device: vec![None, None],
+            sensor_latest: vec![Some(obs(Segment::LeftFoot)), Some(obs(Segment::Hips))],
+            device_poses: vec![],
+        };
+        ev.observe(&snap, &truth);
+    }
+    let r = ev.finish(TimingReport::default());
+    let a = |n: &str| r.fusion.assignments.iter().find(|a| a.sensor == n).unwrap().clone();
+    let f = a("s1");
+    assert_eq!(f.system, "lighthouse");
+    assert_eq!(f.segment.as_deref(), Some("left_foot"));
+    assert_eq!(f.truth.as_deref(), Some("left_foot"));
+    assert!((f.assigned_s.unwrap() - 1.5).abs() < 0.02, "{:?}", f.assigned_s);
+    assert!((f.first_right_s.unwrap() - 1.5).abs() < 0.02, "{:?}", f.first_right_s);
+    assert!((f.wrong_s - 0.5).abs() < 0.03, "{}", f.wrong_s);
+    let d = a("s2");
+    assert_eq!((d.segment, d.truth, d.assigned_s, d.first_right_s), (None, None, None, None));
+    assert!((d.wrong_s - 0.5).abs() < 0.03, "{}", d.wrong_s);
+}

@@ -86,7 +86,7 @@ use crate::math::so3;
 use crate::motion::{Segment, SEGMENT_COUNT};
 use crate::pipeline::{
     CalibrationState, FusedJoint, FusionStage, JointId, JointSource, LatencyEstimate, Link,
-    Skeleton, StepContext, SystemCalibration,
+    Skeleton, StepContext, SystemCalibration, TrackerAssignment,
 };
 use crate::skeleton::{
     hand_segment_from_xr_wrist, relaxed_hand, segment_for_name, BodyTemplate, HandJoint, Side,
@@ -1956,5 +1956,16 @@ impl FusionStage for SkeletonFusion {
 
     fn native_body_gated(&self) -> u64 {
         self.native_body_rejected()
+    }
+
+    fn tracker_assignments(&self) -> Vec<TrackerAssignment> {
+        self.sources
+            .iter()
+            .filter_map(|(id, src)| {
+                let src = src.as_ref().filter(|s| s.semantics == Semantics::AssignedTracker)?;
+                let segment = src.assigner.as_ref()?.assigned()?;
+                Some(TrackerAssignment { stream: *id, segment })
+            })
+            .collect()
     }
 }

@@ -79,6 +79,10 @@ pub trait FusionStage: Send {
     fn native_body_gated(&self) -> u64 {
         0
     }
+    /// The segments the stage has placed unnamed trackers on (stream-id order).
+    fn tracker_assignments(&self) -> Vec<TrackerAssignment> {
+        Vec::new()
+    }
 }
 
 /// Placeholder for a stage that is not built: reports nothing and says so.
@@ -257,6 +261,7 @@ impl Engine {
             links,
             calibrations,
             skeleton,
+            assignments: self.stages.fusion.tracker_assignments(),
             stats: EngineStats {
                 native_body_gated: self.stages.fusion.native_body_gated(),
                 ..self.streams.stats()

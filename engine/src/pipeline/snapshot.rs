@@ -278,7 +278,19 @@ pub struct Snapshot {
     pub links: Vec<Link>,
     pub calibrations: Vec<SystemCalibration>,
     pub skeleton: Option<Skeleton>,
+    /// Where the fusion has placed each unnamed, unlinked tracker it put on a segment (from the
+    /// user's movement), in stream-id order; trackers on no segment are absent. Absent in
+    /// snapshots stored before it existed.
+    #[serde(default)]
+    pub assignments: Vec<TrackerAssignment>,
     pub stats: EngineStats,
+}
+
+/// One tracker's segment as the fusion's assignment has committed it.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, Serialize, Deserialize)]
+pub struct TrackerAssignment {
+    pub stream: StreamId,
+    pub segment: Segment,
 }
 
 impl Snapshot {
@@ -290,6 +302,7 @@ impl Snapshot {
             links: Vec::new(),
             calibrations: Vec::new(),
             skeleton: None,
+            assignments: Vec::new(),
             stats: EngineStats::default(),
         }
     }
