@@ -65,8 +65,13 @@
 //! equal data (the likelihood ratio below, `paired_sigmas` standard deviations under it, reaching
 //! `commit_margin`) counts at most that pair's evidence minus that bound: raw evidence against
 //! "not attached" also grows with samples that do not tell a neighbour from the rigid stream
-//! (a neck's positions), so a neighbour sampled more often would hold the device. A committed
-//! link's own pair is not capped. A pair is committed ([`LinkState::Linked`]) when its margin
+//! (a neck's positions), so a neighbour sampled more often would hold the device. Likewise a
+//! pair whose rotation fails the consistency check below while another stream's pair on the
+//! same device passes it (both on at least half of `min_scored` rotation samples) counts at most
+//! zero: it cannot be the rigid stream, and its positions must not hold the device off one that
+//! can (kinect-skeleton seed 35: a Neck at χ̄ 2.3 over 9 rotation samples, ahead on raw
+//! evidence from positions, held the Head at χ̄ 0.8 off for 2 s). A committed link's own pair is
+//! not capped. A pair is committed ([`LinkState::Linked`]) when its margin
 //! reaches `commit_margin`, the margin being the smaller of (a) its lead over the best assignment
 //! without it, with every competitor on the same device credited, for data it was never
 //! tested on, the leader's own mean evidence per sample, and (b) against each competitor tested
@@ -1258,10 +1263,7 @@ impl Identifier {
                 // as small as its noise model says (3σ bound of the mean of χ²₃/3 over them).
                 // Each invariant on its own: a rigid-looking position must not hide a rotation
                 // that does not fit (a neighbour joint), nor the other way round.
-                let consistent = |chi: f64, w: f64| {
-                    let n = w.max(1.0);
-                    chi / n <= 1.0 + cfg.consistency_sigmas * (2.0 / (3.0 * n)).sqrt()
-                };
+                let consistent = |chi: f64, w: f64| consistent_mean(chi, w, cfg.consistency_sigmas);
                 // A pose stream's position alone does not tell body points apart (a translating
                 // body carries an elbow and the head alike, and the lever arm is unobservable
                 // while the device hardly turns): its rotation must have been tested too.
@@ -1332,6 +1334,8 @@ impl Identifier {
     /// stream's, and a neighbour sampled more often (its own motion triggers samples, its fit
     /// restarted less) out-scores it on raw sums while its rotation misfits. Between two streams
     /// tested on one device the likelihood ratio on equal data is the one that discriminates.
+    /// A pair whose rotation misfits where another stream's fits ([`rotation_misfit_against`])
+    /// counts at most zero, for the same reason.
     /// A committed link's own pair is not capped: keeping it is decided by its own evidence
     /// (`keep_llr`) and by the assignment, and the paired term of two nearly rigid streams (a
     /// hand and its elbow) fluctuates by several nats.
@@ -1354,6 +1358,9 @@ impl Identifier {
                     };
                     if let Some(t) = decisive_lead(&self.cfg, lead, other) {
                         scores[k2][j] = scores[k2][j].min(lead.llr - t);
+                    }
+                    if rotation_misfit_against(&self.cfg, lead, other) {
+                        scores[k2][j] = scores[k2][j].min(0.0);
                     }
                 }
             }
@@ -1397,6 +1404,9 @@ impl Identifier {
                         let linked = self.ext[i2].linked == Some(lead.device);
                         if let Some(t) = decisive_lead(&self.cfg, lead, other).filter(|_| !linked) {
                             s[k2][p] = s[k2][p].min(lead.llr - t);
+                        }
+                        if !linked && rotation_misfit_against(&self.cfg, lead, other) {
+                            s[k2][p] = s[k2][p].min(0.0);
                         }
                     }
                 }
@@ -1519,6 +1529,27 @@ fn paired_term(lead: &Pair, other: &Pair, min_n: f64) -> Option<(f64, f64)> {
         }
     };
     Some((t, var.sqrt()))
+}
+
+/// Whether a mean normalised residual `chi / w` is within `sigmas` standard deviations of a
+/// rigid pair's (the 3σ bound of the mean of χ²₃/3 over `w` samples).
+fn consistent_mean(chi: f64, w: f64, sigmas: f64) -> bool {
+    let n = w.max(1.0);
+    chi / n <= 1.0 + sigmas * (2.0 / (3.0 * n)).sqrt()
+}
+
+/// Whether `other`'s rotation fails the consistency check on at least `min_n` samples while
+/// `lead`'s, on the same device and as many samples, passes it: `other` cannot be the rigid
+/// stream there, however much position evidence (which does not tell co-moving body points
+/// apart) it gathered, so it must not hold the device against `lead` in the assignment.
+fn rotation_misfit_against(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> bool {
+    let min_n = 0.5 * cfg.min_scored as f64;
+    !lead.vetoed
+        && lead.chi_w >= min_n
+        && other.chi_w >= min_n
+        && consistent_mean(lead.chi, lead.chi_w, cfg.consistency_sigmas)
+        && consistent_mean(lead.chi_pos, lead.chi_pos_w, cfg.consistency_sigmas)
+        && !consistent_mean(other.chi, other.chi_w, cfg.consistency_sigmas)
 }
 
 /// `lead`'s lead over `other` on equal data when it is decisive: the lower bound
@@ -1939,6 +1970,45 @@ mod tests {
         let id = decide_on(&cfg, vec![ext_stream(0, vec![hand]), ext_stream(1, vec![elbow])]);
         assert_eq!(id.ext[1].linked, None, "{:?}", id.ext[1].link);
         assert_eq!(id.ext[0].link.device, Some(StreamId(100)));
+    }
+
+    /// kinect-skeleton seed 35 at 6 s: the Neck has more samples on the head device than the
+    /// Head (9 rotation ones at χ̄ 2.3, failing the consistency check, and 6 position ones that
+    /// fit, since positions do not tell co-moving body points apart) and leads on raw evidence;
+    /// the Head's lead on equal data (8 rotation samples at χ̄ 0.77) is not decisive under its
+    /// 2σ bound, so on raw evidence the Neck held the device (the Head linked at 8 s). A stream
+    /// whose rotation misfits must not hold the device against one whose fits: the Head links,
+    /// the Neck does not.
+    #[test]
+    fn a_neighbour_whose_rotation_misfits_does_not_hold_off_the_rigid_stream() {
+        let cfg = CorrelationConfig::default();
+        // Every sample's normalised residual at its mean, without noise.
+        let steady = |(n_rot, m_rot): (usize, f64), (n_pos, m_pos): (usize, f64)| {
+            let mut pair = Pair::new(StreamId(100));
+            let s2 = 2.0 * 3f64.to_radians().powi(2);
+            let s2_pos = 2.0 * 0.015f64.powi(2);
+            for i in 0..n_rot + n_pos {
+                let t = Timestamp::from_secs_f64(0.1 * i as f64);
+                let l = if i < n_rot {
+                    pair.score_rotation(&cfg, m_rot * s2, s2, true)
+                } else {
+                    let null2 = (cfg.null_scale.powi(2) * s2_pos).max(cfg.null_floor_pos.powi(2));
+                    pair.chi_pos = pair.chi_pos * cfg.forgetting + m_pos;
+                    pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
+                    sample_llr(m_pos * s2_pos, s2_pos, null2).max(cfg.min_sample_llr)
+                };
+                pair.record(l, t, cfg.forgetting);
+            }
+            pair
+        };
+        let (head, neck) = (steady((8, 0.77), (1, 0.63)), steady((9, 2.3), (6, 0.5)));
+        assert!(neck.llr > head.llr, "{} {}", neck.llr, head.llr);
+        assert!(decisive_lead(&cfg, &head, &neck).is_none());
+        assert!(rotation_misfit_against(&cfg, &head, &neck));
+        assert!(!rotation_misfit_against(&cfg, &neck, &head));
+        let id = decide_on(&cfg, vec![ext_stream(0, vec![head]), ext_stream(1, vec![neck])]);
+        assert_eq!(id.ext[0].linked, Some(StreamId(100)), "{:?}", id.ext[0].link);
+        assert_eq!(id.ext[1].linked, None);
     }
 
     #[test]
