@@ -14,7 +14,8 @@
 //! the real fusion stage behind oracle latency, identification and calibration (to tell fusion
 //! errors from theirs). `START=S` scores from S seconds instead of 10 (the report scores from
 //! calibration's convergence, which the first seconds' placement of the trackers weighs on);
-//! `BINS=1` prints the hips', feet's and left knee's errors every ~0.26 s of the first 12 s.
+//! `BINS=1` prints the hips', feet's and left knee's errors every ~0.26 s of the first 12 s;
+//! `SECONDS=1` the all-segment mean error in each second of the run.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -51,6 +52,20 @@ struct Hooks {
     acc: Vec<Acc>,
     prev: Option<Frame>,
     start_s: f64,
+    /// `SECONDS=1`: (sum of the all-segment mean error in mm, frames) per second of the run.
+    per_s: Vec<(f64, f64)>,
+}
+
+impl Hooks {
+    /// `PHASE=P,A,B`: only frames whose time modulo `P` seconds (a clip's length) lies in
+    /// `[A, B)` are scored, to tell which part of a looped clip the error comes from.
+    fn in_phase(&self, t: f64) -> bool {
+        let Ok(v) = std::env::var("PHASE") else { return true };
+        let p: Vec<f64> = v.split(',').filter_map(|x| x.parse().ok()).collect();
+        let [period, a, b] = p[..] else { return true };
+        let x = t.rem_euclid(period);
+        x >= a && x < b
+    }
 }
 
 impl RunHooks for Hooks {
@@ -77,7 +92,7 @@ impl RunHooks for Hooks {
             fused_r[seg.index()] = j.stage_from_joint.rotation;
             real[seg.index()] = now[seg].translation.vector;
         }
-        let scoring = t >= self.start_s;
+        let scoring = t >= self.start_s && self.in_phase(t);
         if let Some((pf, pr)) = &self.prev {
             for i in 0..SEGMENT_COUNT {
                 if std::env::var("TRACE").is_ok() && (real[i] - pr[i]).norm() > 0.05 {
@@ -123,6 +138,19 @@ impl RunHooks for Hooks {
                 e(Segment::RightFoot),
                 e(Segment::LeftLowerLeg)
             );
+        }
+        if std::env::var("SECONDS").is_ok() {
+            let b = t as usize;
+            if self.per_s.len() <= b {
+                self.per_s.resize(b + 1, (0.0, 0.0));
+            }
+            let m = Segment::ALL
+                .iter()
+                .map(|s| (fused[s.index()] - real[s.index()]).norm())
+                .sum::<f64>()
+                / SEGMENT_COUNT as f64;
+            self.per_s[b].0 += m * 1e3;
+            self.per_s[b].1 += 1.0;
         }
         if scoring {
             for s in Segment::ALL {
@@ -189,6 +217,7 @@ fn main() {
         acc: vec![Acc::default(); SEGMENT_COUNT],
         prev: None,
         start_s: std::env::var("START").ok().and_then(|v| v.parse().ok()).unwrap_or(10.0),
+        per_s: Vec::new(),
     };
     if std::env::var("BONES").is_ok() {
         let mut ps = SegmentPoses::new();
@@ -200,6 +229,23 @@ fn main() {
                     eprintln!("t={t} {} in {}: {:.3?}", s.name(), p.name(), v.coords.as_slice());
                 }
             }
+        }
+    }
+    if std::env::var("NECK").is_ok() {
+        let mut ps = SegmentPoses::new();
+        for k in 0..42 {
+            let t = k as f64 * 0.25;
+            sim.motion.all_segment_poses(t, &mut ps);
+            let rel = |a: Segment, b: Segment| {
+                (ps[a].rotation.inverse() * ps[b].rotation).scaled_axis().map(|x| x.to_degrees())
+            };
+            eprintln!(
+                "t={t:.2} chest>uc {:.0?} uc>neck {:.0?} neck>head {:.0?} chest>head {:.0?}",
+                rel(Segment::Chest, Segment::UpperChest).as_slice(),
+                rel(Segment::UpperChest, Segment::Neck).as_slice(),
+                rel(Segment::Neck, Segment::Head).as_slice(),
+                rel(Segment::Chest, Segment::Head).as_slice()
+            );
         }
     }
     if std::env::var("TRACE").is_ok() {
@@ -267,5 +313,13 @@ fn main() {
         }
     }
     println!("mean over segments {:.1} mm", tot / n);
+    if !h.per_s.is_empty() {
+        let bins: Vec<String> = h
+            .per_s
+            .iter()
+            .map(|(e, n)| if *n > 0.0 { format!("{:.0}", e / n) } else { "-".into() })
+            .collect();
+        println!("per second (all-segment mean, mm): {}", bins.join(" "));
+    }
     println!("report fusion: {}", serde_json::to_string(&report.fusion).unwrap_or_default());
 }

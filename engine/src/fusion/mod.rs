@@ -71,6 +71,7 @@ pub mod fingers;
 pub mod hips_lever;
 pub mod knee_hinge;
 pub mod limb_ik;
+pub mod neck;
 pub mod one_euro;
 pub mod points;
 pub mod smooth;
@@ -176,6 +177,9 @@ pub struct FusionConfig {
     /// Learn an orientation-only body's torso and leg lengths from the head's motion over a
     /// planted foot and the floor ([`body_size`]; on by default).
     pub learn_body_size: bool,
+    /// Give an unmeasured neck between the headset and a torso IMU its share of the head's
+    /// turn on the torso ([`neck`]; on by default).
+    pub neck_share: bool,
     /// Place an arm nothing but its controller sees by two-bone inverse kinematics between the
     /// shoulder joint and the controller ([`arm_ik`]; on by default).
     pub arm_ik: bool,
@@ -218,6 +222,7 @@ impl Default for FusionConfig {
             learn_elbows: true,
             learn_knees: true,
             learn_body_size: true,
+            neck_share: true,
             arm_ik: true,
         }
     }
@@ -374,6 +379,9 @@ pub struct SkeletonFusion {
     /// ([`body_size`]), with whether the present body is one; kept across restarts.
     body_size: Option<body_size::BodySize>,
     imu_body: bool,
+    /// The neck's and head's layout rotations when an unmeasured neck takes its share of the
+    /// head's turn on an IMU-measured torso ([`neck`]); `None` otherwise.
+    neck_start: Option<neck::NeckStart>,
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -519,6 +527,7 @@ impl SkeletonFusion {
             hips_levers: BTreeMap::new(),
             body_size: None,
             imu_body: false,
+            neck_start: None,
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -943,6 +952,16 @@ impl SkeletonFusion {
                 .get_or_insert_with(|| body_size::BodySize::new(ankle, t.scale))
                 .restart();
         }
+        // A neck between a headset and an IMU on the torso that nothing else measures.
+        let torso_imu = [Segment::Chest, Segment::UpperChest]
+            .into_iter()
+            .any(|s| matches!(latest[s.index()], Some((_, StreamKind::Orientation))));
+        let unmeasured = |s: Segment| latest[s.index()].is_none();
+        self.neck_start = (self.config.neck_share
+            && torso_imu
+            && unmeasured(Segment::Neck)
+            && unmeasured(Segment::Head))
+        .then(|| neck::NeckStart::of(&body));
         self.body = Some(body);
         self.apply_body_size();
         self.blend.reset();
@@ -1018,6 +1037,9 @@ impl SkeletonFusion {
     fn apply_anchors(&mut self, ctx: &StepContext<'_>, t: Timestamp) {
         let unseen = self.unseen_arms(t);
         let Some(body) = self.body.as_mut() else { return };
+        if let Some(start) = &self.neck_start {
+            neck::share_head_turn(body, start);
+        }
         for seg in apply_anchors_to(&self.anchors, ctx, t, body, self.config.anchor_depth) {
             self.last_obs[seg.index()] = Some(t);
         }

@@ -1196,6 +1196,25 @@ fn an_imu_suit_learns_its_elbows_from_the_controllers() {
 }
 
 #[test]
+fn an_imu_suit_bends_its_neck_with_the_head() {
+    // cmu_131_02 looks down ~50° on its chest from 2.3 s to 8.5 s of every 10.4 s loop; a neck
+    // kept at its start rotation leaves the torso, hung from the headset, a neck's bend behind.
+    let sim = imu_suit_on("cmu_131_02", 30.0, 3, (60.0, 40.0), 12.0);
+    let joints = [Segment::Hips, Segment::Chest, Segment::UpperChest, Segment::Neck];
+    let run = |neck_share: bool| {
+        let config = FusionConfig { neck_share, ..FusionConfig::default() };
+        mean_joint_errors_after_10_s(&sim, config, joints)
+    };
+    let (shared, rigid) = (run(true), run(false));
+    println!("mean hips/chest/upper chest/neck error (m): shared {shared:.3?}, rigid {rigid:.3?}");
+    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
+    assert!(mean(shared) < 0.85 * mean(rigid), "shared {shared:?}, rigid {rigid:?}");
+    for (s, r) in shared.iter().zip(&rigid) {
+        assert!(*s < 1.05 * r, "shared {shared:?}, rigid {rigid:?}");
+    }
+}
+
+#[test]
 fn an_imu_suit_learns_a_short_torso_from_the_head_over_its_planted_feet() {
     // cmu_131_02's subject: head-to-hips 0.38 m against the template's 0.48-0.50 m, so the
     // template's hips and hip joints sit 7-12 cm low. The answer needs ~300 stance rows (10-20
