@@ -180,6 +180,9 @@ pub struct FusionConfig {
     /// Give an unmeasured neck between the headset and a torso IMU its share of the head's
     /// turn on the torso ([`neck`]; on by default).
     pub neck_share: bool,
+    /// Let a controller's anchor move only the hand and forearm when an IMU measures the upper
+    /// arm (on by default; off: also the upper arm and the clavicle, as for any other body).
+    pub imu_arm_anchor: bool,
     /// Place an arm nothing but its controller sees by two-bone inverse kinematics between the
     /// shoulder joint and the controller ([`arm_ik`]; on by default).
     pub arm_ik: bool,
@@ -223,6 +226,7 @@ impl Default for FusionConfig {
             learn_knees: true,
             learn_body_size: true,
             neck_share: true,
+            imu_arm_anchor: true,
             arm_ik: true,
         }
     }
@@ -382,6 +386,9 @@ pub struct SkeletonFusion {
     /// The neck's and head's layout rotations when an unmeasured neck takes its share of the
     /// head's turn on an IMU-measured torso ([`neck`]); `None` otherwise.
     neck_start: Option<neck::NeckStart>,
+    /// Per arm (left, right): an orientation-only sensor measures the upper arm (set at the
+    /// layout), so the controller's anchor reaches only the hand and forearm.
+    imu_upper_arms: [bool; 2],
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -528,6 +535,7 @@ impl SkeletonFusion {
             body_size: None,
             imu_body: false,
             neck_start: None,
+            imu_upper_arms: [false; 2],
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -962,6 +970,10 @@ impl SkeletonFusion {
             && unmeasured(Segment::Neck)
             && unmeasured(Segment::Head))
         .then(|| neck::NeckStart::of(&body));
+        self.imu_upper_arms = [Segment::LeftUpperArm, Segment::RightUpperArm].map(|s| {
+            self.config.imu_arm_anchor
+                && matches!(latest[s.index()], Some((_, StreamKind::Orientation)))
+        });
         self.body = Some(body);
         self.apply_body_size();
         self.blend.reset();
@@ -1040,7 +1052,14 @@ impl SkeletonFusion {
         if let Some(start) = &self.neck_start {
             neck::share_head_turn(body, start);
         }
-        for seg in apply_anchors_to(&self.anchors, ctx, t, body, self.config.anchor_depth) {
+        for seg in apply_anchors_to(
+            &self.anchors,
+            ctx,
+            t,
+            body,
+            self.config.anchor_depth,
+            self.imu_upper_arms,
+        ) {
             self.last_obs[seg.index()] = Some(t);
         }
         place_unseen_arms(&self.anchors, ctx, t, body, unseen, 1.0);
@@ -1504,7 +1523,14 @@ impl SkeletonFusion {
         body.limits = false;
         // The feet first (their legs), then the runtime's head and hands.
         self.apply_tracker_anchors(trackers, &mut body);
-        apply_anchors_to(&self.anchors, ctx, t, &mut body, self.config.anchor_depth);
+        apply_anchors_to(
+            &self.anchors,
+            ctx,
+            t,
+            &mut body,
+            self.config.anchor_depth,
+            self.imu_upper_arms,
+        );
         let inflate = (ARM_IK_OUTPUT_SIGMA_RAD / arm_ik::ARM_IK_SIGMA_RAD).powi(2);
         place_unseen_arms(&self.anchors, ctx, t, &mut body, self.unseen_arms(t), inflate);
         Some(body)
@@ -1942,6 +1968,7 @@ fn apply_anchors_to(
     t: Timestamp,
     body: &mut Body,
     depth: usize,
+    imu_upper_arms: [bool; 2],
 ) -> Vec<Segment> {
     let mut done = Vec::with_capacity(anchors.len());
     for a in anchors {
@@ -1955,8 +1982,16 @@ fn apply_anchors_to(
         let pr = Matrix3::identity() * ANCHOR_FILTER_SIGMA_M.powi(2);
         // The head moves the spine and the root position, never the hips' rotation (that would
         // swing the legs); the hands move their arms.
-        let depth =
-            if a.segment == Segment::Head { depth + filter::ROOT_POSITION } else { depth.min(4) };
+        let depth = match a.segment {
+            Segment::Head => depth + filter::ROOT_POSITION,
+            // An upper arm an IMU measures keeps that rotation: a hand that its model arm
+            // does not reach (a bone length, the controller's offset) bends the forearm only,
+            // instead of swinging the measured upper arm and the clavicle off (shoulder
+            // joints 11 cm off on imu-suit).
+            Segment::LeftHand if imu_upper_arms[0] => depth.min(2),
+            Segment::RightHand if imu_upper_arms[1] => depth.min(2),
+            _ => depth.min(4),
+        };
         body.update_point(k, &s, &z.translation.vector, &pr, depth, f64::INFINITY, f64::INFINITY);
         let rr = Matrix3::identity() * 0.5f64.to_radians().powi(2);
         body.update_rotation(k, &m, &z.rotation, &rr, 1, None, f64::INFINITY);

@@ -1180,8 +1180,14 @@ fn an_imu_suit_corrects_a_bent_knee_start_from_the_knee_hinge() {
 fn an_imu_suit_learns_its_elbows_from_the_controllers() {
     let sim = imu_suit_on("cmu_131_01", 30.0, 3, (40.0, 30.0), 10.0);
     let elbows = [Segment::LeftLowerArm, Segment::RightLowerArm];
+    // With the controllers swinging the upper arms and clavicles, as this was measured: the
+    // learning alone. With the default anchor that leaves an IMU's upper arm alone
+    // (`imu_arm_anchor`) the laid-out elbows are better to begin with (here left 179, right
+    // 64 mm) and learning gives left 75, right 84 mm; over four clips, seeds 1-6, learning
+    // still helps there (e.g. cmu_131_03 86.5 -> 84.3 mm).
     let run = |learn_elbows: bool| {
-        let config = FusionConfig { learn_elbows, ..FusionConfig::default() };
+        let config =
+            FusionConfig { learn_elbows, imu_arm_anchor: false, ..FusionConfig::default() };
         mean_joint_errors_after_10_s(&sim, config, elbows)
     };
     let (learned, laid_out) = (run(true), run(false));
@@ -1211,6 +1217,30 @@ fn an_imu_suit_bends_its_neck_with_the_head() {
     assert!(mean(shared) < 0.85 * mean(rigid), "shared {shared:?}, rigid {rigid:?}");
     for (s, r) in shared.iter().zip(&rigid) {
         assert!(*s < 1.05 * r, "shared {shared:?}, rigid {rigid:?}");
+    }
+}
+
+#[test]
+fn an_imu_suits_controllers_leave_the_upper_arms_to_their_imus() {
+    // A controller the model arm does not reach exactly (bone lengths, the controller's offset
+    // on the hand) swung the measured upper arm and the clavicle to close the gap.
+    let sim = imu_suit_on("cmu_131_02", 30.0, 3, (60.0, 40.0), 12.0);
+    let joints = [
+        Segment::LeftUpperArm,
+        Segment::RightUpperArm,
+        Segment::LeftLowerArm,
+        Segment::RightLowerArm,
+    ];
+    let run = |imu_arm_anchor: bool| {
+        let config = FusionConfig { imu_arm_anchor, ..FusionConfig::default() };
+        mean_joint_errors_after_10_s(&sim, config, joints)
+    };
+    let (kept, swung) = (run(true), run(false));
+    println!("mean shoulder/elbow joint error (m): kept {kept:.3?}, swung {swung:.3?}");
+    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
+    assert!(mean(kept) < 0.85 * mean(swung), "kept {kept:?}, swung {swung:?}");
+    for (k, s) in kept.iter().zip(&swung) {
+        assert!(*k < 1.1 * s, "kept {kept:?}, swung {swung:?}");
     }
 }
 
