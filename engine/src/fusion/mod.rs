@@ -389,6 +389,8 @@ pub struct SkeletonFusion {
     /// Per arm (left, right): an orientation-only sensor measures the upper arm (set at the
     /// layout), so the controller's anchor reaches only the hand and forearm.
     imu_upper_arms: [bool; 2],
+    /// The torso and leg scales the IMU body was last laid out at ([`Self::apply_body_size`]).
+    applied_scales: Option<(f64, f64)>,
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -536,6 +538,7 @@ impl SkeletonFusion {
             imu_body: false,
             neck_start: None,
             imu_upper_arms: [false; 2],
+            applied_scales: None,
             leg_length: Default::default(),
             precise_obs: [None; SEGMENT_COUNT],
             config,
@@ -1000,6 +1003,7 @@ impl SkeletonFusion {
         let scales = self.body_size.as_ref().and_then(|b| b.scales()).unwrap_or((1.0, 1.0));
         if let Some(body) = self.body.as_mut() {
             body_size::apply(body, &len, scales);
+            self.applied_scales = Some(scales);
         }
     }
 
@@ -1816,7 +1820,12 @@ impl SkeletonFusion {
             {
                 b.observe(t_adv.as_secs_f64(), body, &len);
             }
-            self.apply_body_size();
+            // Re-laid only when the answer moved: the layout keeps the lengths otherwise (the
+            // knee hinge and a restart lay them out again themselves).
+            let scales = self.body_size.as_ref().and_then(|b| b.scales()).unwrap_or((1.0, 1.0));
+            if self.applied_scales != Some(scales) {
+                self.apply_body_size();
+            }
         }
         // The tracker anchors after this step's information (a source may have become precise
         // or been assigned): the output and the blend's exact joints use the same ones.
