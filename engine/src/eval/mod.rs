@@ -292,6 +292,11 @@ impl Evaluator {
         }
     }
 
+    /// A system's name in the setup (empty if the setup has none by that id).
+    fn system_name(&self, id: SystemId) -> String {
+        self.setup.systems.iter().find(|x| x.id == id).map_or(String::new(), |x| x.name.clone())
+    }
+
     fn device_name(&self, id: Option<StreamId>) -> Option<String> {
         let id = id?;
         self.setup.devices.iter().find(|d| d.stream == id).map(|d| d.name.clone())
@@ -587,11 +592,7 @@ impl Evaluator {
             .zip(self.sensors.iter())
             .filter(|(_, tr)| tr.ever_expected || tr.wrong || tr.decoy_linked)
             .map(|(s, tr)| LinkReport {
-                system: setup
-                    .systems
-                    .iter()
-                    .find(|x| x.id == s.system)
-                    .map_or(String::new(), |x| x.name.clone()),
+                system: self.system_name(s.system),
                 sensor: s.name.clone(),
                 device: self.device_name(tr.final_device),
                 truth: self.device_name(tr.final_truth),
@@ -689,11 +690,7 @@ impl Evaluator {
             .zip(self.sensors.iter())
             .filter(|(_, tr)| tr.ever_assigned)
             .map(|(s, tr)| AssignmentReport {
-                system: setup
-                    .systems
-                    .iter()
-                    .find(|x| x.id == s.system)
-                    .map_or(String::new(), |x| x.name.clone()),
+                system: self.system_name(s.system),
                 sensor: s.name.clone(),
                 segment: tr.assigned.map(|a| a.0.name().to_string()),
                 truth: tr.true_segment.map(|x| x.name().to_string()),

@@ -251,31 +251,11 @@ pub fn apply(body: &mut Body, len: &[f64; SEGMENT_COUNT], scales: (f64, f64)) {
 
 #[cfg(test)]
 mod tests {
-    use nalgebra::{Isometry3, Matrix6, Translation3};
+    use nalgebra::{Isometry3, Translation3};
 
     use super::*;
-    use crate::fusion::filter::Bone;
+    use crate::fusion::tests::template_body;
     use crate::skeleton::BodyTemplate;
-
-    /// A body at the template's lengths, standing in its rest pose (identity rotations).
-    fn template_body(t: &BodyTemplate) -> Body {
-        let bones = Segment::ALL
-            .iter()
-            .map(|s| Bone {
-                parent: s.parent().map(|p| p.index()),
-                offset: if s.parent().is_some() { t.bones[s.index()] } else { Vector3::zeros() },
-                q: UnitQuaternion::identity(),
-                w: Vector3::zeros(),
-                cov: Matrix6::identity() * 0.05,
-                q_c: 1.0,
-                tau: 0.5,
-                limit: 2.8,
-                rest: UnitQuaternion::identity(),
-                rest_tau: 30.0,
-            })
-            .collect();
-        Body::new(bones)
-    }
 
     /// Runs a user whose torso is `torso` times and whose legs `legs` times the template's,
     /// standing on the left foot (ankle `ankle_m` above the floor) and swinging over it, for
@@ -288,7 +268,7 @@ mod tests {
             .map(|s| t.bones[s.index()].y)
             .sum();
         let mut est = BodySize::new(prior_ankle, t.scale);
-        let mut body = template_body(&t);
+        let mut body = template_body(&t, 30.0);
         let rx = |a: f64| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), a);
         let rz = |a: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a);
         let ankle = Vector3::new(0.09, ankle_m, 0.0);

@@ -64,32 +64,13 @@ pub fn share_head_turn(body: &mut Body, start: &NeckStart) {
 
 #[cfg(test)]
 mod tests {
-    use nalgebra::{Isometry3, Matrix6, Vector3};
+    use nalgebra::{Isometry3, Vector3};
 
     use super::*;
-    use crate::fusion::filter::Bone;
     use crate::skeleton::BodyTemplate;
 
     fn template_body() -> Body {
-        let t = BodyTemplate::scaled(1.7);
-        let bones = Segment::ALL
-            .iter()
-            .map(|s| Bone {
-                parent: s.parent().map(|p| p.index()),
-                offset: if s.parent().is_some() { t.bones[s.index()] } else { Vector3::zeros() },
-                q: UnitQuaternion::identity(),
-                w: Vector3::zeros(),
-                cov: Matrix6::identity() * 0.05,
-                q_c: 1.0,
-                tau: 0.5,
-                limit: 2.8,
-                rest: UnitQuaternion::identity(),
-                rest_tau: 2.0,
-            })
-            .collect();
-        let mut b = Body::new(bones);
-        b.forward();
-        b
+        crate::fusion::tests::template_body(&BodyTemplate::scaled(1.7), 2.0)
     }
 
     /// The head's stage orientation is kept, the neck takes half the turn, and the head joint

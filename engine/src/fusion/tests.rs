@@ -16,6 +16,29 @@ pub(crate) fn shared() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared")
 }
 
+/// A body at `t`'s lengths standing in its rest pose (identity rotations), its world poses
+/// computed; `rest_tau` is every bone's pull towards the rest pose (s).
+pub(crate) fn template_body(t: &crate::skeleton::BodyTemplate, rest_tau: f64) -> Body {
+    let bones = Segment::ALL
+        .iter()
+        .map(|s| Bone {
+            parent: s.parent().map(|p| p.index()),
+            offset: if s.parent().is_some() { t.bones[s.index()] } else { Vector3::zeros() },
+            q: UnitQuaternion::identity(),
+            w: Vector3::zeros(),
+            cov: Matrix6::identity() * 0.05,
+            q_c: 1.0,
+            tau: 0.5,
+            limit: 2.8,
+            rest: UnitQuaternion::identity(),
+            rest_tau,
+        })
+        .collect();
+    let mut b = Body::new(bones);
+    b.forward();
+    b
+}
+
 fn chain_body() -> Body {
     let mut bones = Vec::new();
     let mut rng_q = [0.3, -0.5, 0.8, 0.1];
@@ -1056,6 +1079,28 @@ fn mean_joint_errors_after_10_s<const N: usize>(
     errors
 }
 
+/// Runs `sim` from 10 s on with an option on and off (`config(on)`) and asserts that it helps
+/// on `segments`' joints: their mean error under `mean_factor` times the one without it, and no
+/// joint's above `each_factor` times its own without it. `what` names the joints.
+fn assert_option_helps<const N: usize>(
+    sim: &Arc<Simulation>,
+    what: &str,
+    segments: [Segment; N],
+    config: impl Fn(bool) -> FusionConfig,
+    (mean_factor, each_factor): (f64, f64),
+) {
+    let (with, without) = (
+        mean_joint_errors_after_10_s(sim, config(true), segments),
+        mean_joint_errors_after_10_s(sim, config(false), segments),
+    );
+    println!("mean {what} error (m): with {with:.3?}, without {without:.3?}");
+    let mean = |e: [f64; N]| e.iter().sum::<f64>() / N as f64;
+    assert!(mean(with) < mean_factor * mean(without), "with {with:?}, without {without:?}");
+    for (w, o) in with.iter().zip(&without) {
+        assert!(*w < each_factor * o, "with {with:?}, without {without:?}");
+    }
+}
+
 /// The mean distance (m) of each of `segments`' fused joints from the truth over an oracle run
 /// with `config` to `to_s`, scored from `from_s` on, and the number of frames scored.
 fn mean_joint_errors<const N: usize>(
@@ -1158,22 +1203,11 @@ fn an_imu_suit_corrects_a_bent_knee_start_from_the_knee_hinge() {
     let sim = imu_suit_on("cmu_131_02", 30.0, 3, (60.0, 40.0), 12.0);
     let joints =
         [Segment::LeftLowerLeg, Segment::LeftFoot, Segment::RightLowerLeg, Segment::RightFoot];
-    let run = |learn_knees: bool| {
-        // The hinge alone: the learned torso length ([`super::body_size`]) moves the hip
-        // joints, and with them every leg joint, the same way with and without it.
-        let config =
-            FusionConfig { learn_knees, learn_body_size: false, ..FusionConfig::default() };
-        mean_joint_errors_after_10_s(&sim, config, joints)
-    };
-    let (hinged, laid_out) = (run(true), run(false));
-    println!(
-        "mean knee/ankle error (m): hinge {hinged:.3?}, laid out from the start {laid_out:.3?}"
-    );
-    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
-    assert!(mean(hinged) < 0.92 * mean(laid_out), "hinge {hinged:?}, laid out {laid_out:?}");
-    for (h, o) in hinged.iter().zip(&laid_out) {
-        assert!(*h < 1.05 * o, "hinge {hinged:?}, laid out {laid_out:?}");
-    }
+    // The hinge alone: the learned torso length ([`super::body_size`]) moves the hip joints,
+    // and with them every leg joint, the same way with and without it.
+    let config =
+        |learn_knees| FusionConfig { learn_knees, learn_body_size: false, ..Default::default() };
+    assert_option_helps(&sim, "knee/ankle (with the hinge)", joints, config, (0.92, 1.05));
 }
 
 #[test]
@@ -1185,20 +1219,12 @@ fn an_imu_suit_learns_its_elbows_from_the_controllers() {
     // (`imu_arm_anchor`) the laid-out elbows are better to begin with (here left 179, right
     // 64 mm) and learning gives left 75, right 84 mm; over four clips, seeds 1-6, learning
     // still helps there (e.g. cmu_131_03 86.5 -> 84.3 mm).
-    let run = |learn_elbows: bool| {
-        let config =
-            FusionConfig { learn_elbows, imu_arm_anchor: false, ..FusionConfig::default() };
-        mean_joint_errors_after_10_s(&sim, config, elbows)
+    let config = |learn_elbows| FusionConfig {
+        learn_elbows,
+        imu_arm_anchor: false,
+        ..FusionConfig::default()
     };
-    let (learned, laid_out) = (run(true), run(false));
-    println!(
-        "mean elbow error (mm): learned {learned:.3?}, laid out from the start {laid_out:.3?}"
-    );
-    let mean = |e: [f64; 2]| (e[0] + e[1]) / 2.0;
-    assert!(mean(learned) < 0.75 * mean(laid_out), "learned {learned:?}, laid out {laid_out:?}");
-    for (l, o) in learned.iter().zip(&laid_out) {
-        assert!(*l < 1.2 * o, "learned {learned:?}, laid out {laid_out:?}");
-    }
+    assert_option_helps(&sim, "elbow (learned)", elbows, config, (0.75, 1.2));
 }
 
 #[test]
@@ -1207,17 +1233,14 @@ fn an_imu_suit_bends_its_neck_with_the_head() {
     // kept at its start rotation leaves the torso, hung from the headset, a neck's bend behind.
     let sim = imu_suit_on("cmu_131_02", 30.0, 3, (60.0, 40.0), 12.0);
     let joints = [Segment::Hips, Segment::Chest, Segment::UpperChest, Segment::Neck];
-    let run = |neck_share: bool| {
-        let config = FusionConfig { neck_share, ..FusionConfig::default() };
-        mean_joint_errors_after_10_s(&sim, config, joints)
-    };
-    let (shared, rigid) = (run(true), run(false));
-    println!("mean hips/chest/upper chest/neck error (m): shared {shared:.3?}, rigid {rigid:.3?}");
-    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
-    assert!(mean(shared) < 0.85 * mean(rigid), "shared {shared:?}, rigid {rigid:?}");
-    for (s, r) in shared.iter().zip(&rigid) {
-        assert!(*s < 1.05 * r, "shared {shared:?}, rigid {rigid:?}");
-    }
+    let config = |neck_share| FusionConfig { neck_share, ..FusionConfig::default() };
+    assert_option_helps(
+        &sim,
+        "hips/chest/upper chest/neck (neck bent)",
+        joints,
+        config,
+        (0.85, 1.05),
+    );
 }
 
 #[test]
@@ -1231,17 +1254,8 @@ fn an_imu_suits_controllers_leave_the_upper_arms_to_their_imus() {
         Segment::LeftLowerArm,
         Segment::RightLowerArm,
     ];
-    let run = |imu_arm_anchor: bool| {
-        let config = FusionConfig { imu_arm_anchor, ..FusionConfig::default() };
-        mean_joint_errors_after_10_s(&sim, config, joints)
-    };
-    let (kept, swung) = (run(true), run(false));
-    println!("mean shoulder/elbow joint error (m): kept {kept:.3?}, swung {swung:.3?}");
-    let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
-    assert!(mean(kept) < 0.85 * mean(swung), "kept {kept:?}, swung {swung:?}");
-    for (k, s) in kept.iter().zip(&swung) {
-        assert!(*k < 1.1 * s, "kept {kept:?}, swung {swung:?}");
-    }
+    let config = |imu_arm_anchor| FusionConfig { imu_arm_anchor, ..FusionConfig::default() };
+    assert_option_helps(&sim, "shoulder/elbow joint (arms kept)", joints, config, (0.85, 1.1));
 }
 
 #[test]
