@@ -1706,22 +1706,6 @@ impl IdentificationStage for Identifier {
 
 #[cfg(test)]
 mod tests {
-    /// Before the system has a link, samples fed at 59.2 ± 0.98 ms are not fed again for a move
-    /// to 62.5 ± 3.2 ms (3.3 ms, within 3σ of the difference); once the system has a link (the
-    /// latency then fused over it) they are, the move being over 3× the sigma they were scored
-    /// with; a move within it never, and a grid step always.
-    #[test]
-    fn a_latency_move_refeeds_an_unlinked_stream_after_the_first_link() {
-        use super::FedAt;
-        let at = FedAt { lo: 59.2e-3, hi: 59.2e-3, sigma: 0.98e-3 };
-        assert!(!at.moved_beyond(62.5e-3, 3.2e-3, false, 3.0));
-        assert!(at.moved_beyond(62.5e-3, 3.2e-3, true, 3.0));
-        assert!(!at.moved_beyond(61.5e-3, 3.2e-3, true, 3.0));
-        let wide = FedAt { lo: 59.2e-3, hi: 59.2e-3, sigma: 5e-3 };
-        assert!(wide.moved_beyond(69.5e-3, 5e-3, false, 3.0));
-        assert!(wide.moved_beyond(69.5e-3, 5e-3, true, 3.0));
-    }
-
     use super::*;
     use crate::math::random_rotation_up_to;
     use rand::SeedableRng;
@@ -2048,5 +2032,20 @@ mod tests {
             })
             .expect("the bias is seen");
         assert!(n <= 6, "seen after {n} samples");
+    }
+
+    /// Before the system has a link, samples fed at 59.2 ± 0.98 ms are not fed again for a move
+    /// to 62.5 ± 3.2 ms (3.3 ms, within 3σ of the difference); once the system has a link (the
+    /// latency then fused over it) they are, the move being over 3× the sigma they were scored
+    /// with; a move within it never, and a grid step always.
+    #[test]
+    fn a_latency_move_refeeds_an_unlinked_stream_after_the_first_link() {
+        let at = FedAt { lo: 59.2e-3, hi: 59.2e-3, sigma: 0.98e-3 };
+        assert!(!at.moved_beyond(62.5e-3, 3.2e-3, false, 3.0));
+        assert!(at.moved_beyond(62.5e-3, 3.2e-3, true, 3.0));
+        assert!(!at.moved_beyond(61.5e-3, 3.2e-3, true, 3.0));
+        let wide = FedAt { lo: 59.2e-3, hi: 59.2e-3, sigma: 5e-3 };
+        assert!(wide.moved_beyond(69.5e-3, 5e-3, false, 3.0));
+        assert!(wide.moved_beyond(69.5e-3, 5e-3, true, 3.0));
     }
 }
