@@ -15,7 +15,11 @@
 //! errors from theirs). `START=S` scores from S seconds instead of 10 (the report scores from
 //! calibration's convergence, which the first seconds' placement of the trackers weighs on);
 //! `BINS=1` prints the hips', feet's and left knee's errors every ~0.26 s of the first 12 s;
-//! `SECONDS=1` the all-segment mean error in each second of the run.
+//! `SECONDS=1` the all-segment mean error in each second of the run; `ARM=1` splits each
+//! elbow's error into the shoulder's and the upper-arm bone's (the fused shoulder-to-elbow
+//! vector against the truth's: mean error vector in the true upper-arm frame, mean angle,
+//! length error) and prints the true elbow direction in the frame of an IMU on the upper arm
+//! (sensor `left_upper_arm` / `right_upper_arm`, the frame `fusion::arm_reach` learns it in).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -54,6 +58,22 @@ struct Hooks {
     start_s: f64,
     /// `SECONDS=1`: (sum of the all-segment mean error in mm, frames) per second of the run.
     per_s: Vec<(f64, f64)>,
+    /// `ARM=1`, per arm (left, right): the bone-vector accumulators.
+    arm: [ArmAcc; 2],
+}
+
+/// `ARM=1`: one arm's shoulder-to-elbow vector, fused against true, summed over scored frames.
+#[derive(Default, Clone, Copy)]
+struct ArmAcc {
+    n: f64,
+    /// Fused minus true vector, in the true upper-arm frame (m).
+    vec: Vector3<f64>,
+    /// Norm of that difference (m), angle between the two (deg), length difference (m).
+    err: f64,
+    angle: f64,
+    len: f64,
+    /// The true elbow direction in the upper-arm IMU's frame (summed unit vectors).
+    in_sensor: Vector3<f64>,
 }
 
 impl Hooks {
@@ -65,6 +85,37 @@ impl Hooks {
         let [period, a, b] = p[..] else { return true };
         let x = t.rem_euclid(period);
         x >= a && x < b
+    }
+}
+
+impl Hooks {
+    /// `ARM=1`: accumulates each arm's shoulder-to-elbow vector at `t`.
+    fn arm_frame(
+        &mut self,
+        t: f64,
+        now: &SegmentPoses,
+        fused: &[Vector3<f64>],
+        real: &[Vector3<f64>],
+    ) {
+        use Segment::*;
+        let arms = [(LeftUpperArm, LeftLowerArm), (RightUpperArm, RightLowerArm)];
+        for (side, (upper, lower)) in arms.into_iter().enumerate() {
+            let r = now[upper].rotation.inverse();
+            let f = r * (fused[lower.index()] - fused[upper.index()]);
+            let tr = r * (real[lower.index()] - real[upper.index()]);
+            let a = &mut self.arm[side];
+            a.n += 1.0;
+            a.vec += f - tr;
+            a.err += (f - tr).norm();
+            a.angle += f.angle(&tr).to_degrees();
+            a.len += f.norm() - tr.norm();
+            let name = upper.name();
+            let sensor = self.sim.systems.iter().flat_map(|s| &s.sensors).find(|s| s.name == name);
+            if let (Some(sen), Some(d)) = (sensor, tr.try_normalize(1e-9)) {
+                let q = self.sim.sensor_stage_truth(sen, t).rotation;
+                a.in_sensor += q.inverse() * (now[upper].rotation * d);
+            }
+        }
     }
 }
 
@@ -152,6 +203,9 @@ impl RunHooks for Hooks {
             self.per_s[b].0 += m * 1e3;
             self.per_s[b].1 += 1.0;
         }
+        if scoring && std::env::var("ARM").is_ok() {
+            self.arm_frame(t, &now, &fused, &real);
+        }
         if scoring {
             for s in Segment::ALL {
                 let i = s.index();
@@ -218,6 +272,7 @@ fn main() {
         prev: None,
         start_s: std::env::var("START").ok().and_then(|v| v.parse().ok()).unwrap_or(10.0),
         per_s: Vec::new(),
+        arm: [ArmAcc::default(); 2],
     };
     if std::env::var("BONES").is_ok() {
         let mut ps = SegmentPoses::new();
@@ -320,6 +375,18 @@ fn main() {
             .map(|(e, n)| if *n > 0.0 { format!("{:.0}", e / n) } else { "-".into() })
             .collect();
         println!("per second (all-segment mean, mm): {}", bins.join(" "));
+    }
+    for (side, a) in h.arm.iter().enumerate().filter(|(_, a)| a.n > 0.0) {
+        println!(
+            "{} elbow from the shoulder: error {:.0?} mm in the true upper-arm frame, mean {:.0} mm, \
+             {:.1} deg, length {:+.0} mm; true direction in the upper-arm IMU's frame {:.3?}",
+            ["left", "right"][side],
+            (a.vec / a.n * 1e3).as_slice(),
+            a.err / a.n * 1e3,
+            a.angle / a.n,
+            a.len / a.n * 1e3,
+            a.in_sensor.try_normalize(1e-9).unwrap_or_default().as_slice()
+        );
     }
     println!("report fusion: {}", serde_json::to_string(&report.fusion).unwrap_or_default());
 }
