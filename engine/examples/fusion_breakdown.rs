@@ -56,10 +56,17 @@ struct Hooks {
     acc: Vec<Acc>,
     prev: Option<Frame>,
     start_s: f64,
+    /// `PHASE=P,A,B`: only frames whose time modulo `P` seconds (a clip's length) lies in
+    /// `[A, B)` are scored, to tell which part of a looped clip the error comes from.
+    phase: Option<[f64; 3]>,
     /// `SECONDS=1`: (sum of the all-segment mean error in mm, frames) per second of the run.
+    per_second: bool,
     per_s: Vec<(f64, f64)>,
-    /// `ARM=1`, per arm (left, right): the bone-vector accumulators.
+    /// `ARM=1`, per arm (left, right): the bone-vector accumulators, and the (system, sensor)
+    /// indices of an IMU on that upper arm.
+    split_arms: bool,
     arm: [ArmAcc; 2],
+    arm_sensors: [Option<(usize, usize)>; 2],
 }
 
 /// `ARM=1`: one arm's shoulder-to-elbow vector, fused against true, summed over scored frames.
@@ -77,18 +84,13 @@ struct ArmAcc {
 }
 
 impl Hooks {
-    /// `PHASE=P,A,B`: only frames whose time modulo `P` seconds (a clip's length) lies in
-    /// `[A, B)` are scored, to tell which part of a looped clip the error comes from.
+    /// Whether a frame at `t` is in the `PHASE` window (every frame without one).
     fn in_phase(&self, t: f64) -> bool {
-        let Ok(v) = std::env::var("PHASE") else { return true };
-        let p: Vec<f64> = v.split(',').filter_map(|x| x.parse().ok()).collect();
-        let [period, a, b] = p[..] else { return true };
+        let Some([period, a, b]) = self.phase else { return true };
         let x = t.rem_euclid(period);
         x >= a && x < b
     }
-}
 
-impl Hooks {
     /// `ARM=1`: accumulates each arm's shoulder-to-elbow vector at `t`.
     fn arm_frame(
         &mut self,
@@ -109,10 +111,8 @@ impl Hooks {
             a.err += (f - tr).norm();
             a.angle += f.angle(&tr).to_degrees();
             a.len += f.norm() - tr.norm();
-            let name = upper.name();
-            let sensor = self.sim.systems.iter().flat_map(|s| &s.sensors).find(|s| s.name == name);
-            if let (Some(sen), Some(d)) = (sensor, tr.try_normalize(1e-9)) {
-                let q = self.sim.sensor_stage_truth(sen, t).rotation;
+            if let (Some((i, j)), Some(d)) = (self.arm_sensors[side], tr.try_normalize(1e-9)) {
+                let q = self.sim.sensor_stage_truth(&self.sim.systems[i].sensors[j], t).rotation;
                 a.in_sensor += q.inverse() * (now[upper].rotation * d);
             }
         }
@@ -190,7 +190,7 @@ impl RunHooks for Hooks {
                 e(Segment::LeftLowerLeg)
             );
         }
-        if std::env::var("SECONDS").is_ok() {
+        if self.per_second {
             let b = t as usize;
             if self.per_s.len() <= b {
                 self.per_s.resize(b + 1, (0.0, 0.0));
@@ -203,7 +203,7 @@ impl RunHooks for Hooks {
             self.per_s[b].0 += m * 1e3;
             self.per_s[b].1 += 1.0;
         }
-        if scoring && std::env::var("ARM").is_ok() {
+        if scoring && self.split_arms {
             self.arm_frame(t, &now, &fused, &real);
         }
         if scoring {
@@ -271,8 +271,19 @@ fn main() {
         acc: vec![Acc::default(); SEGMENT_COUNT],
         prev: None,
         start_s: std::env::var("START").ok().and_then(|v| v.parse().ok()).unwrap_or(10.0),
+        phase: std::env::var("PHASE").ok().and_then(|v| {
+            let p: Vec<f64> = v.split(',').filter_map(|x| x.parse().ok()).collect();
+            p[..].try_into().ok()
+        }),
+        per_second: std::env::var("SECONDS").is_ok(),
         per_s: Vec::new(),
+        split_arms: std::env::var("ARM").is_ok(),
         arm: [ArmAcc::default(); 2],
+        arm_sensors: [Segment::LeftUpperArm, Segment::RightUpperArm].map(|upper| {
+            sim.systems.iter().enumerate().find_map(|(i, sys)| {
+                sys.sensors.iter().position(|s| s.name == upper.name()).map(|j| (i, j))
+            })
+        }),
     };
     if std::env::var("BONES").is_ok() {
         let mut ps = SegmentPoses::new();
