@@ -1623,7 +1623,7 @@ impl IdentificationStage for Identifier {
             let usable = |l: &&LatencyEstimate| {
                 l.state != EstimateState::Unknown && l.sigma <= cfg.max_latency_sigma
             };
-            let unlinked = !linked_systems.contains(&e.system);
+            let system_linked = linked_systems.contains(&e.system);
             // A stream linked itself rests on its samples; one not yet linked keeps them.
             let own_unlinked = e.linked.is_none();
             if !own_unlinked {
@@ -1640,7 +1640,7 @@ impl IdentificationStage for Identifier {
             // kept: a later move is a real change, which the links' staleness handles.
             if let (Some(l), Some(at)) = (lat.filter(usable), e.fed_at) {
                 let (tau, sigma) = (l.latency.as_secs_f64(), l.sigma.as_secs_f64());
-                if own_unlinked && at.moved_beyond(tau, sigma, !unlinked, cfg.refeed_sigmas) {
+                if own_unlinked && at.moved_beyond(tau, sigma, system_linked, cfg.refeed_sigmas) {
                     for p in &mut e.pairs {
                         *p = Pair::new(p.device);
                     }
