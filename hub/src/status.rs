@@ -209,11 +209,21 @@ pub(crate) fn build(sh: &Shared) -> Value {
                             "score": l.score })
                 })
                 .collect();
+            // Unnamed trackers of this system that the fusion has placed on the body by their
+            // movement (a tracker with a link or a name is not placed).
+            let placements: Vec<Value> = snap
+                .assignments
+                .iter()
+                .filter_map(|a| core.streams.get(a.stream.0 as usize).map(|s| (s, a)))
+                .filter(|(s, _)| s.source == Some(i))
+                .map(|(s, a)| json!({ "stream": s.name, "segment": a.segment.name() }))
+                .collect();
             json!({
                 "name": name,
                 "latency": if stages.latency { latency.unwrap_or(Value::Null) } else { json!("not built") },
                 "calibration": if stages.calibration { calibration.unwrap_or(Value::Null) } else { json!("not built") },
                 "links": if stages.identification { json!(links) } else { json!("not built") },
+                "placements": if stages.fusion { json!(placements) } else { json!("not built") },
             })
         })
         .collect();

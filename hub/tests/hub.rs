@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion};
 use serde_json::Value;
+use xrfusion_engine::motion::Segment;
 use xrfusion_engine::pipeline::{
-    CalibrationStage, CalibrationState, LatencyEstimate, Link, NullStage, Stages, StepContext,
-    SystemCalibration,
+    CalibrationStage, CalibrationState, FusionStage, LatencyEstimate, Link, NullStage, Skeleton,
+    Stages, StepContext, SystemCalibration, TrackerAssignment,
 };
 use xrfusion_engine::stream::SystemId;
 use xrfusion_hub::{Hub, HubConfig, SourceConfig};
@@ -333,6 +334,60 @@ fn fixed_stages() -> Stages {
         calibration: Box::new(FixedCalibration),
         fusion: Box::new(NullStage),
     }
+}
+
+/// A fusion stage that places every external stream named `LHR-*` on the hips (the real
+/// stage places trackers from seconds of movement; status only needs placements to exist).
+#[derive(Default)]
+struct PlacesTrackers(Vec<TrackerAssignment>);
+impl FusionStage for PlacesTrackers {
+    fn step(
+        &mut self,
+        ctx: &StepContext<'_>,
+        _: &[LatencyEstimate],
+        _: &[Link],
+        _: &[SystemCalibration],
+    ) -> Option<Skeleton> {
+        self.0 = ctx
+            .streams
+            .all()
+            .filter(|(_, s)| !s.info.is_runtime() && s.info.name.starts_with("LHR-"))
+            .map(|(stream, _)| TrackerAssignment { stream, segment: Segment::Hips })
+            .collect();
+        None
+    }
+    fn tracker_assignments(&self) -> Vec<TrackerAssignment> {
+        self.0.clone()
+    }
+}
+
+#[test]
+fn placed_trackers_reach_status_under_their_system() {
+    let dir = temp("placements");
+    let stages = || Stages {
+        latency: Box::new(NullStage),
+        identification: Box::new(NullStage),
+        calibration: Box::new(NullStage),
+        fusion: Box::new(PlacesTrackers::default()),
+    };
+    let hub = Hub::start_with(config(&dir), Arc::new(stages)).unwrap();
+    let addr = hub.source_addrs()[0].1;
+    let sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let msgs = vec![
+        encode_pose_message("/VMC/Ext/Tra/Pos/Local", "LHR-WAIST", &Isometry3::identity()),
+        encode_unity_bone("Head", &Isometry3::identity()),
+    ];
+    let placements = |st: &Value| st["systems"][0]["placements"].clone();
+    wait_for("a placement in status", Duration::from_secs(3), || {
+        sock.send_to(&encode_bundle(msgs.clone()), addr).unwrap();
+        placements(&hub.status()).as_array().is_some_and(|a| !a.is_empty())
+    });
+    // Only the placed tracker, by its stream name and segment; the bone is not placed.
+    assert_eq!(
+        placements(&hub.status()),
+        serde_json::json!([{ "stream": "LHR-WAIST", "segment": "hips" }])
+    );
+    hub.shutdown();
 }
 
 /// Not a test on its own: the child process of `store_survives_a_killed_hub`.

@@ -89,8 +89,21 @@ pub fn text(st: &Value) -> String {
             }
             other => s(other),
         };
-        out +=
-            &format!("  {:<10} latency {lat}; calibration {cal}; links {links}\n", s(&sys["name"]));
+        let placed = match &sys["placements"] {
+            Value::Array(a) if a.is_empty() => String::new(),
+            Value::Array(a) => {
+                let each: Vec<String> = a
+                    .iter()
+                    .map(|p| format!("{} on {}", s(&p["stream"]), s(&p["segment"])))
+                    .collect();
+                format!("; placed {}", each.join(", "))
+            }
+            _ => String::new(),
+        };
+        out += &format!(
+            "  {:<10} latency {lat}; calibration {cal}; links {links}{placed}\n",
+            s(&sys["name"])
+        );
     }
     out += "consumers:\n";
     let consumers = st["consumers"].as_array().cloned().unwrap_or_default();
@@ -120,4 +133,29 @@ pub fn text(st: &Value) -> String {
         format!("skeleton: {}\n", s(sk))
     };
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use serde_json::json;
+
+    use super::text;
+
+    #[test]
+    fn the_text_names_each_placed_tracker_and_its_segment() {
+        let st = json!({ "systems": [
+            { "name": "vmc", "latency": "not built", "calibration": "not built", "links": [],
+              "placements": [{ "stream": "LHR-WAIST", "segment": "hips" },
+                             { "stream": "LHR-FOOT", "segment": "left_foot" }] },
+            { "name": "kinect", "latency": "not built", "calibration": "not built", "links": [],
+              "placements": [] },
+        ]});
+        let out = text(&st);
+        let line = |name: &str| out.lines().find(|l| l.trim_start().starts_with(name)).unwrap();
+        assert!(
+            line("vmc").ends_with("; placed LHR-WAIST on hips, LHR-FOOT on left_foot"),
+            "{out}"
+        );
+        assert!(!line("kinect").contains("placed"), "{out}");
+    }
 }
