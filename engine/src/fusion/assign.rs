@@ -140,8 +140,9 @@ pub struct Assigner {
     mean_sq: Vector3<f64>,
     /// Per controller (left, right): weighted mean distance and mean square, if ever seen.
     hand: [Option<(f64, f64)>; 2],
-    /// Seconds of evidence, saturating at the time constant.
+    /// Seconds of evidence, saturating at the time constant, and the samples taken.
     evidence_s: f64,
+    samples: u64,
     last_t: Option<f64>,
     assigned: Option<Segment>,
 }
@@ -154,6 +155,7 @@ impl Default for Assigner {
             mean_sq: Vector3::zeros(),
             hand: [None; 2],
             evidence_s: 0.0,
+            samples: 0,
             last_t: None,
             assigned: None,
         }
@@ -195,13 +197,20 @@ impl Assigner {
         // hips onto the thighs.
         let h = tracker.y / eyes.y * TEMPLATE_EYE_HEIGHT_M;
         let f = Vector3::new(left.dot(&d) / scale, h, fwd.dot(&d) / scale);
-        let first = self.evidence_s == 0.0;
-        // A plain mean of the samples so far until there are [`EVIDENCE_TAU_S`] of them, then
+        let first = self.samples == 0;
+        self.samples += 1;
+        // A plain mean of the samples so far until they span [`EVIDENCE_TAU_S`], then
         // exponential: an exponential mean started at the first sample still gave that one
         // sample 70 % of the weight after a second (e^(-1/3)), so a foot whose evidence began
         // with the foot lifted or far forward in a stride looked like no candidate for two
         // seconds (lighthouse seed 1: its feet placed 2 s after calibration instead of 1-1.5).
-        let w = if first { 1.0 } else { dt / (self.evidence_s + dt).min(EVIDENCE_TAU_S) };
+        // Counted in samples, not in the time each closes: the first closes none, and a
+        // time-weighted mean let the second sample overwrite it.
+        let w = if self.evidence_s + dt < EVIDENCE_TAU_S {
+            1.0 / self.samples as f64
+        } else {
+            dt / EVIDENCE_TAU_S
+        };
         let height = if first {
             f.y
         } else {
@@ -355,6 +364,21 @@ mod tests {
         a[0].add(t, &glitch, &Walk::eyes(t), &Vector3::x(), Walk::hands(t), 1.0);
         run(&mut a, 2.0 / 90.0, 1.5, |t| vec![Walk::trackers(t)[1]]);
         assert_eq!(a[0].assigned(), Some(Segment::LeftFoot));
+    }
+
+    #[test]
+    fn the_first_sample_counts_like_the_others() {
+        // Two samples 0.2 m apart: their plain mean, not the second alone.
+        let mut a = Assigner::default();
+        let t1 = 1.0 / 90.0;
+        let p0 = Walk::trackers(0.0)[0];
+        a.add(0.0, &p0, &Walk::eyes(0.0), &Vector3::x(), Walk::hands(0.0), 1.0);
+        let p1 = p0 + Vector3::new(0.2, 0.0, 0.0);
+        a.add(t1, &p1, &Walk::eyes(0.0), &Vector3::x(), Walk::hands(0.0), 1.0);
+        // The left offset from the eyes, in the feature's own units (scale 1).
+        let d = |p: &Vector3<f64>| Vector3::x().dot(&(p - Walk::eyes(0.0)));
+        let want = 0.5 * (d(&p0) + d(&p1));
+        assert!((a.mean.x - want).abs() < 1e-9, "mean {} against {want}", a.mean.x);
     }
 
     #[test]
