@@ -1356,11 +1356,8 @@ impl Identifier {
                     else {
                         continue;
                     };
-                    if let Some(t) = decisive_lead(&self.cfg, lead, other) {
-                        scores[k2][j] = scores[k2][j].min(lead.llr - t);
-                    }
-                    if rotation_misfit_against(&self.cfg, lead, other) {
-                        scores[k2][j] = scores[k2][j].min(0.0);
+                    if let Some(cap) = equal_data_cap(&self.cfg, lead, other) {
+                        scores[k2][j] = scores[k2][j].min(cap);
                     }
                 }
             }
@@ -1402,11 +1399,10 @@ impl Identifier {
                         let other = &self.ext[i2].pairs[p];
                         s[k2][p] += (lead.w - other.tested).max(0.0) * per_sample;
                         let linked = self.ext[i2].linked == Some(lead.device);
-                        if let Some(t) = decisive_lead(&self.cfg, lead, other).filter(|_| !linked) {
-                            s[k2][p] = s[k2][p].min(lead.llr - t);
-                        }
-                        if !linked && rotation_misfit_against(&self.cfg, lead, other) {
-                            s[k2][p] = s[k2][p].min(0.0);
+                        if let Some(cap) =
+                            equal_data_cap(&self.cfg, lead, other).filter(|_| !linked)
+                        {
+                            s[k2][p] = s[k2][p].min(cap);
                         }
                     }
                 }
@@ -1550,6 +1546,19 @@ fn rotation_misfit_against(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -
         && consistent_mean(lead.chi, lead.chi_w, cfg.consistency_sigmas)
         && consistent_mean(lead.chi_pos, lead.chi_pos_w, cfg.consistency_sigmas)
         && !consistent_mean(other.chi, other.chi_w, cfg.consistency_sigmas)
+}
+
+/// The most `other`'s pair may count in the assignment against `lead`'s on the same device
+/// (see [`Identifier::equal_data_scores`]): `lead`'s evidence less its decisive lead on equal
+/// data ([`decisive_lead`]), and zero if `other`'s rotation misfits where `lead`'s fits
+/// ([`rotation_misfit_against`]); `None` if neither applies.
+fn equal_data_cap(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> Option<f64> {
+    let decisive = decisive_lead(cfg, lead, other).map(|t| lead.llr - t);
+    let misfit = rotation_misfit_against(cfg, lead, other).then_some(0.0);
+    match (decisive, misfit) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    }
 }
 
 /// `lead`'s lead over `other` on equal data when it is decisive: the lower bound
