@@ -978,7 +978,7 @@ impl SkeletonFusion {
                 && matches!(latest[s.index()], Some((_, StreamKind::Orientation)))
         });
         self.body = Some(body);
-        self.apply_body_size();
+        self.apply_body_size(self.learned_scales());
         self.blend.reset();
         self.t_f = ctx.now;
         for s in Segment::ALL {
@@ -993,14 +993,18 @@ impl SkeletonFusion {
         Some(std::array::from_fn(|i| t.bones[i].norm()))
     }
 
-    /// Lays the present IMU body's torso and legs out at the lengths [`body_size`] learned.
-    fn apply_body_size(&mut self) {
+    /// The torso and leg scales [`body_size`] learned; the template's lengths while there is no
+    /// answer (or it was withdrawn).
+    fn learned_scales(&self) -> (f64, f64) {
+        self.body_size.as_ref().and_then(|b| b.scales()).unwrap_or((1.0, 1.0))
+    }
+
+    /// Lays the present IMU body's torso and legs out at `scales` (see [`Self::learned_scales`]).
+    fn apply_body_size(&mut self, scales: (f64, f64)) {
         if !self.imu_body {
             return;
         }
         let Some(len) = self.template_lengths() else { return };
-        // The template's lengths while there is no answer (or it was withdrawn).
-        let scales = self.body_size.as_ref().and_then(|b| b.scales()).unwrap_or((1.0, 1.0));
         if let Some(body) = self.body.as_mut() {
             body_size::apply(body, &len, scales);
             self.applied_scales = Some(scales);
@@ -1191,7 +1195,7 @@ impl SkeletonFusion {
                     if let Some(body) = self.body.as_mut() {
                         set_leg(body, side, &k, &a);
                     }
-                    self.apply_body_size();
+                    self.apply_body_size(self.learned_scales());
                 }
             }
             Semantics::NativeJoint => {
@@ -1822,9 +1826,9 @@ impl SkeletonFusion {
             }
             // Re-laid only when the answer moved: the layout keeps the lengths otherwise (the
             // knee hinge and a restart lay them out again themselves).
-            let scales = self.body_size.as_ref().and_then(|b| b.scales()).unwrap_or((1.0, 1.0));
+            let scales = self.learned_scales();
             if self.applied_scales != Some(scales) {
-                self.apply_body_size();
+                self.apply_body_size(scales);
             }
         }
         // The tracker anchors after this step's information (a source may have become precise
