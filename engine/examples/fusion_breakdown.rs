@@ -12,7 +12,7 @@
 //! frame-to-frame jump beyond the true motion and when it happened. `BIAS=1` also prints each
 //! segment's mean error vector in its true frame and in stage space (Y up); `ORACLE=1` runs
 //! the real fusion stage behind oracle latency, identification and calibration (to tell fusion
-//! errors from theirs). `START=S` scores from S seconds instead of 10 (the report scores from
+//! errors from theirs), `ORACLE=lat` behind the true latency only. `START=S` scores from S seconds instead of 10 (the report scores from
 //! calibration's convergence, which the first seconds' placement of the trackers weighs on);
 //! `BINS=1` prints the hips', feet's and left knee's errors every ~0.26 s of the first 12 s;
 //! `SECONDS=1` the all-segment mean error in each second of the run; `ARM=1` splits each
@@ -20,6 +20,7 @@
 //! vector against the truth's: mean error vector in the true upper-arm frame, mean angle,
 //! length error) and prints the true elbow direction in the frame of an IMU on the upper arm
 //! (sensor `left_upper_arm` / `right_upper_arm`, the frame `fusion::arm_reach` learns it in).
+//! `NO=elbows,knees,...` turns fusion features off (see `fusion_config`).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -323,13 +324,17 @@ fn main() {
             }
         }
     }
-    let stages = if std::env::var("ORACLE").is_ok() {
-        let mut st = xrfusion_engine::sim::oracle_stages(sim.clone(), Default::default());
-        st.fusion = Box::new(xrfusion_engine::fusion::SkeletonFusion::default());
-        st
-    } else {
-        Stages::standard()
+    let oracle = std::env::var("ORACLE").ok();
+    let mut stages = match oracle.as_deref() {
+        // The true latency only; identification and calibration the standard ones.
+        Some("lat") => Stages {
+            latency: xrfusion_engine::sim::oracle_stages(sim.clone(), Default::default()).latency,
+            ..Stages::standard()
+        },
+        Some(_) => xrfusion_engine::sim::oracle_stages(sim.clone(), Default::default()),
+        None => Stages::standard(),
     };
+    stages.fusion = Box::new(xrfusion_engine::fusion::SkeletonFusion::new(fusion_config()));
     let report = sim.run(stages, &mut h);
 
     println!(
@@ -400,4 +405,22 @@ fn main() {
         );
     }
     println!("report fusion: {}", serde_json::to_string(&report.fusion).unwrap_or_default());
+}
+
+/// The fusion's configuration with the features `NO=a,b` names turned off (`elbows`, `knees`,
+/// `body_size`, `neck`, `arm_anchor`, `arm_ik`), to measure what each one gives.
+fn fusion_config() -> xrfusion_engine::fusion::FusionConfig {
+    let mut c = xrfusion_engine::fusion::FusionConfig::default();
+    for f in std::env::var("NO").unwrap_or_default().split(',').filter(|f| !f.is_empty()) {
+        match f {
+            "elbows" => c.learn_elbows = false,
+            "knees" => c.learn_knees = false,
+            "body_size" => c.learn_body_size = false,
+            "neck" => c.neck_share = false,
+            "arm_anchor" => c.imu_arm_anchor = false,
+            "arm_ik" => c.arm_ik = false,
+            other => panic!("NO={other}: not a fusion feature"),
+        }
+    }
+    c
 }

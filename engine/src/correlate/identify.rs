@@ -61,7 +61,11 @@
 //!   afresh instead of fighting its old data).
 //!
 //! Decisions per system every `decision_period`: the assignment of [`super::assignment`] over
-//! the evidence, where a pair that another stream's pair on the same device beats decisively on
+//! the evidence plus each pair's name prior ([`Identifier::name_prior`]: `-name_prior_nats` for
+//! an orientation-only stream that its system names for another body part than the device's,
+//! a suit's upper arm against the controller, which turns with it while the arm is held; the
+//! prior also enters the comparisons on equal data below, and such a stream cannot cap a
+//! better-named one by a misfit), where a pair that another stream's pair on the same device beats decisively on
 //! equal data (the likelihood ratio below, `paired_sigmas` standard deviations under it, reaching
 //! `commit_margin`) counts at most that pair's evidence minus that bound: raw evidence against
 //! "not attached" also grows with samples that do not tell a neighbour from the rigid stream
@@ -100,10 +104,12 @@ use std::collections::VecDeque;
 use nalgebra::{Isometry3, Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3};
 
 use crate::history::Lookup;
+use crate::motion::Segment;
 use crate::pipeline::{
     EstimateState, IdentificationStage, LatencyEstimate, Link, LinkState, StepContext, Streams,
 };
-use crate::stream::{Measurement, StreamId, StreamKind, SystemId};
+use crate::skeleton::segment_for_name;
+use crate::stream::{DeviceRole, Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
 use crate::time::{Duration, Timestamp};
 
 use super::assignment::best_assignment;
@@ -593,6 +599,9 @@ struct ExtStream {
     id: StreamId,
     system: SystemId,
     kind: StreamKind,
+    /// The body part an orientation-only stream's own name says it is on (`segment_for_name`),
+    /// if any: the name prior of [`Identifier::name_prior`].
+    segment: Option<Segment>,
     pairs: Vec<Pair>,
     pending: VecDeque<Pending>,
     /// Samples already fed to the pairs while the system had no committed link (the last
@@ -620,6 +629,7 @@ impl ExtStream {
             id,
             system,
             kind,
+            segment: None,
             pairs,
             pending: VecDeque::new(),
             fed: VecDeque::new(),
@@ -796,6 +806,8 @@ pub struct Identifier {
     shared: SharedLinks,
     ext: Vec<ExtStream>,
     devices: Vec<(StreamId, StreamKind)>,
+    /// The body part each device is on (head and hands; a generic tracker: none).
+    device_segments: Vec<(StreamId, Option<Segment>)>,
     next_decision: Option<Timestamp>,
     bases: Vec<KnownBase>,
 }
@@ -822,6 +834,7 @@ impl Identifier {
             shared,
             ext: Vec::new(),
             devices: Vec::new(),
+            device_segments: Vec::new(),
             next_decision: None,
             bases: Vec::new(),
         }
@@ -831,6 +844,15 @@ impl Identifier {
         for (id, s) in streams.runtime() {
             if !self.devices.iter().any(|d| d.0 == id) && s.info.kind == StreamKind::Pose {
                 self.devices.push((id, s.info.kind));
+                let segment = match s.info.origin {
+                    StreamOrigin::Runtime { role: DeviceRole::Head } => Some(Segment::Head),
+                    StreamOrigin::Runtime { role: DeviceRole::LeftHand } => Some(Segment::LeftHand),
+                    StreamOrigin::Runtime { role: DeviceRole::RightHand } => {
+                        Some(Segment::RightHand)
+                    }
+                    _ => None,
+                };
+                self.device_segments.push((id, segment));
                 for e in &mut self.ext {
                     e.pairs.push(Pair::new(id));
                 }
@@ -842,7 +864,15 @@ impl Identifier {
                 continue;
             }
             let pairs = self.devices.iter().map(|d| Pair::new(d.0)).collect();
-            self.ext.push(ExtStream::new(id, system, s.info.kind, pairs));
+            let mut e = ExtStream::new(id, system, s.info.kind, pairs);
+            // Only an orientation-only stream's name is a prior: its rotation is all there is
+            // to tell a limb held still from a rigid attachment, while streams with positions
+            // have the lever arm (measured on kinect-skeleton: the prior there only moved the
+            // Head's link times, both ways, through the early latency).
+            if s.info.kind == StreamKind::Orientation {
+                e.segment = segment_for_name(&s.info.name);
+            }
+            self.ext.push(e);
         }
     }
 
@@ -1340,8 +1370,12 @@ impl Identifier {
     /// (`keep_llr`) and by the assignment, and the paired term of two nearly rigid streams (a
     /// hand and its elbow) fluctuates by several nats.
     fn equal_data_scores(&self, idx: &[usize]) -> Vec<Vec<f64>> {
-        let mut scores: Vec<Vec<f64>> =
-            idx.iter().map(|&i| self.ext[i].pairs.iter().map(|p| p.llr).collect()).collect();
+        let mut scores: Vec<Vec<f64>> = idx
+            .iter()
+            .map(|&i| {
+                self.ext[i].pairs.iter().map(|p| p.llr + self.name_prior(i, p.device)).collect()
+            })
+            .collect();
         for (k2, &i2) in idx.iter().enumerate() {
             let e2 = &self.ext[i2];
             for (j, other) in e2.pairs.iter().enumerate() {
@@ -1356,13 +1390,25 @@ impl Identifier {
                     else {
                         continue;
                     };
-                    if let Some(cap) = equal_data_cap(&self.cfg, lead, other) {
+                    let priors =
+                        (self.name_prior(i, other.device), self.name_prior(i2, other.device));
+                    if let Some(cap) = equal_data_cap(&self.cfg, lead, other, priors) {
                         scores[k2][j] = scores[k2][j].min(cap);
                     }
                 }
             }
         }
         scores
+    }
+
+    /// The prior log-odds of stream `ext[i]` on `device` from their names: `-name_prior_nats`
+    /// when the stream's name and the device's role put them on different body parts, else 0.
+    fn name_prior(&self, i: usize, device: StreamId) -> f64 {
+        let on = self.device_segments.iter().find(|d| d.0 == device).and_then(|d| d.1);
+        match (self.ext[i].segment, on) {
+            (Some(a), Some(b)) if a != b => -self.cfg.name_prior_nats,
+            _ => 0.0,
+        }
     }
 
     /// The margin of each assigned pair `(s, d)` as a likelihood ratio against streams tested on
@@ -1399,8 +1445,12 @@ impl Identifier {
                         let other = &self.ext[i2].pairs[p];
                         s[k2][p] += (lead.w - other.tested).max(0.0) * per_sample;
                         let linked = self.ext[i2].linked == Some(lead.device);
+                        let priors = (
+                            self.name_prior(idx[k], lead.device),
+                            self.name_prior(i2, lead.device),
+                        );
                         if let Some(cap) =
-                            equal_data_cap(&self.cfg, lead, other).filter(|_| !linked)
+                            equal_data_cap(&self.cfg, lead, other, priors).filter(|_| !linked)
                         {
                             s[k2][p] = s[k2][p].min(cap);
                         }
@@ -1428,7 +1478,9 @@ impl Identifier {
                         continue;
                     }
                     if let Some((t, _)) = paired_term(lead, other, min_n) {
-                        margin = margin.min(t);
+                        let priors =
+                            self.name_prior(idx[k], lead.device) - self.name_prior(i2, lead.device);
+                        margin = margin.min(t + priors);
                     }
                 }
                 Some(margin)
@@ -1552,9 +1604,18 @@ fn rotation_misfit_against(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -
 /// (see [`Identifier::equal_data_scores`]): `lead`'s evidence less its decisive lead on equal
 /// data ([`decisive_lead`]), and zero if `other`'s rotation misfits where `lead`'s fits
 /// ([`rotation_misfit_against`]); `None` if neither applies.
-fn equal_data_cap(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> Option<f64> {
-    let decisive = decisive_lead(cfg, lead, other).map(|t| lead.llr - t);
-    let misfit = rotation_misfit_against(cfg, lead, other).then_some(0.0);
+/// `priors` are the two pairs' name priors ([`Identifier::name_prior`]): they add to the lead on
+/// equal data, and a stream named for another body part cannot cap one named for the device's
+/// by a misfit.
+fn equal_data_cap(
+    cfg: &CorrelationConfig,
+    lead: &Pair,
+    other: &Pair,
+    priors: (f64, f64),
+) -> Option<f64> {
+    let (pl, po) = priors;
+    let decisive = decisive_lead(cfg, lead, other, pl - po).map(|t| lead.llr + pl - t);
+    let misfit = (pl >= po && rotation_misfit_against(cfg, lead, other)).then_some(po);
     match (decisive, misfit) {
         (Some(a), Some(b)) => Some(a.min(b)),
         (a, b) => a.or(b),
@@ -1564,12 +1625,12 @@ fn equal_data_cap(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> Option<
 /// `lead`'s lead over `other` on equal data when it is decisive: the lower bound
 /// `T − paired_sigmas · σ_T` of [`paired_term`], if that reaches `commit_margin`. The raw
 /// evidence of the two is then not compared (see [`Identifier::equal_data_scores`]).
-fn decisive_lead(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> Option<f64> {
+fn decisive_lead(cfg: &CorrelationConfig, lead: &Pair, other: &Pair, prior: f64) -> Option<f64> {
     if lead.vetoed || other.vetoed {
         return None;
     }
     let (t, sd) = paired_term(lead, other, 0.5 * cfg.min_scored as f64)?;
-    Some(t - cfg.paired_sigmas * sd).filter(|&t| t >= cfg.commit_margin)
+    Some(t + prior - cfg.paired_sigmas * sd).filter(|&t| t >= cfg.commit_margin)
 }
 
 /// The highest correlation a rigid pair's speed series can reach when both carry white noise
@@ -1996,7 +2057,7 @@ mod tests {
         };
         let (head, neck) = (steady((8, 0.77), (1, 0.63)), steady((9, 2.3), (6, 0.5)));
         assert!(neck.llr > head.llr, "{} {}", neck.llr, head.llr);
-        assert!(decisive_lead(&cfg, &head, &neck).is_none());
+        assert!(decisive_lead(&cfg, &head, &neck, 0.0).is_none());
         assert!(rotation_misfit_against(&cfg, &head, &neck));
         assert!(!rotation_misfit_against(&cfg, &neck, &head));
         let id = decide_on(&cfg, vec![ext_stream(0, vec![head]), ext_stream(1, vec![neck])]);

@@ -151,6 +151,12 @@ pub struct CorrelationConfig {
     /// bound, this many standard deviations below it, reaches `commit_margin`: a neighbour joint
     /// gains raw evidence on samples that do not tell it from the rigid stream.
     pub paired_sigmas: f64,
+    /// Prior log-odds (nats) against an orientation-only stream that its own system names as a
+    /// body part (a suit's `right_upper_arm`) being attached to a device on another body part
+    /// (the right controller): bodies bend between segments, so the two turn together only for
+    /// stretches of motion, and rotation is all such a stream offers to tell. Finite, so a
+    /// sensor strapped where its name does not say is still linked, on more data.
+    pub name_prior_nats: f64,
 }
 
 impl Default for CorrelationConfig {
@@ -198,6 +204,7 @@ impl Default for CorrelationConfig {
             max_pending: Duration::from_millis(5000),
             refeed_sigmas: 3.0,
             paired_sigmas: 2.0,
+            name_prior_nats: 10.0,
         }
     }
 }

@@ -697,6 +697,43 @@ offset = { random_deg = 20.0 }
     }
 }
 
+/// The shared suit on two other clips where an arm turned with its hand for a stretch: the
+/// upper arm's rotation-only evidence against the controller then reached the commit margin on
+/// its 8 samples (cmu_131_01 seed 2, cmu_131_03 seed 3: `right_upper_arm` linked to the right
+/// hand for a moment). The name prior (`name_prior_nats`: the suit itself says the sensor is on
+/// the upper arm) asks that much more evidence of it, which such a stretch does not give.
+#[test]
+fn a_suits_upper_arm_is_not_linked_to_its_controller_while_the_arm_turns_rigidly() {
+    let text = std::fs::read_to_string(Path::new(SHARED).join("imu-suit.toml")).unwrap();
+    for (clip, seed) in [("cmu_131_01", 2), ("cmu_131_03", 3)] {
+        let text = text.replace("cmu_131_02.bvh", &format!("{clip}.bvh"));
+        assert!(text.contains(clip));
+        let r = run_text(&text, &[seed]).remove(0);
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "{clip} seed {seed}: {id:?}");
+    }
+}
+
+/// The prior is not a veto: an IMU on the hand that its suit names for the elbow
+/// (`left_elbow`, a strap on the wrong body part) is still linked to the controller, on a
+/// little more data (2.2 s on seeds 1-2; as `left_wrist` it is linked sooner).
+#[test]
+fn a_mislabelled_imu_on_a_hand_is_still_linked() {
+    let text = std::fs::read_to_string(Path::new(SHARED).join("imu-suit.toml")).unwrap()
+        + r#"
+[[systems.sensors]]
+name = "left_elbow"
+segment = "left_hand"
+offset = { random_deg = 20.0 }
+"#;
+    for r in run_text(&text, &[1, 2]) {
+        let id = &r.identification;
+        assert_eq!(id.wrong_links, Some(0), "seed {}: {id:?}", r.seed);
+        let t = first_correct(&r, "left_elbow");
+        assert!(t.is_some_and(|t| t < 10.0), "seed {}: {id:?}", r.seed);
+    }
+}
+
 /// Once a hand tracker is linked, its fit gives the system's base, and a head tracker of the
 /// same system (on a head that turns mostly about one axis) is tested for a constant offset
 /// alone: at 60 Hz on the hop clip it links within 3.5 s of the first motion (its own AX = YB
