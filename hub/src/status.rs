@@ -182,6 +182,9 @@ pub(crate) fn build(sh: &Shared) -> Value {
         })
         .collect();
     let stages = snap.stages;
+    // Streams by their engine id (not by their position in the list).
+    let stream_by_id =
+        |id: xrfusion_engine::stream::StreamId| core.streams.iter().find(|s| s.id == id.0);
     let systems: Vec<Value> = core
         .systems
         .iter()
@@ -203,7 +206,7 @@ pub(crate) fn build(sh: &Shared) -> Value {
                 .filter(|s| s.source == Some(i))
                 .filter_map(|s| snap.link_of(xrfusion_engine::stream::StreamId(s.id)).map(|l| (s, l)))
                 .map(|(s, l)| {
-                    let device = l.device.and_then(|d| core.streams.get(d.0 as usize)).map(|d| d.name.clone());
+                    let device = l.device.and_then(&stream_by_id).map(|d| d.name.clone());
                     json!({ "stream": s.name, "device": device,
                             "state": match l.state { LinkState::Candidate => "candidate", LinkState::Linked => "linked" },
                             "score": l.score })
@@ -214,7 +217,7 @@ pub(crate) fn build(sh: &Shared) -> Value {
             let placements: Vec<Value> = snap
                 .assignments
                 .iter()
-                .filter_map(|a| core.streams.get(a.stream.0 as usize).map(|s| (s, a)))
+                .filter_map(|a| stream_by_id(a.stream).map(|s| (s, a)))
                 .filter(|(s, _)| s.source == Some(i))
                 .map(|(s, a)| json!({ "stream": s.name, "segment": a.segment.name() }))
                 .collect();
