@@ -20,7 +20,8 @@
 //! vector against the truth's: mean error vector in the true upper-arm frame, mean angle,
 //! length error) and prints the true elbow direction in the frame of an IMU on the upper arm
 //! (sensor `left_upper_arm` / `right_upper_arm`, the frame `fusion::arm_reach` learns it in).
-//! `NO=elbows,knees,...` turns fusion features off (see `fusion_config`).
+//! `NO=elbows,knees,...` turns fusion features off (see `fusion_config`); `FRAMES=A,B` prints
+//! a few segments' errors on every frame from A to B seconds.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -179,6 +180,28 @@ impl RunHooks for Hooks {
                     self.acc[i].jump = jmp;
                     self.acc[i].jump_t = t;
                 }
+            }
+        }
+        if let Some((a, b)) = std::env::var("FRAMES").ok().and_then(|v| {
+            let (a, b) = v.split_once(',')?;
+            Some((a.parse::<f64>().ok()?, b.parse::<f64>().ok()?))
+        }) {
+            if t >= a && t < b {
+                let e = |s: Segment| (fused[s.index()] - real[s.index()]).norm() * 1e3;
+                let worst = Segment::ALL
+                    .iter()
+                    .map(|&s| (e(s), s.name()))
+                    .fold((0.0, ""), |m, x| if x.0 > m.0 { x } else { m });
+                eprintln!(
+                    "F t={t:.3} hips {:.0} chest {:.0} lelbow {:.0} relbow {:.0} lfoot {:.0} worst {} {:.0}",
+                    e(Segment::Hips),
+                    e(Segment::Chest),
+                    e(Segment::LeftLowerArm),
+                    e(Segment::RightLowerArm),
+                    e(Segment::LeftFoot),
+                    worst.1,
+                    worst.0
+                );
             }
         }
         if std::env::var("BINS").is_ok() && t < 12.0 && (t * 90.0).round() as i64 % 23 == 0 {

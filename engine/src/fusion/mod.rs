@@ -49,7 +49,15 @@
 //!   skeleton streams that see both ends of a bone.
 //! - Outliers are gated by Mahalanobis distance; a stream gated many times in a row is let back
 //!   with its noise inflated to the gate, so a real change is followed instead of refused
-//!   forever. A joint's correction per update is capped, so a reacquired joint glides back.
+//!   forever. A named joint that the gate refuses most of the time while its system is sound
+//!   (its joints on the runtime's devices agree with them) is trusted past the gate until it
+//!   fits again: the body is what is wrong there (an arm folded the wrong way), and one inflated
+//!   sample in sixteen could not bring it back as fast as the user moves. A joint's correction
+//!   per update is capped, so a reacquired joint glides back.
+//! - A teleport of the headset (a recentred space, a looping clip) restarts the body from the
+//!   next samples, keeping what was learned of the user; samples true less than
+//!   `RESTART_FRESH_MARGIN` after the restart are not fused (their true time is known only to
+//!   the timing's error, and one from before the teleport drags the new body back).
 //! - The hands are the relaxed hand model on the hand segment (the controller), unless the
 //!   runtime's own hand tracking is a finger source ([`fingers`]): then they are its joints,
 //!   blended in and out without jumps.
@@ -134,6 +142,25 @@ const ARM_UNSEEN_AFTER: Duration = Duration(1_000_000_000);
 /// Noise (rad) with which the output copy takes the arm's inverse kinematics (near-exact: the
 /// output's elbow is the rule's, the filter's a blend of it and its own chain).
 const ARM_IK_OUTPUT_SIGMA_RAD: f64 = 0.01;
+
+/// After a restart of the body, its filter takes only external samples true at least this long
+/// after it: their true time is known only to the arrival jitter and the latency's error, and
+/// one from before a teleport, fused into the body just laid out, dragged it towards where the
+/// user had been for good (a 15 Hz skeleton on a looping clip: 60-75 cm for the rest of the
+/// run). (The layout itself keeps taking samples from the restart on: measured, holding it
+/// back too changed nothing there and moved kinect-bumped's largest step after the bump.)
+const RESTART_FRESH_MARGIN: Duration = Duration(30_000_000);
+
+/// Gain of a source's running share of gated samples.
+const GATED_RATE_GAIN: f64 = 0.1;
+/// A named-joint system whose joints on the runtime's devices sit within this of them (m,
+/// running mean) has a sound calibration: a joint of it that the gate then keeps refusing
+/// shows where the body is wrong (an elbow on the wrong side, a layout from stale samples),
+/// and is trusted ([`TRUST_GATED_RATE`]).
+const AGREEING_SYSTEM_M: f64 = 0.15;
+/// A named joint of a sound system whose share of refused samples passes the first is trusted
+/// (fused without the gate) until the share falls under the second.
+const TRUST_GATED_RATE: (f64, f64) = (0.8, 0.2);
 
 /// Samples true less than this after the filter's time are fused at the filter's time.
 const PREDICT_BUCKET: Duration = Duration(4_000_000);
@@ -296,8 +323,32 @@ struct Source {
     assigner: Option<Box<assign::Assigner>>,
     gated_in_a_row: u32,
     rejected: u64,
+    /// Running share of its samples the gate refused (gain [`GATED_RATE_GAIN`]), and whether it
+    /// is trusted past the gate for now ([`TRUST_GATED_RATE`]).
+    gated_rate: f64,
+    trusted: bool,
     /// Its last sample's position noise was under [`PRECISE_SIGMA_M`].
     precise: bool,
+}
+
+impl Source {
+    /// A source not yet gated, placed or linked to a device.
+    fn new(system: SystemId, segment: Segment, kind: StreamKind, semantics: Semantics) -> Self {
+        Source {
+            system,
+            segment,
+            kind,
+            semantics,
+            device: None,
+            offset: MeanPose::new(),
+            assigner: None,
+            gated_in_a_row: 0,
+            rejected: 0,
+            gated_rate: 0.0,
+            trusted: false,
+            precise: false,
+        }
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -350,6 +401,9 @@ pub struct SkeletonFusion {
     named_stream: [Option<StreamId>; SEGMENT_COUNT],
     /// The headset's previous position, to notice a teleport (a recentred space, a looped clip).
     last_head: Option<Vector3<f64>>,
+    /// Per named-joint system: running mean distance (m) of its joints on anchored segments
+    /// from where the runtime's devices put them, and when it was last updated.
+    anchor_agreement: BTreeMap<SystemId, (f64, Timestamp)>,
     /// External samples true before this time are ignored (they predate a restart).
     reset_at: Option<Timestamp>,
     /// Bounded-rate blending of the filter's corrections into the output.
@@ -391,6 +445,19 @@ pub struct SkeletonFusion {
     imu_upper_arms: [bool; 2],
     /// The torso and leg scales the IMU body was last laid out at ([`Self::apply_body_size`]).
     applied_scales: Option<(f64, f64)>,
+}
+
+/// Books one gate decision on `s`: its running share of refused samples, and whether it is
+/// trusted past the gate from its next sample on (a share above [`TRUST_GATED_RATE`]'s first
+/// value while its system is `sound`; no longer once the share falls under the second, or the
+/// system is not sound).
+fn note_gate(s: &mut Source, gated: bool, sound: bool) {
+    s.gated_rate += GATED_RATE_GAIN * (f64::from(u8::from(gated)) - s.gated_rate);
+    if s.gated_rate > TRUST_GATED_RATE.0 && sound {
+        s.trusted = true;
+    } else if s.gated_rate < TRUST_GATED_RATE.1 || !sound {
+        s.trusted = false;
+    }
 }
 
 /// The body frame (X the user's left, Y up, Z forward) of a horizontal left axis (unit).
@@ -513,21 +580,18 @@ impl SkeletonFusion {
             system_view: HashMap::new(),
             named_stream: [None; SEGMENT_COUNT],
             last_head: None,
+            anchor_agreement: BTreeMap::new(),
             reset_at: None,
             blend: smooth::OutputBlend::new(config.blend),
             faulted: Vec::new(),
             fingers: Default::default(),
-            native_sources: std::array::from_fn(|i| Source {
-                system: NATIVE_BODY_SYSTEM,
-                segment: Segment::ALL[i],
-                kind: StreamKind::Pose,
-                semantics: Semantics::NativeJoint,
-                device: None,
-                offset: MeanPose::new(),
-                assigner: None,
-                gated_in_a_row: 0,
-                rejected: 0,
-                precise: false,
+            native_sources: std::array::from_fn(|i| {
+                Source::new(
+                    NATIVE_BODY_SYSTEM,
+                    Segment::ALL[i],
+                    StreamKind::Pose,
+                    Semantics::NativeJoint,
+                )
             }),
             native_body_t: None,
             head_x_left: 0.0,
@@ -640,22 +704,16 @@ impl SkeletonFusion {
         let by_name = segment_for_name(&st.info.name);
         let kind = st.info.kind;
         let src = if let Some(seg) = by_name {
-            Some(Source {
+            Some(Source::new(
                 system,
-                segment: seg,
+                seg,
                 kind,
-                semantics: match kind {
+                match kind {
                     StreamKind::Pose => Semantics::NamedJoint,
                     StreamKind::Orientation => Semantics::NamedImu,
                     StreamKind::Position => Semantics::NamedPoint,
                 },
-                device: None,
-                offset: MeanPose::new(),
-                assigner: None,
-                gated_in_a_row: 0,
-                rejected: 0,
-                precise: false,
-            })
+            ))
         } else if let Some(dev) = link_dev {
             let role = match ctx.streams.get(dev).map(|d| &d.info.origin) {
                 Some(StreamOrigin::Runtime { role }) => *role,
@@ -664,30 +722,14 @@ impl SkeletonFusion {
             // A linked stream that is not a pose cannot be placed without a name; skip it.
             let seg = segment_of_role(role)?;
             (kind == StreamKind::Pose).then_some(Source {
-                system,
-                segment: seg,
-                kind,
-                semantics: Semantics::LinkedTracker,
                 device: Some(dev),
-                offset: MeanPose::new(),
-                assigner: None,
-                gated_in_a_row: 0,
-                rejected: 0,
-                precise: false,
+                ..Source::new(system, seg, kind, Semantics::LinkedTracker)
             })
         } else if kind.has_position() {
             // Unnamed and (not yet) linked: placed by its movement until a link may exist.
             Some(Source {
-                system,
-                segment: Segment::Hips,
-                kind,
-                semantics: Semantics::AssignedTracker,
-                device: None,
-                offset: MeanPose::new(),
                 assigner: Some(Box::default()),
-                gated_in_a_row: 0,
-                rejected: 0,
-                precise: false,
+                ..Source::new(system, Segment::Hips, kind, Semantics::AssignedTracker)
             })
         } else {
             return None;
@@ -1022,6 +1064,55 @@ impl SkeletonFusion {
         }
     }
 
+    /// Updates how well system `system`'s joint `m` on anchor `ai`'s segment agrees with where
+    /// the device (and its learned offset) puts that joint ([`AGREEING_SYSTEM_M`]).
+    fn note_anchor_agreement(
+        &mut self,
+        ctx: &StepContext<'_>,
+        ai: usize,
+        system: SystemId,
+        m: &Pending,
+    ) {
+        let a = &self.anchors[ai];
+        if a.learned.n < 10.0 {
+            return;
+        }
+        let Some(dpose) = Self::device_pose(ctx, a.stream, m.t) else { return };
+        let d = ((dpose * a.segment_from_device.inverse()).translation.vector
+            - m.pose.translation.vector)
+            .norm();
+        if !d.is_finite() {
+            return;
+        }
+        let e = self.anchor_agreement.entry(system).or_insert((d, m.t));
+        *e = (e.0 + 0.2 * (d - e.0), m.t);
+    }
+
+    /// Whether system `sys` is a named-joint system whose calibration is sound at `now`: not
+    /// in a fault, served, and its joints on the runtime's devices agreeing with them
+    /// ([`AGREEING_SYSTEM_M`]).
+    fn sound_system(&self, sys: SystemId, now: Timestamp) -> bool {
+        self.anchor_agreement.get(&sys).is_some_and(|&(d, at)| {
+            d <= AGREEING_SYSTEM_M && now - at <= Duration::from_millis(1000)
+        }) && !self.faulted.contains(&sys)
+            && self.system_view.contains_key(&sys)
+    }
+
+    /// Starts the body again from the next samples, keeping what was learned of the user
+    /// (bones, device offsets).
+    fn restart_body(&mut self, now: Timestamp) {
+        self.body = None;
+        self.blend.reset();
+        self.pending.clear();
+        self.reset_at = Some(now);
+        self.first_head = None;
+        self.last_anchor_t = None;
+        for s in self.sources.values_mut().flatten() {
+            s.gated_rate = 0.0;
+            s.trusted = false;
+        }
+    }
+
     /// Adds one measurement `v` of segment `k`'s joint in the frame of its measured ancestor `a`
     /// to the learned bone vector (a running mean, kept while the ancestor stays the same).
     fn learn_bone(&mut self, k: usize, a: Segment, v: Vector3<f64>) {
@@ -1210,6 +1301,7 @@ impl SkeletonFusion {
             Semantics::NamedJoint => {
                 // Learn the device offset of the runtime device on the same segment.
                 if let Some(ai) = anchor_dev {
+                    self.note_anchor_agreement(ctx, ai, src.system, m);
                     self.learn_anchor_offset(ctx, ai, m);
                 }
                 // Learn the bone vector from the nearest named ancestor's own measurement at
@@ -1234,8 +1326,11 @@ impl SkeletonFusion {
             _ => {}
         }
         let template_leg = self.template_leg(k);
+        let sound = src.semantics == Semantics::NamedJoint && self.sound_system(src.system, m.t);
         let Some(body) = self.body.as_mut() else { return };
-        let gate = cfg.gate;
+        // A trusted joint (see `TRUST_GATED_RATE`) passes the gate; the step cap and the
+        // output's blending still bound what it moves.
+        let gate = if src.trusted && sound { f64::INFINITY } else { cfg.gate };
         let mut gated = false;
         let mut worst = 0.0f64;
         let depth = cfg.external_depth;
@@ -1296,6 +1391,7 @@ impl SkeletonFusion {
             } else {
                 s.gated_in_a_row = 0;
             }
+            note_gate(s, gated, sound);
             if s.gated_in_a_row > regate && worst.is_finite() {
                 // A real change, not an outlier: let it in with its noise inflated to the gate.
                 s.gated_in_a_row = 0;
@@ -1751,17 +1847,13 @@ impl SkeletonFusion {
             .map(|s| s.value.as_pose().translation.vector);
         if let (Some(h), Some(l)) = (head_now, self.last_head) {
             if (h - l).norm() > 0.4 {
-                self.body = None;
-                self.blend.reset();
-                self.pending.clear();
-                self.reset_at = Some(ctx.now);
-                self.first_head = None;
-                self.last_anchor_t = None;
+                self.restart_body(ctx.now);
             }
         }
+
         self.last_head = head_now.or(self.last_head);
         if let Some(r) = self.reset_at {
-            self.pending.retain(|p| p.t >= r);
+            self.pending.retain(|p| p.t >= r + RESTART_FRESH_MARGIN);
         }
         if self.body.is_none() && !self.init(ctx, links, cals) {
             self.pending.retain(|p| ctx.now - p.t < Duration::from_millis(500));

@@ -888,28 +888,17 @@ fn a_moved_linked_tracker_follows_its_new_device() {
     assert!(f.sources[&sensor].as_ref().unwrap().offset.n >= 30.0);
 }
 
+/// A named 6DoF joint of system 0 on `segment`, as the stage registers one.
+fn named_joint_source(segment: Segment) -> Source {
+    Source::new(SystemId(0), segment, StreamKind::Pose, Semantics::NamedJoint)
+}
+
 /// Two streams naming the same segment: the one with the lowest stream id names it, whatever
 /// order the streams were registered in (a hash map's order differs between map instances and
 /// processes, and decided it before).
 #[test]
 fn the_lowest_stream_id_names_a_segment() {
-    let named = |id: u32, segment: Segment| {
-        (
-            StreamId(id),
-            Some(Source {
-                system: SystemId(0),
-                segment,
-                kind: StreamKind::Pose,
-                semantics: Semantics::NamedJoint,
-                device: None,
-                offset: MeanPose::new(),
-                assigner: None,
-                gated_in_a_row: 0,
-                rejected: 0,
-                precise: false,
-            }),
-        )
-    };
+    let named = |id: u32, segment: Segment| (StreamId(id), Some(named_joint_source(segment)));
     for order in [[7, 3, 12], [12, 7, 3], [3, 12, 7]] {
         for _ in 0..8 {
             let mut f = SkeletonFusion::default();
@@ -1276,4 +1265,55 @@ fn an_imu_suit_learns_a_short_torso_from_the_head_over_its_planted_feet() {
     let mean = |e: [f64; 4]| e.iter().sum::<f64>() / 4.0;
     assert!(mean(learned) < 0.9 * mean(template), "learned {learned:?}, template {template:?}");
     assert!(learned[0] < template[0], "learned {learned:?}, template {template:?}");
+}
+
+/// A 15 Hz skeleton on a clip that loops (cmu_01_01 ends at 22.9 s and the user is back at its
+/// start, 3 m away, so the body restarts): samples still true before the teleport, but stamped
+/// within the timing's error after the restart, were fused into the body just laid out and
+/// dragged it 0.4-0.7 m towards where the user had been, for the rest of the run (seed 2: 376
+/// mm over the run, 60-75 cm after 23 s). With them held back the run is like any other.
+#[test]
+fn a_restart_after_a_teleport_takes_no_sample_from_before_it() {
+    use crate::pipeline::Stages;
+    use crate::sim::NoHooks;
+    let path = shared().join("scenarios/kinect-skeleton.toml");
+    let text = std::fs::read_to_string(&path).unwrap().replace("rate_hz = 30.0", "rate_hz = 15.0");
+    assert!(text.contains("rate_hz = 15.0"));
+    let sc = Scenario::parse(&text, &path).unwrap();
+    let report = Simulation::new(&sc, 2).unwrap().run(Stages::standard(), &mut NoHooks);
+    let mean = report.fusion.mean_error_mm.unwrap();
+    assert!(mean < 120.0, "fused mean {mean} mm");
+}
+
+/// A joint the gate keeps refusing while its system is sound is trusted past the gate until
+/// most of its samples pass again; an unsound system's joint never is.
+#[test]
+fn a_joint_refused_for_long_by_a_sound_system_is_trusted_until_it_fits() {
+    let mut s = named_joint_source(Segment::LeftLowerArm);
+    // Occasional outliers: never trusted.
+    for k in 0..200 {
+        note_gate(&mut s, k % 4 == 0, true);
+        assert!(!s.trusted, "sample {k}: rate {}", s.gated_rate);
+    }
+    // Refused on and on: trusted once most of the recent samples were refused.
+    let mut n = 0;
+    while !s.trusted {
+        note_gate(&mut s, true, true);
+        n += 1;
+        assert!(n < 40, "never trusted");
+    }
+    assert!(n > 5, "trusted after {n} refusals");
+    // Passing again (it is trusted past the gate): trusted until the share falls low.
+    let mut m = 0;
+    while s.trusted {
+        note_gate(&mut s, false, true);
+        m += 1;
+        assert!(m < 40, "trusted for ever");
+    }
+    assert!(m > 5 && s.gated_rate < TRUST_GATED_RATE.1, "{m} {}", s.gated_rate);
+    // A system that is not sound: refusals do not make it trusted.
+    for _ in 0..100 {
+        note_gate(&mut s, true, false);
+    }
+    assert!(!s.trusted);
 }
