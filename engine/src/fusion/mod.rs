@@ -127,8 +127,10 @@ const LEG_REACH_GATE: f64 = 1.5;
 /// this comes from a precise tracker (Lighthouse-class, not a camera skeleton).
 const PRECISE_SIGMA_M: f64 = 0.01;
 
-/// A precise tracker's pose is extrapolated to the output time by at most this much beyond its
-/// newest sample; beyond that it is not an output anchor.
+/// A precise tracker's pose is extrapolated to the output time over its system's latency and at
+/// most this much more (the age of its newest sample: a late or missing one); beyond that it is
+/// not an output anchor. (A flat 50 ms, the latency included, held the feet of a 45 ms, 60 Hz
+/// tracker system off their trackers most of the time: feet 46 -> 93-110 mm.)
 const TRACKER_ANCHOR_MAX_EXTRAPOLATION: Duration = Duration(50_000_000);
 /// Noise (m, rad) with which the output copy is pulled onto a tracker anchor (near-exact: the
 /// joint is reported as the tracker's anyway; the pull places the chain next to it).
@@ -1570,7 +1572,8 @@ impl SkeletonFusion {
             let Some((cal, lat)) = self.system_view.get(&src.system).filter(|_| usable) else {
                 continue;
             };
-            let lookup = ctx.streams.query_at(*id, t, *lat, TRACKER_ANCHOR_MAX_EXTRAPOLATION);
+            let lookup =
+                ctx.streams.query_at(*id, t, *lat, *lat + TRACKER_ANCHOR_MAX_EXTRAPOLATION);
             let Some(mut ext) = lookup.value().copied() else { continue };
             // A velocity no body part reaches (a glitch, a recentred space between the last
             // two samples) is not extrapolated.

@@ -978,8 +978,18 @@ offset = {{ translation = [0.0, 0.17, 0.02] }}
 }
 
 /// A scenario of precise (Lighthouse-class) unnamed trackers on the hips and both feet, with a
-/// headset and controllers, on `clip`.
+/// headset and controllers, on `clip`: 120 Hz, 20 ms late.
 fn body_trackers_scenario(clip: &str, sensors: &[(&str, &str)]) -> Scenario {
+    body_trackers_scenario_at(clip, sensors, 120.0, 20.0)
+}
+
+/// [`body_trackers_scenario`] with the trackers at `rate_hz`, `latency_ms` late.
+fn body_trackers_scenario_at(
+    clip: &str,
+    sensors: &[(&str, &str)],
+    rate_hz: f64,
+    latency_ms: f64,
+) -> Scenario {
     let mut text = format!(
         r#"
 name = "body-trackers"
@@ -1008,8 +1018,8 @@ offset = {{ random_mm = 60.0, random_deg = 40.0 }}
 [[systems]]
 name = "lighthouse"
 kind = "trackers"
-rate_hz = 120.0
-latency_ms = 20.0
+rate_hz = {rate_hz:.1}
+latency_ms = {latency_ms:.1}
 jitter_ms = 0.5
 position_noise_mm = 0.3
 rotation_noise_deg = 0.05
@@ -1032,12 +1042,24 @@ base = {{ random = true }}
 /// through the output blend and trailed a stepping foot (lighthouse seed 1: 78 / 119 mm).
 #[test]
 fn foot_trackers_place_the_feet_at_the_present() {
-    let sc = body_trackers_scenario(
-        "cmu_131_02.bvh",
-        &[("0", "hips"), ("1", "left_foot"), ("2", "right_foot")],
-    );
+    let sensors = [("0", "hips"), ("1", "left_foot"), ("2", "right_foot")];
+    feet_within(&body_trackers_scenario("cmu_131_02.bvh", &sensors), 0.05);
+}
+
+/// The same at 60 Hz and 45 ms: the extrapolation the latency needs is not held against the
+/// trackers (a flat 50 ms bound, the latency included, let the feet go most of the time: 93-110
+/// mm on lighthouse at 60 Hz / 45 ms).
+#[test]
+fn foot_trackers_of_a_slower_later_system_place_the_feet_at_the_present() {
+    let sensors = [("0", "hips"), ("1", "left_foot"), ("2", "right_foot")];
+    feet_within(&body_trackers_scenario_at("cmu_131_02.bvh", &sensors, 60.0, 45.0), 0.06);
+}
+
+/// Asserts that `sc`'s fused feet are within `bound` (m, mean from 8 s) of the truth on seeds
+/// 1 and 2 (oracle latency, identification and calibration).
+fn feet_within(sc: &Scenario, bound: f64) {
     for seed in [1, 2] {
-        let sim = Arc::new(Simulation::new(&sc, seed).unwrap());
+        let sim = Arc::new(Simulation::new(sc, seed).unwrap());
         let feet = [Segment::LeftFoot, Segment::RightFoot];
         let (mut sum, mut n) = ([0.0; 2], 0.0);
         run_with_oracle(&sim, 30.0, |t, _, sk| {
@@ -1052,7 +1074,7 @@ fn foot_trackers_place_the_feet_at_the_present() {
         });
         let mean = sum.map(|s| s / n);
         println!("seed {seed}: feet {:.1} / {:.1} mm", mean[0] * 1e3, mean[1] * 1e3);
-        assert!(mean.iter().all(|&e| e < 0.05), "seed {seed}: {mean:?}");
+        assert!(mean.iter().all(|&e| e < bound), "seed {seed}: {mean:?}");
     }
 }
 
