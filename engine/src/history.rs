@@ -7,8 +7,9 @@
 //! a [`PoseHistory`] of `stage_from_hand` stays `stage_from_hand` at every time.
 //!
 //! [`History::query`] answers "what was the value at time t": exactly, by interpolating the two
-//! bracketing samples, or by extrapolating a bounded distance past either end; it says which and
-//! over what time gap, so callers can weigh the answer. Lookups are binary searches, O(log n).
+//! bracketing samples, or by extrapolating a bounded distance past either end (at the velocity
+//! of the last sample against one at least [`MIN_VELOCITY_BASE`] older); it says which and over
+//! what time gap, so callers can weigh the answer. Lookups are binary searches, O(log n).
 //!
 //! Late samples (UDP reordering, streams whose latency estimate moved) are inserted in order as
 //! long as they are not older than everything a full buffer still holds.
@@ -17,6 +18,11 @@ use crate::math::{slerp_pose, so3};
 use crate::time::{Duration, Timestamp};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::collections::VecDeque;
+
+/// Extrapolation takes its velocity over at least this long (and from at most
+/// [`VELOCITY_BASE_SEARCH`] samples back).
+pub const MIN_VELOCITY_BASE: Duration = Duration(5_000_000);
+pub const VELOCITY_BASE_SEARCH: usize = 8;
 
 /// Values that can be interpolated between two samples and extrapolated past the last one.
 pub trait Interpolate: Clone {
@@ -237,7 +243,6 @@ impl<T: Interpolate> History<T> {
     /// `max_extrapolation` past either end (a negative bound disables extrapolation), otherwise
     /// [`Lookup::Empty`]. O(log n); never panics.
     pub fn query(&self, t: Timestamp, max_extrapolation: Duration) -> Lookup<T> {
-        let n = self.samples.len();
         let (Some((first_t, first)), Some((last_t, last))) = (self.oldest(), self.latest()) else {
             return Lookup::Empty;
         };
@@ -246,8 +251,18 @@ impl<T: Interpolate> History<T> {
             if gap > max_extrapolation {
                 return Lookup::Empty;
             }
-            let value = if n >= 2 {
-                let (prev_t, prev) = &self.samples[n - 2];
+            // The velocity's base: the newest earlier sample at least `MIN_VELOCITY_BASE`
+            // before the last (two samples stamped back to back, a nanosecond apart when a
+            // reordered packet is given the next free stamp, made any noise a velocity of
+            // kilometres per second). None within the last few: hold.
+            let base = self
+                .samples
+                .iter()
+                .rev()
+                .skip(1)
+                .take(VELOCITY_BASE_SEARCH)
+                .find(|(pt, _)| span(*pt, last_t) >= MIN_VELOCITY_BASE);
+            let value = if let Some((prev_t, prev)) = base {
                 // s = (t - t_last) / (t_last - t_prev), computed directly for precision.
                 let s = (i128::from(t.0) - i128::from(last_t.0)) as f64
                     / (i128::from(last_t.0) - i128::from(prev_t.0)) as f64;
@@ -341,6 +356,29 @@ mod tests {
         // A negative bound disables extrapolation but not interpolation.
         assert_eq!(h.query(ms(21), Duration(-1)), Lookup::Empty);
         assert!(matches!(h.query(ms(15), Duration(-1)), Lookup::Interpolated { .. }));
+    }
+
+    /// Two samples stamped a nanosecond apart (a reordered packet given the next free stamp)
+    /// with a millimetre of noise between them: the velocity comes from the sample before, not
+    /// from a millimetre per nanosecond (which put a 60 Hz skeleton's knee 66 km away).
+    #[test]
+    fn back_to_back_stamps_do_not_make_a_velocity() {
+        let mut h = History::new(16);
+        for (t, x) in [(ms(0), 0.0), (ms(10), 0.01), (ms(20), 0.02), (ms(20) + Duration(1), 0.021)]
+        {
+            h.push(t, Vector3::new(x, 0.0, 0.0)).unwrap();
+        }
+        let Lookup::Extrapolated { value, .. } = h.query(ms(35), Duration::from_millis(20)) else {
+            panic!("not extrapolated");
+        };
+        // About 1 m/s from 10 ms back: 0.021 + 0.015 (not 0.021 + 15 km).
+        assert!((value.x - 0.0366).abs() < 0.002, "{value}");
+        // Only back-to-back samples: held.
+        let mut h = History::new(16);
+        h.push(ms(0), Vector3::zeros()).unwrap();
+        h.push(ms(0) + Duration(1), Vector3::new(0.001, 0.0, 0.0)).unwrap();
+        let l = h.query(ms(10), Duration::from_millis(20));
+        assert_eq!(l.into_value(), Some(Vector3::new(0.001, 0.0, 0.0)));
     }
 
     #[test]

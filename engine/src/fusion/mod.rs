@@ -153,6 +153,10 @@ const ARM_IK_OUTPUT_SIGMA_RAD: f64 = 0.01;
 /// back too changed nothing there and moved kinect-bumped's largest step after the bump.)
 const RESTART_FRESH_MARGIN: Duration = Duration(30_000_000);
 
+/// A learned bone sample (a named joint from its nearest named ancestor) longer than this (m) is
+/// dropped: the longest such span on a person, the hips to the head, is about 0.6 m.
+const MAX_LEARNED_BONE_M: f64 = 1.5;
+
 /// Gain of a source's running share of gated samples.
 const GATED_RATE_GAIN: f64 = 0.1;
 /// A named-joint system whose joints on the runtime's devices sit within this of them (m,
@@ -1118,6 +1122,10 @@ impl SkeletonFusion {
     /// Adds one measurement `v` of segment `k`'s joint in the frame of its measured ancestor `a`
     /// to the learned bone vector (a running mean, kept while the ancestor stays the same).
     fn learn_bone(&mut self, k: usize, a: Segment, v: Vector3<f64>) {
+        // No joint sits this far from a named ancestor on a person: a glitch, not a bone.
+        if !v.norm().is_finite() || v.norm() > MAX_LEARNED_BONE_M {
+            return;
+        }
         let e = self.bone_learn[k].get_or_insert((a.index(), v, 0.0));
         if e.0 == a.index() {
             e.2 = (e.2 + 1.0).min(600.0);

@@ -1339,3 +1339,17 @@ fn a_joint_refused_for_long_by_a_sound_system_is_trusted_until_it_fits() {
     }
     assert!(!s.trusted);
 }
+
+/// A bone sample no person has (a glitch, or a lookup that went wrong: a 60 Hz skeleton's knee
+/// came 66 km from its hip once) does not reach the learned bone.
+#[test]
+fn an_impossible_bone_sample_is_not_learned() {
+    let mut f = SkeletonFusion::default();
+    let k = Segment::LeftLowerLeg.index();
+    f.learn_bone(k, Segment::LeftUpperLeg, Vector3::new(0.0, -0.4, 0.0));
+    f.learn_bone(k, Segment::LeftUpperLeg, Vector3::new(53306.7, -36298.2, 15505.8));
+    f.learn_bone(k, Segment::LeftUpperLeg, Vector3::new(f64::NAN, 0.0, 0.0));
+    let (a, v, n) = f.bone_learn[k].unwrap();
+    assert_eq!((a, n), (Segment::LeftUpperLeg.index(), 1.0));
+    assert_eq!(v, Vector3::new(0.0, -0.4, 0.0));
+}
