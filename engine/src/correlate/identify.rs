@@ -8,7 +8,9 @@
 //! - **Samples** are taken at each external sample (time `arrival − latency`, the device
 //!   interpolated there), but only when the device has turned by `min_rotation_step` since the
 //!   pair's previous sample (device-triggered) or the stream has (stream-triggered). Still
-//!   periods add nothing. A stream-triggered sample can only count *against* the pair, so sensor
+//!   periods add nothing. No sample is taken within `JUMP_WINDOW` of a device jump (a recentred
+//!   space, a looped clip: faster than `max_jump_speed` / `max_jump_omega`): which side of it
+//!   the stream's sample was true on is known only to the latency's error. A stream-triggered sample can only count *against* the pair, so sensor
 //!   noise on a still user can never build a link.
 //! - **Fit**: Shah's rotation-only AX = YB. `K = Σ γ^(n−i) R_B,i ⊗ R_A,i` (9×9, with forgetting
 //!   γ per sample) gives `vec(R_Y) ∝ K vec(R_X)`; the top singular pair of K, reshaped and
@@ -119,6 +121,9 @@ use super::{CorrelationConfig, Gate, SharedLinks};
 type Matrix9 = SMatrix<f64, 9, 9>;
 type Matrix15 = SMatrix<f64, 15, 15>;
 type Vector15 = SVector<f64, 15>;
+
+/// How far either side of a stream sample's device time a device jump keeps the sample out.
+const JUMP_WINDOW: Duration = Duration(50_000_000);
 
 /// Weight of the newest sample in the short-memory residual means.
 const RECENT: f64 = 0.3;
@@ -930,6 +935,13 @@ impl Identifier {
                 }
                 _ => (0.0, 0.0),
             };
+            // A device that jumped near `t_dev` (a recentred space, a looped clip): the stream's
+            // sample, true on one side of the jump to within the timing's error, cannot be
+            // paired with the device's pose there (interpolated across the jump, or on the other
+            // side), and one such sample cost a rigid head link its evidence.
+            if jumped_near(hist, t_dev, cfg) {
+                continue;
+            }
             let timing = sigma_tau_s * sigma_tau_s + jitter_var;
             if e.linked == Some(pair.device) {
                 let dev_var = (var_a_rot, var_a_pos);
@@ -1577,6 +1589,25 @@ fn paired_term(lead: &Pair, other: &Pair, min_n: f64) -> Option<(f64, f64)> {
         }
     };
     Some((t, var.sqrt()))
+}
+
+/// Whether the device of `hist` moved faster than any body part between two of its poses within
+/// [`JUMP_WINDOW`] of `t` (`max_jump_omega`, `max_jump_speed` over their time apart).
+fn jumped_near(hist: &crate::history::PoseHistory, t: Timestamp, cfg: &CorrelationConfig) -> bool {
+    let (lo, hi) = (t - JUMP_WINDOW, t + JUMP_WINDOW);
+    let mut prev: Option<(Timestamp, &Isometry3<f64>)> = None;
+    for (ts, pose) in hist.range(lo, hi) {
+        if let Some((tp, pp)) = prev {
+            let dt = (ts - tp).as_secs_f64().max(1e-3);
+            let speed = (pose.translation.vector - pp.translation.vector).norm() / dt;
+            let omega = pp.rotation.angle_to(&pose.rotation) / dt;
+            if speed > cfg.max_jump_speed || omega > cfg.max_jump_omega {
+                return true;
+            }
+        }
+        prev = Some((ts, pose));
+    }
+    false
 }
 
 /// Whether a mean normalised residual `chi / w` is within `sigmas` standard deviations of a

@@ -714,6 +714,27 @@ fn a_suits_upper_arm_is_not_linked_to_its_controller_while_the_arm_turns_rigidly
     }
 }
 
+/// The kinect-skeleton setup with a headset only (no controllers): its clip loops twice, each a
+/// teleport of the user that the headset and the Kinect both see. A stream sample whose device
+/// time falls near the device's jump cannot be paired with the device's pose there (which side
+/// of the jump it was true on is known only to the latency's error): one such sample had cost
+/// the Head its link at 46.6 s on seed 1, and the Neck took the headset. Now nothing wrong is
+/// ever linked and the Head keeps its link.
+#[test]
+fn a_headset_jump_costs_a_rigid_link_nothing() {
+    let text = std::fs::read_to_string(Path::new(SHARED).join("kinect-skeleton.toml")).unwrap();
+    let (a, b) = (
+        text.find("[[runtime.devices]]\nrole = \"left_hand\"").unwrap(),
+        text.find("[[systems]]").unwrap(),
+    );
+    let text = format!("{}{}", &text[..a], &text[b..]);
+    let r = run_text(&text, &[1]).remove(0);
+    let id = &r.identification;
+    assert_eq!(id.wrong_links, Some(0), "{id:?}");
+    let head = id.links.iter().find(|l| l.sensor == "Head").expect("Head linked");
+    assert!(head.correct_fraction.is_some_and(|f| f > 0.95), "{head:?}");
+}
+
 /// The prior is not a veto: an IMU on the hand that its suit names for the elbow
 /// (`left_elbow`, a strap on the wrong body part) is still linked to the controller, on a
 /// little more data (2.2 s on seeds 1-2; as `left_wrist` it is linked sooner).
