@@ -12,8 +12,9 @@
 //! frame-to-frame jump beyond the true motion and when it happened. `BIAS=1` also prints each
 //! segment's mean error vector in its true frame and in stage space (Y up); `ORACLE=1` runs
 //! the real fusion stage behind oracle latency, identification and calibration (to tell fusion
-//! errors from theirs), `ORACLE=lat` behind the true latency only. `START=S` scores from S seconds instead of 10 (the report scores from
-//! calibration's convergence, which the first seconds' placement of the trackers weighs on);
+//! errors from theirs), `ORACLE=lat` behind the true latency only. `START=S` scores from S
+//! seconds instead of 10 (the report scores from calibration's convergence, which the first
+//! seconds' placement of the trackers weighs on);
 //! `BINS=1` prints the hips', feet's and left knee's errors every ~0.26 s of the first 12 s;
 //! `SECONDS=1` the all-segment mean error in each second of the run; `ARM=1` splits each
 //! elbow's error into the shoulder's and the upper-arm bone's (the fused shoulder-to-elbow

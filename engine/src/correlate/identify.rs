@@ -10,8 +10,9 @@
 //!   pair's previous sample (device-triggered) or the stream has (stream-triggered). Still
 //!   periods add nothing. No sample is taken within `JUMP_WINDOW` of a device jump (a recentred
 //!   space, a looped clip: faster than `max_jump_speed` / `max_jump_omega`): which side of it
-//!   the stream's sample was true on is known only to the latency's error. A stream-triggered sample can only count *against* the pair, so sensor
-//!   noise on a still user can never build a link.
+//!   the stream's sample was true on is known only to the latency's error. A stream-triggered
+//!   sample can only count *against* the pair, so sensor noise on a still user can never build
+//!   a link.
 //! - **Fit**: Shah's rotation-only AX = YB. `K = Σ γ^(n−i) R_B,i ⊗ R_A,i` (9×9, with forgetting
 //!   γ per sample) gives `vec(R_Y) ∝ K vec(R_X)`; the top singular pair of K, reshaped and
 //!   projected onto SO(3), then one alternating Procrustes step, is the fit. The fit is trusted
@@ -67,11 +68,12 @@
 //! an orientation-only stream that its system names for another body part than the device's,
 //! a suit's upper arm against the controller, which turns with it while the arm is held; the
 //! prior also enters the comparisons on equal data below, and such a stream cannot cap a
-//! better-named one by a misfit), where a pair that another stream's pair on the same device beats decisively on
-//! equal data (the likelihood ratio below, `paired_sigmas` standard deviations under it, reaching
-//! `commit_margin`) counts at most that pair's evidence minus that bound: raw evidence against
-//! "not attached" also grows with samples that do not tell a neighbour from the rigid stream
-//! (a neck's positions), so a neighbour sampled more often would hold the device. Likewise a
+//! better-named one by a misfit), where a pair that another stream's pair on the same device
+//! beats decisively on equal data (the likelihood ratio below, `paired_sigmas` standard
+//! deviations under it, reaching `commit_margin`) counts at most that pair's evidence minus
+//! that bound: raw evidence against "not attached" also grows with samples that do not tell a
+//! neighbour from the rigid stream (a neck's positions), so a neighbour sampled more often
+//! would hold the device. Likewise a
 //! pair whose rotation fails the consistency check below while another stream's pair on the
 //! same device passes it (both on at least half of `min_scored` rotation samples) counts at most
 //! zero: it cannot be the rigid stream, and its positions must not hold the device off one that
@@ -110,8 +112,8 @@ use crate::motion::Segment;
 use crate::pipeline::{
     EstimateState, IdentificationStage, LatencyEstimate, Link, LinkState, StepContext, Streams,
 };
-use crate::skeleton::segment_for_name;
-use crate::stream::{DeviceRole, Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
+use crate::skeleton::{segment_for_name, segment_of_role};
+use crate::stream::{Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
 use crate::time::{Duration, Timestamp};
 
 use super::assignment::best_assignment;
@@ -850,12 +852,8 @@ impl Identifier {
             if !self.devices.iter().any(|d| d.0 == id) && s.info.kind == StreamKind::Pose {
                 self.devices.push((id, s.info.kind));
                 let segment = match s.info.origin {
-                    StreamOrigin::Runtime { role: DeviceRole::Head } => Some(Segment::Head),
-                    StreamOrigin::Runtime { role: DeviceRole::LeftHand } => Some(Segment::LeftHand),
-                    StreamOrigin::Runtime { role: DeviceRole::RightHand } => {
-                        Some(Segment::RightHand)
-                    }
-                    _ => None,
+                    StreamOrigin::Runtime { role } => segment_of_role(role),
+                    StreamOrigin::External { .. } => None,
                 };
                 self.device_segments.push((id, segment));
                 for e in &mut self.ext {
@@ -919,6 +917,13 @@ impl Identifier {
             pair.vetoed = false;
             let Some(hist) = streams.get(pair.device).map(|s| &s.history) else { continue };
             let Some(a) = hist.query(t_dev, Duration(-1)).into_value() else { continue };
+            // A device that jumped near `t_dev` (a recentred space, a looped clip): the stream's
+            // sample, true on one side of the jump to within the timing's error, cannot be
+            // paired with the device's pose there (interpolated across the jump, or on the other
+            // side), and one such sample cost a rigid head link its evidence.
+            if jumped_near(hist, t_dev, cfg) {
+                continue;
+            }
             let (var_a_rot, var_a_pos) = device_variances(streams, pair.device);
             // Device angular and linear speed, for the timing part of the residual.
             let dt = Duration::from_millis(10);
@@ -935,13 +940,6 @@ impl Identifier {
                 }
                 _ => (0.0, 0.0),
             };
-            // A device that jumped near `t_dev` (a recentred space, a looped clip): the stream's
-            // sample, true on one side of the jump to within the timing's error, cannot be
-            // paired with the device's pose there (interpolated across the jump, or on the other
-            // side), and one such sample cost a rigid head link its evidence.
-            if jumped_near(hist, t_dev, cfg) {
-                continue;
-            }
             let timing = sigma_tau_s * sigma_tau_s + jitter_var;
             if e.linked == Some(pair.device) {
                 let dev_var = (var_a_rot, var_a_pos);

@@ -98,10 +98,10 @@ use crate::pipeline::{
     Skeleton, StepContext, SystemCalibration, TrackerAssignment,
 };
 use crate::skeleton::{
-    hand_segment_from_xr_wrist, relaxed_hand, segment_for_name, BodyTemplate, HandJoint, Side,
-    HAND_JOINT_RADII_M,
+    hand_segment_from_xr_wrist, relaxed_hand, segment_for_name, segment_of_role, BodyTemplate,
+    HandJoint, Side, HAND_JOINT_RADII_M,
 };
-use crate::stream::{DeviceRole, Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
+use crate::stream::{Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
 use crate::time::{Duration, Timestamp};
 use filter::{Body, Bone, UpdateOutcome};
 
@@ -478,15 +478,6 @@ fn body_frame(left: &Vector3<f64>) -> UnitQuaternion<f64> {
 fn is_arm(s: Segment) -> bool {
     use Segment::*;
     matches!(s, LeftUpperArm | RightUpperArm | LeftLowerArm | RightLowerArm)
-}
-
-fn segment_of_role(role: DeviceRole) -> Option<Segment> {
-    match role {
-        DeviceRole::Head => Some(Segment::Head),
-        DeviceRole::LeftHand => Some(Segment::LeftHand),
-        DeviceRole::RightHand => Some(Segment::RightHand),
-        DeviceRole::Tracker => None,
-    }
 }
 
 /// Segments that barely move against their parent (the torso's inner joints, the clavicles):
@@ -1059,39 +1050,38 @@ impl SkeletonFusion {
         }
     }
 
-    /// Learns `segment_from_device` of anchor `ai` from a measurement of its segment's joint.
-    fn learn_anchor_offset(&mut self, ctx: &StepContext<'_>, ai: usize, m: &Pending) {
-        if let Some(dpose) = Self::device_pose(ctx, self.anchors[ai].stream, m.t) {
-            let a = &mut self.anchors[ai];
-            a.learned.add(&(dpose.inverse() * m.pose), 2000.0);
-            if a.learned.n >= 10.0 {
-                a.segment_from_device = a.learned.pose.inverse();
-            }
-        }
-    }
-
-    /// Updates how well system `system`'s joint `m` on anchor `ai`'s segment agrees with where
-    /// the device (and its learned offset) puts that joint ([`AGREEING_SYSTEM_M`]).
-    fn note_anchor_agreement(
+    /// Learns `segment_from_device` of anchor `ai` from a measurement of its segment's joint;
+    /// returns how far (m) the measurement was from where the device put that joint with the
+    /// offset learned before it (once there was one).
+    fn learn_anchor_offset(
         &mut self,
         ctx: &StepContext<'_>,
         ai: usize,
-        system: SystemId,
         m: &Pending,
-    ) {
-        let a = &self.anchors[ai];
-        if a.learned.n < 10.0 {
-            return;
+    ) -> Option<f64> {
+        let dpose = Self::device_pose(ctx, self.anchors[ai].stream, m.t)?;
+        let a = &mut self.anchors[ai];
+        let residual = (a.learned.n >= 10.0).then(|| {
+            ((dpose * a.segment_from_device.inverse()).translation.vector
+                - m.pose.translation.vector)
+                .norm()
+        });
+        a.learned.add(&(dpose.inverse() * m.pose), 2000.0);
+        if a.learned.n >= 10.0 {
+            a.segment_from_device = a.learned.pose.inverse();
         }
-        let Some(dpose) = Self::device_pose(ctx, a.stream, m.t) else { return };
-        let d = ((dpose * a.segment_from_device.inverse()).translation.vector
-            - m.pose.translation.vector)
-            .norm();
+        residual
+    }
+
+    /// Adds `d`, the distance of system `system`'s joint on an anchored segment from where the
+    /// device puts it ([`Self::learn_anchor_offset`]), at `t` to the system's running agreement
+    /// ([`AGREEING_SYSTEM_M`]).
+    fn note_anchor_agreement(&mut self, system: SystemId, d: f64, t: Timestamp) {
         if !d.is_finite() {
             return;
         }
-        let e = self.anchor_agreement.entry(system).or_insert((d, m.t));
-        *e = (e.0 + 0.2 * (d - e.0), m.t);
+        let e = self.anchor_agreement.entry(system).or_insert((d, t));
+        *e = (e.0 + 0.2 * (d - e.0), t);
     }
 
     /// Whether system `sys` is a named-joint system whose calibration is sound at `now`: not
@@ -1310,9 +1300,8 @@ impl SkeletonFusion {
             }
             Semantics::NamedJoint => {
                 // Learn the device offset of the runtime device on the same segment.
-                if let Some(ai) = anchor_dev {
-                    self.note_anchor_agreement(ctx, ai, src.system, m);
-                    self.learn_anchor_offset(ctx, ai, m);
+                if let Some(d) = anchor_dev.and_then(|ai| self.learn_anchor_offset(ctx, ai, m)) {
+                    self.note_anchor_agreement(src.system, d, m.t);
                 }
                 // Learn the bone vector from the nearest named ancestor's own measurement at
                 // the same time (interpolated in its history), never from the fused pose, which
@@ -1861,7 +1850,6 @@ impl SkeletonFusion {
                 self.restart_body(ctx.now);
             }
         }
-
         self.last_head = head_now.or(self.last_head);
         if let Some(r) = self.reset_at {
             self.pending.retain(|p| p.t >= r + RESTART_FRESH_MARGIN);

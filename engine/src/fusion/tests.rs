@@ -11,6 +11,7 @@ use super::*;
 use crate::math::so3;
 use crate::scenario::Scenario;
 use crate::sim::{oracle_stages, OracleErrors, Simulation};
+use crate::stream::DeviceRole;
 
 pub(crate) fn shared() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared")

@@ -19,6 +19,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::motion::Segment;
+use crate::stream::DeviceRole;
 
 /// Left or right.
 #[derive(Clone, Copy, PartialEq, Eq, Hash, Debug, Serialize, Deserialize, PartialOrd, Ord)]
@@ -323,6 +324,16 @@ impl BodyTemplate {
     /// behind them.
     pub fn head_from_eyes(&self) -> Vector3<f64> {
         Vector3::new(0.0, -0.09, -0.10) * self.scale
+    }
+}
+
+/// The segment a runtime device of `role` is on (head, hands); a generic tracker: none.
+pub fn segment_of_role(role: DeviceRole) -> Option<Segment> {
+    match role {
+        DeviceRole::Head => Some(Segment::Head),
+        DeviceRole::LeftHand => Some(Segment::LeftHand),
+        DeviceRole::RightHand => Some(Segment::RightHand),
+        DeviceRole::Tracker => None,
     }
 }
 
