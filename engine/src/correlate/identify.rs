@@ -90,7 +90,9 @@
 //! however many samples it yields), have residuals consistent with its noise model per
 //! invariant (3σ of the mean χ²), and, for a pose stream, its rotation must have been tested
 //! (position alone does not tell co-moving body points apart). A committed link stays while the
-//! assignment still gives it and its evidence stays above `keep_llr`. A committed link is also
+//! assignment still gives it and its evidence stays above `keep_llr`; in the assignment another
+//! stream's pair on its device counts at most the link's own evidence unless it is decisively
+//! better on equal data (hysteresis: a lead on raw sums alone does not displace it). A committed link is also
 //! watched at every stream sample (not only on its informative steps): the short-memory means of
 //! its residual vectors in the stage frame, whose bias a moved base shows on every link within a
 //! few samples (one stage-frame rotation shared by the system's links). When `base_move_links`
@@ -1405,6 +1407,16 @@ impl Identifier {
                     if let Some(cap) = equal_data_cap(&self.cfg, lead, other, priors) {
                         scores[k2][j] = scores[k2][j].min(cap);
                     }
+                    // Hysteresis: a committed link that its own evidence keeps loses its device
+                    // only to a stream decisively better on equal data, not to one ahead on raw
+                    // sums alone.
+                    let incumbent =
+                        self.ext[i].linked == Some(other.device) && lead.llr >= self.cfg.keep_llr;
+                    if incumbent
+                        && decisive_lead(&self.cfg, other, lead, priors.1 - priors.0).is_none()
+                    {
+                        scores[k2][j] = scores[k2][j].min(lead.llr + priors.0 - INCUMBENT_EDGE);
+                    }
                 }
             }
         }
@@ -1588,6 +1600,10 @@ fn paired_term(lead: &Pair, other: &Pair, min_n: f64) -> Option<(f64, f64)> {
     };
     Some((t, var.sqrt()))
 }
+
+/// How far below a committed link's evidence a competitor that is not decisively better on
+/// equal data is held ([`Identifier::equal_data_scores`]), nats: enough to break the tie.
+const INCUMBENT_EDGE: f64 = 0.5;
 
 /// Whether the device of `hist` moved faster than any body part between two of its poses within
 /// [`JUMP_WINDOW`] of `t` (`max_jump_omega`, `max_jump_speed` over their time apart).
@@ -2092,6 +2108,54 @@ mod tests {
         let id = decide_on(&cfg, vec![ext_stream(0, vec![head]), ext_stream(1, vec![neck])]);
         assert_eq!(id.ext[0].linked, Some(StreamId(100)), "{:?}", id.ext[0].link);
         assert_eq!(id.ext[1].linked, None);
+    }
+
+    /// kinect-skeleton seed 4 at 5.8 s: the Head is committed to the headset (6 rotation samples
+    /// at χ̄ 0.84, 3 position ones), the Neck below it leads on raw evidence (9 rotation samples
+    /// at χ̄ 1.6, which passes the consistency check, and 5 position ones that fit), and neither
+    /// is decisively better on equal data. The committed Head keeps the device (it lost it to
+    /// the uncommitted Neck for 2 s), and a Neck that *is* decisively better on equal data (its
+    /// rotation at χ̄ 0.9 against a Head at 3) still takes it.
+    #[test]
+    fn a_committed_link_is_not_displaced_by_a_neighbour_ahead_on_raw_sums_alone() {
+        let cfg = CorrelationConfig::default();
+        let steady = |(n_rot, m_rot): (usize, f64), (n_pos, m_pos): (usize, f64)| {
+            let mut pair = Pair::new(StreamId(100));
+            let s2 = 2.0 * 3f64.to_radians().powi(2);
+            let s2_pos = 2.0 * 0.015f64.powi(2);
+            for i in 0..n_rot + n_pos {
+                let t = Timestamp::from_secs_f64(0.1 * i as f64);
+                let l = if i < n_rot {
+                    pair.score_rotation(&cfg, m_rot * s2, s2, true)
+                } else {
+                    let null2 = (cfg.null_scale.powi(2) * s2_pos).max(cfg.null_floor_pos.powi(2));
+                    pair.chi_pos = pair.chi_pos * cfg.forgetting + m_pos;
+                    pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
+                    sample_llr(m_pos * s2_pos, s2_pos, null2).max(cfg.min_sample_llr)
+                };
+                pair.record(l, t, cfg.forgetting);
+            }
+            pair
+        };
+        let decide = |head: Pair, neck: Pair| {
+            let mut h = ext_stream(0, vec![head]);
+            h.linked = Some(StreamId(100));
+            decide_on(&cfg, vec![h, ext_stream(1, vec![neck])])
+        };
+        let (head, neck) = (steady((6, 0.84), (3, 0.73)), steady((9, 1.6), (5, 0.5)));
+        assert!(neck.llr > head.llr + cfg.commit_margin, "{} {}", neck.llr, head.llr);
+        assert!(decisive_lead(&cfg, &head, &neck, 0.0).is_none());
+        assert!(decisive_lead(&cfg, &neck, &head, 0.0).is_none());
+        assert!(!rotation_misfit_against(&cfg, &head, &neck));
+        let id = decide(head, neck);
+        assert_eq!(id.ext[0].linked, Some(StreamId(100)), "{:?}", id.ext[0].link);
+        assert_eq!(id.ext[1].link.device, None, "{:?}", id.ext[1].link);
+
+        let (head, neck) = (steady((10, 3.0), (3, 0.73)), steady((12, 0.9), (5, 0.5)));
+        assert!(decisive_lead(&cfg, &neck, &head, 0.0).is_some());
+        let id = decide(head, neck);
+        assert_eq!(id.ext[1].link.device, Some(StreamId(100)), "{:?}", id.ext[1].link);
+        assert_eq!(id.ext[0].linked, None);
     }
 
     #[test]
