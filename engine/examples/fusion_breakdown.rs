@@ -22,7 +22,10 @@
 //! length error) and prints the true elbow direction in the frame of an IMU on the upper arm
 //! (sensor `left_upper_arm` / `right_upper_arm`, the frame `fusion::arm_reach` learns it in).
 //! `NO=elbows,knees,...` turns fusion features off (see `fusion_config`); `FRAMES=A,B` prints
-//! a few segments' errors on every frame from A to B seconds.
+//! a few segments' errors on every frame from A to B seconds; `WIN=T` prints, on every frame
+//! within `WHALF` seconds (0.15) of T, the segments `WSEG=a,b` names (the left knee and ankle
+//! by default): their step beyond the truth's, error, and joint relative to the parent's joint,
+//! fused and true.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -158,14 +161,28 @@ impl RunHooks for Hooks {
                 }
                 let jmp = ((fused[i] - pf[i]) - (real[i] - pr[i])).norm();
                 let win = std::env::var("WIN").ok().and_then(|w| w.parse::<f64>().ok());
-                if win.is_some_and(|w| (t - w).abs() < 0.15) && (i == 12 || i == 11) {
+                if win.is_some_and(|w| {
+                    (t - w).abs()
+                        < std::env::var("WHALF").ok().and_then(|v| v.parse().ok()).unwrap_or(0.15)
+                }) && std::env::var("WSEG").map_or(i == 12 || i == 11, |v| {
+                    v.split(',').any(|x| x == Segment::ALL[i].name())
+                }) {
                     let e = (fused[i] - real[i]).norm();
                     eprintln!(
-                        "W t={t:.3} {} jump {:.0} err {:.0} fused {:?}",
+                        "W t={t:.3} {} jump {:.0} err {:.0} from parent fused {:.3?} true {:.3?}",
                         Segment::ALL[i].name(),
                         jmp * 1e3,
                         e * 1e3,
-                        fused[i]
+                        Segment::ALL[i]
+                            .parent()
+                            .map(|p| fused[i] - fused[p.index()])
+                            .unwrap_or_default()
+                            .as_slice(),
+                        Segment::ALL[i]
+                            .parent()
+                            .map(|p| real[i] - real[p.index()])
+                            .unwrap_or_default()
+                            .as_slice(),
                     );
                 }
                 if scoring && jmp > 0.1 && std::env::var("TRACE").is_ok() {

@@ -134,14 +134,30 @@ impl Accumulator {
 /// The peak lag (ns) of a curve on the 10 ms grid from `-max_lag_ms`: its highest point refined
 /// by the parabola through it and its neighbours. The curve of `‖ω‖` signals smoothed over the
 /// ±`speed_half_span` difference is tens of ms wide at the top, so three grid points pin its
-/// vertex to a fraction of a ms.
+/// vertex to a fraction of a ms. Only causal lags count (see [`causal_start`]): the highest
+/// point at or after zero, its refinement clamped at zero.
 fn curve_peak(curve: &[f64], max_lag_ms: i64) -> Option<f64> {
-    let (i, &v) = curve.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    peak_from(curve, max_lag_ms, causal_start(max_lag_ms)).map(|p| p.max(0.0))
+}
+
+/// The refined peak lag (ns) of `curve` (on the grid from `-max_lag_ms`) over indices from
+/// `start` on.
+fn peak_from(curve: &[f64], max_lag_ms: i64, start: usize) -> Option<f64> {
+    let (i, &v) = curve.iter().enumerate().skip(start).max_by(|a, b| a.1.total_cmp(b.1))?;
     let off = match (i.checked_sub(1).and_then(|j| curve.get(j)), curve.get(i + 1)) {
         (Some(&a), Some(&b)) => parabolic_offset(a, v, b),
         _ => 0.0,
     };
     Some(((i as f64 + off) * 10.0 - max_lag_ms as f64) * 1e6)
+}
+
+/// The index of lag zero on the grid from `-max_lag_ms`. An external sample is stamped when it
+/// reaches the host, after it was true, so its latency is never negative; the curves are
+/// computed over `±max_lag` all the same (the step below zero is a peak's neighbour for the
+/// parabola), but a peak is looked for from zero on: an early IMU-suit estimate, from loosely
+/// correlated body neighbours, had put the suit 207 ms *ahead* of the truth for 10 s on seed 2.
+fn causal_start(max_lag_ms: i64) -> usize {
+    (max_lag_ms / 10).max(0) as usize
 }
 
 #[derive(Clone, Debug)]
@@ -349,7 +365,12 @@ impl LatencyTracker {
                     *t += information(best);
                 }
             }
-            let Some((peak, _)) = total.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)) else {
+            let Some((peak, _)) = total
+                .iter()
+                .enumerate()
+                .skip(causal_start(max_lag))
+                .max_by(|a, b| a.1.total_cmp(b.1))
+            else {
                 return;
             };
             // A peak at the edge of the search is no peak: the true lag is outside, or the
@@ -510,7 +531,9 @@ fn signal_fraction(noise: f64, total: f64) -> f64 {
 /// Whether a lag curve's own peak lies within one grid step of `lag_ns`, the resolution of the
 /// peak it is compared with.
 fn peaks_at(curve: &[f64], lag_ns: f64, max_lag_ms: i64) -> bool {
-    curve_peak(curve, max_lag_ms).is_some_and(|p| (p - lag_ns).abs() <= GRID_NS as f64)
+    // The pair's own highest point anywhere: a curve whose top is non-causal says nothing of
+    // the system's lag, and clamped to zero it would vote for zero.
+    peak_from(curve, max_lag_ms, 0).is_some_and(|p| (p - lag_ns).abs() <= GRID_NS as f64)
 }
 
 /// The information a correlation `ρ` carries that two Gaussian series are coupled,
@@ -590,6 +613,25 @@ mod tests {
         let p = curve_peak(&curve, 300).unwrap() / 1e6;
         assert!((p - 63.7).abs() < 0.01, "{p}");
         assert!(peaks_at(&curve, 70e6, 300) && !peaks_at(&curve, 80e6, 300));
+    }
+
+    /// A sample cannot arrive before it was true: a curve whose highest point is 207 ms ahead
+    /// (loosely correlated body neighbours early in an IMU-suit run) gives its best causal lag,
+    /// and a curve peaking at -2 ms (a system with no latency, under noise) gives zero, not a
+    /// negative latency.
+    #[test]
+    fn a_latency_is_never_negative() {
+        let curve = |f: &dyn Fn(f64) -> f64| -> Vec<f64> {
+            (0..61).map(|i| f((i * 10 - 300) as f64)).collect()
+        };
+        let two_peaks = curve(&|lag: f64| {
+            0.9 * (-((lag + 207.0) / 30.0).powi(2)).exp()
+                + 0.6 * (-((lag - 12.0) / 30.0).powi(2)).exp()
+        });
+        let p = curve_peak(&two_peaks, 300).unwrap() / 1e6;
+        assert!((p - 12.0).abs() < 3.0, "{p}");
+        let at_zero = curve(&|lag: f64| 0.9 - 1e-4 * (lag + 2.0).powi(2));
+        assert_eq!(curve_peak(&at_zero, 300), Some(0.0));
     }
 
     #[test]
