@@ -1569,6 +1569,13 @@ impl SkeletonFusion {
             let Some((cal, lat)) = self.system_view.get(&src.system).filter(|_| usable) else {
                 continue;
             };
+            // After a teleport the body restarts where the headset now is; a tracker whose
+            // newest sample was true before it would hold its foot where the user had been
+            // (2.5 m from the body for the frames of a late system's latency).
+            let newest = ctx.streams.get(*id).and_then(|s| s.latest).map(|s| s.time() - *lat);
+            if self.reset_at.is_some_and(|r| newest.is_none_or(|n| n < r)) {
+                continue;
+            }
             let lookup =
                 ctx.streams.query_at(*id, t, *lat, *lat + TRACKER_ANCHOR_MAX_EXTRAPOLATION);
             let Some(mut ext) = lookup.value().copied() else { continue };

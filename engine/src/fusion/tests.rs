@@ -1056,6 +1056,40 @@ fn foot_trackers_of_a_slower_later_system_place_the_feet_at_the_present() {
     feet_within(&body_trackers_scenario_at("cmu_131_02.bvh", &sensors, 60.0, 45.0), 0.06);
 }
 
+/// A clip's loop teleports the user (as a recentred space does): the body restarts where the
+/// headset now is, and a foot tracker whose newest sample is from before the teleport is no
+/// anchor until one from after it arrives. It had held its foot where the user had been, 2.5 m
+/// from the body, for the frames of the system's latency, and the restarted legs laid out
+/// towards it (lighthouse seed 1: feet 46 / 26 → 42 / 18 mm over the run).
+#[test]
+fn foot_trackers_stay_with_the_body_across_a_teleport() {
+    let sensors = [("0", "hips"), ("1", "left_foot"), ("2", "right_foot")];
+    let sc = body_trackers_scenario_at("cmu_131_02.bvh", &sensors, 60.0, 45.0);
+    let sim = Arc::new(Simulation::new(&sc, 1).unwrap());
+    let feet = [Segment::LeftFoot, Segment::RightFoot];
+    let (mut worst, mut loops, mut last_head): (f64, usize, Option<Vector3<f64>>) = (0.0, 0, None);
+    let mut since_loop = f64::INFINITY;
+    run_with_oracle(&sim, 30.0, |t, _, sk| {
+        let head = sim.motion.segment_pose(Segment::Head, t).translation.vector;
+        if last_head.is_some_and(|h| (head - h).norm() > 0.4) {
+            loops += 1;
+            since_loop = 0.0;
+        }
+        last_head = Some(head);
+        since_loop += 1.0 / 90.0;
+        if t < 8.0 || since_loop > 0.2 {
+            return;
+        }
+        for s in feet {
+            let fused = sk.body(s).unwrap().stage_from_joint.translation.vector;
+            worst = worst.max((fused - sim.motion.segment_pose(s, t).translation.vector).norm());
+        }
+    });
+    println!("{loops} loops, worst foot within 0.2 s after one: {:.0} mm", worst * 1e3);
+    assert!(loops >= 2, "{loops}");
+    assert!(worst < 0.3, "{worst}");
+}
+
 /// Asserts that `sc`'s fused feet are within `bound` (m, mean from 8 s) of the truth on seeds
 /// 1 and 2 (oracle latency, identification and calibration).
 fn feet_within(sc: &Scenario, bound: f64) {
