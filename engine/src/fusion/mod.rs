@@ -126,6 +126,9 @@ const LEG_REACH_GATE: f64 = 1.5;
 /// A measurement whose position noise (with the model floor and the calibration's) is under
 /// this comes from a precise tracker (Lighthouse-class, not a camera skeleton).
 const PRECISE_SIGMA_M: f64 = 0.01;
+/// How far (m, per axis) an assigned tracker may sit from the nominal point of its segment (a
+/// strap's place on the body), added to its noise where a named joint measures the segment.
+const NOMINAL_POINT_SIGMA_M: f64 = 0.04;
 
 /// A precise tracker's pose is extrapolated to the output time over its system's latency and at
 /// most this much more (the age of its newest sample: a late or missing one); beyond that it is
@@ -1210,6 +1213,9 @@ impl SkeletonFusion {
             pos_cov += Matrix3::identity() * (1.0 * late_s).powi(2);
             rot_cov += Matrix3::identity() * (3.0 * late_s).powi(2);
         }
+        // The sensor's own noise (what makes a tracker precise enough to anchor), before any
+        // model uncertainty is added below.
+        let sensor_pos_cov = pos_cov;
         let mut sensor_on_segment = Isometry3::identity();
         let mut mount_pending = false;
         match src.semantics {
@@ -1229,6 +1235,16 @@ impl SkeletonFusion {
                 sensor_on_segment = off.pose;
             }
             Semantics::AssignedTracker => {
+                // Where a named joint measures the same segment, the tracker's nominal point is
+                // the less certain of the two: where on the segment it is worn is unknown, so
+                // that uncertainty is part of its noise (as a point of the segment it is
+                // otherwise a precise, biased measurement that pulls the body off the named
+                // joints: a Kinect plus foot and belt trackers fused 47-50 mm, the Kinect alone
+                // 45). With nothing else on the segment the weight changes nothing but its
+                // pull against the template's priors, which it should win.
+                if self.named_stream[k].is_some() {
+                    pos_cov += Matrix3::identity() * NOMINAL_POINT_SIGMA_M.powi(2);
+                }
                 let Some(body) = self.body.as_ref() else { return };
                 // The nominal point: the joint, or the middle of the bone for a limb.
                 if let Some(c) = assign::child_of(src.segment) {
@@ -1383,7 +1399,7 @@ impl SkeletonFusion {
         }
         let regate = cfg.regate_after;
         if let Some(s) = source_in(&mut self.sources, &mut self.native_sources, m.from) {
-            s.precise = pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
+            s.precise = sensor_pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
             if gated {
                 s.gated_in_a_row += 1;
                 s.rejected += 1;
@@ -1427,7 +1443,7 @@ impl SkeletonFusion {
             if leg_ik {
                 // The knee and the hip joint's rotation were placed too, and the toes move
                 // with the foot.
-                let precise = pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
+                let precise = sensor_pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
                 let mut placed = vec![k];
                 let mut p = body.bones[k].parent;
                 for _ in 0..2 {

@@ -1090,6 +1090,48 @@ fn foot_trackers_stay_with_the_body_across_a_teleport() {
     assert!(worst < 0.3, "{worst}");
 }
 
+/// More sensors must not make the body worse: the kinect-skeleton scenario with a Lighthouse
+/// system added (a tracker glued to the headset and one beside the left controller, which
+/// calibrate it, and unnamed belt and foot trackers whose places on their segments are unknown)
+/// fuses no worse than the Kinect alone, with the whole pipeline. As precise points of their
+/// segments the belt and foot trackers pulled the body off the Kinect's joints: 49.3 / 50.2 mm
+/// on seeds 1 and 2 against the Kinect's 45.6 / 45.3.
+#[test]
+fn trackers_added_to_a_skeleton_do_not_make_it_worse() {
+    use crate::pipeline::Stages;
+    use crate::sim::NoHooks;
+    let path = shared().join("scenarios/kinect-skeleton.toml");
+    let kinect = std::fs::read_to_string(&path).unwrap();
+    let mut lighthouse = "\n[[systems]]\nname = \"lighthouse\"\nkind = \"trackers\"\n\
+        rate_hz = 120.0\nlatency_ms = 18.0\njitter_ms = 0.5\nposition_noise_mm = 0.3\n\
+        rotation_noise_deg = 0.05\nbase = { random = true }\n\
+        [[systems.sensors]]\nname = \"0\"\nsegment = \"head\"\n\
+        offset = { translation = [0.0, 0.17, 0.02], rotation_deg = [0.0, 90.0, 0.0] }\n"
+        .to_string();
+    for (n, seg, mm) in [
+        ("1", "left_hand", 60.0),
+        ("2", "hips", 80.0),
+        ("3", "left_foot", 50.0),
+        ("4", "right_foot", 50.0),
+    ] {
+        lighthouse += &format!(
+            "[[systems.sensors]]\nname = \"{n}\"\nsegment = \"{seg}\"\n\
+             offset = {{ random_mm = {mm:.1}, random_deg = 90.0 }}\n"
+        );
+    }
+    let mean_error = |text: &str, seed: u64| {
+        let sc = Scenario::parse(text, &path).unwrap();
+        let report = Simulation::new(&sc, seed).unwrap().run(Stages::standard(), &mut NoHooks);
+        report.fusion.mean_error_mm.unwrap()
+    };
+    for seed in [1, 2] {
+        let alone = mean_error(&kinect, seed);
+        let with = mean_error(&(kinect.clone() + &lighthouse), seed);
+        println!("seed {seed}: Kinect alone {alone:.1} mm, with the trackers {with:.1} mm");
+        assert!(with < alone + 0.5, "seed {seed}: {with} against {alone}");
+    }
+}
+
 /// Asserts that `sc`'s fused feet are within `bound` (m, mean from 8 s) of the truth on seeds
 /// 1 and 2 (oracle latency, identification and calibration).
 fn feet_within(sc: &Scenario, bound: f64) {
