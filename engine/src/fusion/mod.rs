@@ -1664,7 +1664,8 @@ impl SkeletonFusion {
     }
 
     /// Pulls the output copy `body` onto the tracker anchors (see [`Self::tracker_anchors`]):
-    /// a foot places its leg by the knee's inverse kinematics and turns to its tracker.
+    /// a foot places its leg by the knee's inverse kinematics (or, when a named joint measures
+    /// the knee, reaches its tracker by turning its shin and thigh) and turns to its tracker.
     fn apply_tracker_anchors(&self, trackers: &[(Segment, Isometry3<f64>)], body: &mut Body) {
         let rot_cov = Matrix3::identity() * TRACKER_ANCHOR_SIGMA_RAD.powi(2);
         let id = UnitQuaternion::identity();
@@ -1677,7 +1678,18 @@ impl SkeletonFusion {
             let foot = LegMeasurement { ankle, foot: Some(pose.rotation), heading: &id };
             let inflate = (TRACKER_ANCHOR_SIGMA_RAD / LEG_IK_SIGMA_RAD).powi(2);
             let lengths = self.template_leg(k);
-            fuse_leg(body, k, &foot, &mut length, lengths, inflate, f64::INFINITY);
+            // A knee that a named joint measures stays where the skeleton saw it: the foot
+            // reaches its tracker by turning its shin and thigh (inverse kinematics from the
+            // template's lengths re-placed that knee, 56 -> 102 mm on a Kinect plus foot
+            // trackers).
+            let knee_named =
+                Segment::ALL[k].parent().is_some_and(|p| self.named_stream[p.index()].is_some());
+            if knee_named {
+                let cov = Matrix3::identity() * TRACKER_ANCHOR_SIGMA_M.powi(2);
+                body.update_point(k, &Vector3::zeros(), ankle, &cov, 2, f64::INFINITY, 1.0);
+            } else {
+                fuse_leg(body, k, &foot, &mut length, lengths, inflate, f64::INFINITY);
+            }
             body.update_rotation(k, &id, &pose.rotation, &rot_cov, 1, None, f64::INFINITY);
         }
     }

@@ -1090,14 +1090,15 @@ fn foot_trackers_stay_with_the_body_across_a_teleport() {
     assert!(worst < 0.3, "{worst}");
 }
 
-/// More sensors must not make the body worse: the kinect-skeleton scenario with a Lighthouse
-/// system added (a tracker glued to the headset and one beside the left controller, which
-/// calibrate it, and unnamed belt and foot trackers whose places on their segments are unknown)
-/// fuses no worse than the Kinect alone, with the whole pipeline. As precise points of their
-/// segments the belt and foot trackers pulled the body off the Kinect's joints: 49.3 / 50.2 mm
-/// on seeds 1 and 2 against the Kinect's 45.6 / 45.3.
+/// More sensors make the body better: the kinect-skeleton scenario with a Lighthouse system
+/// added (a tracker glued to the headset and one beside the left controller, which calibrate
+/// it, and unnamed belt and foot trackers whose places on their segments are unknown) fuses at
+/// least 2 mm better than the Kinect alone, with the whole pipeline. As precise points of their
+/// segments the belt and foot trackers pulled the body off the Kinect's joints (49.3 / 50.2 mm
+/// on seeds 1 and 2 against the Kinect's 45.6 / 45.3), and the anchored feet re-placed the
+/// Kinect's knees by inverse kinematics (44.9 / 43.7 with the first fixed).
 #[test]
-fn trackers_added_to_a_skeleton_do_not_make_it_worse() {
+fn trackers_added_to_a_skeleton_make_it_better() {
     use crate::pipeline::Stages;
     use crate::sim::NoHooks;
     let path = shared().join("scenarios/kinect-skeleton.toml");
@@ -1128,7 +1129,7 @@ fn trackers_added_to_a_skeleton_do_not_make_it_worse() {
         let alone = mean_error(&kinect, seed);
         let with = mean_error(&(kinect.clone() + &lighthouse), seed);
         println!("seed {seed}: Kinect alone {alone:.1} mm, with the trackers {with:.1} mm");
-        assert!(with < alone + 0.5, "seed {seed}: {with} against {alone}");
+        assert!(with < alone - 2.0, "seed {seed}: {with} against {alone}");
     }
 }
 
