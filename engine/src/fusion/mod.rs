@@ -41,7 +41,10 @@
 //!   the tracker sits, [`hips_lever`]) and the segment's rotation. A foot tracker places the
 //!   whole leg: the knee by two-bone inverse kinematics ([`limb_ik`]) from the hip joint,
 //!   bending towards the foot's forward axis, with the leg's length learned from the foot's
-//!   reach, fused as rotation measurements of the upper and lower leg.
+//!   reach, fused as rotation measurements of the upper and lower leg (on the output, a knee
+//!   that a named joint measures stays, and the foot reaches its tracker by turning the shin
+//!   and thigh). Beside a named joint of the same segment, an assigned tracker's noise carries
+//!   its unknown place on the segment (`NOMINAL_POINT_SIGMA_M`).
 //! - An arm that nothing but its controller sees (no arm sensor for a second) is placed by
 //!   two-bone inverse kinematics between the filter's shoulder joint and the controller, the
 //!   elbow pointing back from the torso ([`arm_ik`]), in the filter and on the output copy.
