@@ -64,7 +64,7 @@
 //!   afresh instead of fighting its old data).
 //!
 //! Decisions per system every `decision_period`: the assignment of [`super::assignment`] over
-//! the evidence plus each pair's name prior ([`Identifier::name_prior`]: `-name_prior_nats` for
+//! the evidence plus each pair's name prior (`Identifier::name_prior`: `-name_prior_nats` for
 //! an orientation-only stream that its system names for another body part than the device's,
 //! a suit's upper arm against the controller, which turns with it while the arm is held; the
 //! prior also enters the comparisons on equal data below, and such a stream cannot cap a
