@@ -92,15 +92,15 @@
 //! (position alone does not tell co-moving body points apart). A committed link stays while the
 //! assignment still gives it and its evidence stays above `keep_llr`; in the assignment another
 //! stream's pair on its device counts at most the link's own evidence unless it is decisively
-//! better on equal data (hysteresis: a lead on raw sums alone does not displace it). A committed link is also
-//! watched at every stream sample (not only on its informative steps): the short-memory means of
-//! its residual vectors in the stage frame, whose bias a moved base shows on every link within a
-//! few samples (one stage-frame rotation shared by the system's links). When `base_move_links`
-//! committed links of one system go stale together (short-memory χ̄ of the steps or the watch's
-//! normalised bias above `stale_chi`, onsets within `base_move_window`), the base moved: every
-//! pair of the system restarts and the links are held until fresh evidence decides. A link that
-//! stays stale for `base_move_window` while another link of its system keeps fitting is a moved
-//! sensor: it is dropped then, its pair restarted. The reported score is the margin.
+//! better on equal data (hysteresis: a lead on raw sums alone does not displace it). A committed
+//! link is also watched at every stream sample (not only on its informative steps): the
+//! short-memory means of its residual vectors in the stage frame, whose bias a moved base shows on
+//! every link within a few samples (one stage-frame rotation shared by the system's links). When
+//! `base_move_links` committed links of one system go stale together (short-memory χ̄ of the steps
+//! or the watch's normalised bias above `stale_chi`, onsets within `base_move_window`), the base
+//! moved: every pair of the system restarts and the links are held until fresh evidence decides. A
+//! link that stays stale for `base_move_window` while another link of its system keeps fitting is a
+//! moved sensor: it is dropped then, its pair restarted. The reported score is the margin.
 //!
 //! Time base: every comparison is on the runtime's host clock (external samples at
 //! `arrival − latency`); units rad, m, s; evidence in nats.
@@ -119,7 +119,7 @@ use crate::stream::{Measurement, StreamId, StreamKind, StreamOrigin, SystemId};
 use crate::time::{Duration, Timestamp};
 
 use super::assignment::best_assignment;
-use super::kinematics::GRID_NS;
+use super::kinematics::{is_jump, GRID_NS};
 use super::{CorrelationConfig, Gate, SharedLinks};
 
 type Matrix9 = SMatrix<f64, 9, 9>;
@@ -1611,13 +1611,8 @@ fn jumped_near(hist: &crate::history::PoseHistory, t: Timestamp, cfg: &Correlati
     let (lo, hi) = (t - JUMP_WINDOW, t + JUMP_WINDOW);
     let mut prev: Option<(Timestamp, &Isometry3<f64>)> = None;
     for (ts, pose) in hist.range(lo, hi) {
-        if let Some((tp, pp)) = prev {
-            let dt = (ts - tp).as_secs_f64().max(1e-3);
-            let speed = (pose.translation.vector - pp.translation.vector).norm() / dt;
-            let omega = pp.rotation.angle_to(&pose.rotation) / dt;
-            if speed > cfg.max_jump_speed || omega > cfg.max_jump_omega {
-                return true;
-            }
+        if prev.is_some_and(|p| is_jump(p, (ts, pose), 1e-3, (true, true), cfg)) {
+            return true;
         }
         prev = Some((ts, pose));
     }
@@ -2015,6 +2010,32 @@ mod tests {
         pair
     }
 
+    /// A pair on device 100 scored on `n_rot` rotation samples and then `n_pos` position ones,
+    /// 0.1 s apart, every sample's normalised residual at its invariant's mean `m` exactly
+    /// (the means themselves, without their noise; 3° and 15 mm of noise).
+    fn steady_pair(
+        cfg: &CorrelationConfig,
+        (n_rot, m_rot): (usize, f64),
+        (n_pos, m_pos): (usize, f64),
+    ) -> Pair {
+        let mut pair = Pair::new(StreamId(100));
+        let s2 = 2.0 * 3f64.to_radians().powi(2);
+        let s2_pos = 2.0 * 0.015f64.powi(2);
+        for i in 0..n_rot + n_pos {
+            let t = Timestamp::from_secs_f64(0.1 * i as f64);
+            let l = if i < n_rot {
+                pair.score_rotation(cfg, m_rot * s2, s2, true)
+            } else {
+                let null2 = (cfg.null_scale.powi(2) * s2_pos).max(cfg.null_floor_pos.powi(2));
+                pair.chi_pos = pair.chi_pos * cfg.forgetting + m_pos;
+                pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
+                sample_llr(m_pos * s2_pos, s2_pos, null2).max(cfg.min_sample_llr)
+            };
+            pair.record(l, t, cfg.forgetting);
+        }
+        pair
+    }
+
     fn decide_on(cfg: &CorrelationConfig, streams: Vec<ExtStream>) -> Identifier {
         let mut id = Identifier::new(cfg.clone(), SharedLinks::default());
         id.devices = vec![(StreamId(100), StreamKind::Pose)];
@@ -2053,16 +2074,7 @@ mod tests {
     #[test]
     fn a_lucky_neighbour_on_few_samples_is_not_linked() {
         let cfg = CorrelationConfig::default();
-        // Every sample's normalised residual at `m`: the means themselves, without their noise.
-        let steady = |n: usize, m: f64| {
-            let mut pair = Pair::new(StreamId(100));
-            let s2 = 2.0 * 3f64.to_radians().powi(2);
-            for i in 0..n {
-                let l = pair.score_rotation(&cfg, m * s2, s2, true);
-                pair.record(l, Timestamp::from_secs_f64(0.1 * i as f64), cfg.forgetting);
-            }
-            pair
-        };
+        let steady = |n: usize, m: f64| steady_pair(&cfg, (n, m), (0, 0.0));
         let (hand, elbow) = (steady(25, 1.0), steady(12, 0.3));
         let (t, _) = paired_term(&elbow, &hand, 4.0).unwrap();
         assert!(t > cfg.commit_margin, "{t}");
@@ -2081,25 +2093,7 @@ mod tests {
     #[test]
     fn a_neighbour_whose_rotation_misfits_does_not_hold_off_the_rigid_stream() {
         let cfg = CorrelationConfig::default();
-        // Every sample's normalised residual at its mean, without noise.
-        let steady = |(n_rot, m_rot): (usize, f64), (n_pos, m_pos): (usize, f64)| {
-            let mut pair = Pair::new(StreamId(100));
-            let s2 = 2.0 * 3f64.to_radians().powi(2);
-            let s2_pos = 2.0 * 0.015f64.powi(2);
-            for i in 0..n_rot + n_pos {
-                let t = Timestamp::from_secs_f64(0.1 * i as f64);
-                let l = if i < n_rot {
-                    pair.score_rotation(&cfg, m_rot * s2, s2, true)
-                } else {
-                    let null2 = (cfg.null_scale.powi(2) * s2_pos).max(cfg.null_floor_pos.powi(2));
-                    pair.chi_pos = pair.chi_pos * cfg.forgetting + m_pos;
-                    pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
-                    sample_llr(m_pos * s2_pos, s2_pos, null2).max(cfg.min_sample_llr)
-                };
-                pair.record(l, t, cfg.forgetting);
-            }
-            pair
-        };
+        let steady = |rot, pos| steady_pair(&cfg, rot, pos);
         let (head, neck) = (steady((8, 0.77), (1, 0.63)), steady((9, 2.3), (6, 0.5)));
         assert!(neck.llr > head.llr, "{} {}", neck.llr, head.llr);
         assert!(decisive_lead(&cfg, &head, &neck, 0.0).is_none());
@@ -2119,24 +2113,7 @@ mod tests {
     #[test]
     fn a_committed_link_is_not_displaced_by_a_neighbour_ahead_on_raw_sums_alone() {
         let cfg = CorrelationConfig::default();
-        let steady = |(n_rot, m_rot): (usize, f64), (n_pos, m_pos): (usize, f64)| {
-            let mut pair = Pair::new(StreamId(100));
-            let s2 = 2.0 * 3f64.to_radians().powi(2);
-            let s2_pos = 2.0 * 0.015f64.powi(2);
-            for i in 0..n_rot + n_pos {
-                let t = Timestamp::from_secs_f64(0.1 * i as f64);
-                let l = if i < n_rot {
-                    pair.score_rotation(&cfg, m_rot * s2, s2, true)
-                } else {
-                    let null2 = (cfg.null_scale.powi(2) * s2_pos).max(cfg.null_floor_pos.powi(2));
-                    pair.chi_pos = pair.chi_pos * cfg.forgetting + m_pos;
-                    pair.chi_pos_w = pair.chi_pos_w * cfg.forgetting + 1.0;
-                    sample_llr(m_pos * s2_pos, s2_pos, null2).max(cfg.min_sample_llr)
-                };
-                pair.record(l, t, cfg.forgetting);
-            }
-            pair
-        };
+        let steady = |rot, pos| steady_pair(&cfg, rot, pos);
         let decide = |head: Pair, neck: Pair| {
             let mut h = ext_stream(0, vec![head]);
             h.linked = Some(StreamId(100));

@@ -68,6 +68,22 @@ fn ceil_div(a: i64, b: i64) -> i64 {
     -((-a).div_euclid(b))
 }
 
+/// Whether the step between two poses of one stream, `(time, pose)`, is faster than any body
+/// moves (`max_jump_omega` rad/s if `rotation`, `max_jump_speed` m/s if `position`), over at
+/// least `min_dt_s`: a jump of the space (a recentred runtime, a looped clip), not motion.
+pub(super) fn is_jump(
+    (ta, a): (Timestamp, &Isometry3<f64>),
+    (tb, b): (Timestamp, &Isometry3<f64>),
+    min_dt_s: f64,
+    (rotation, position): (bool, bool),
+    cfg: &CorrelationConfig,
+) -> bool {
+    let dt = (tb - ta).as_secs_f64().max(min_dt_s);
+    let omega = a.rotation.angle_to(&b.rotation) / dt;
+    let speed = (b.translation.vector - a.translation.vector).norm() / dt;
+    (rotation && omega > cfg.max_jump_omega) || (position && speed > cfg.max_jump_speed)
+}
+
 impl KinSeries {
     pub fn new(capacity: usize, has_rotation: bool, has_position: bool) -> Self {
         KinSeries {
@@ -91,12 +107,9 @@ impl KinSeries {
             if let Some((tp, pp)) = prev {
                 // Over at least one grid step: samples bunched by arrival jitter carry their
                 // noise over a tiny interval, which is no speed.
-                let dt = (t - tp).as_secs_f64().max(GRID_NS as f64 * 1e-9);
-                let omega = pp.rotation.angle_to(&p.rotation) / dt;
-                let speed = (p.translation.vector - pp.translation.vector).norm() / dt;
-                let rot = self.has_rotation && omega > cfg.max_jump_omega;
-                let pos = self.has_position && speed > cfg.max_jump_speed;
-                if rot || pos {
+                let min_dt_s = GRID_NS as f64 * 1e-9;
+                let fields = (self.has_rotation, self.has_position);
+                if is_jump((tp, pp), (t, p), min_dt_s, fields, cfg) {
                     self.jumps.push_back((tp.0, t.0));
                 }
             }

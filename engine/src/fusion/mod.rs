@@ -1674,13 +1674,7 @@ impl SkeletonFusion {
         let id = UnitQuaternion::identity();
         for (seg, pose) in trackers {
             let k = seg.index();
-            let side = usize::from(*seg == Segment::RightFoot);
-            // A copy of the learned length: the output never teaches the filter.
-            let mut length = self.leg_length[side];
             let ankle = &pose.translation.vector;
-            let foot = LegMeasurement { ankle, foot: Some(pose.rotation), heading: &id };
-            let inflate = (TRACKER_ANCHOR_SIGMA_RAD / LEG_IK_SIGMA_RAD).powi(2);
-            let lengths = self.template_leg(k);
             // A knee that a named joint measures stays where the skeleton saw it: the foot
             // reaches its tracker by turning its shin and thigh (inverse kinematics from the
             // template's lengths re-placed that knee, 56 -> 102 mm on a Kinect plus foot
@@ -1691,6 +1685,12 @@ impl SkeletonFusion {
                 let cov = Matrix3::identity() * TRACKER_ANCHOR_SIGMA_M.powi(2);
                 body.update_point(k, &Vector3::zeros(), ankle, &cov, 2, f64::INFINITY, 1.0);
             } else {
+                let side = usize::from(*seg == Segment::RightFoot);
+                // A copy of the learned length: the output never teaches the filter.
+                let mut length = self.leg_length[side];
+                let foot = LegMeasurement { ankle, foot: Some(pose.rotation), heading: &id };
+                let inflate = (TRACKER_ANCHOR_SIGMA_RAD / LEG_IK_SIGMA_RAD).powi(2);
+                let lengths = self.template_leg(k);
                 fuse_leg(body, k, &foot, &mut length, lengths, inflate, f64::INFINITY);
             }
             body.update_rotation(k, &id, &pose.rotation, &rot_cov, 1, None, f64::INFINITY);

@@ -1016,24 +1016,29 @@ offset = {{ random_mm = 60.0, random_deg = 40.0 }}
 role = "right_hand"
 segment = "right_hand"
 offset = {{ random_mm = 60.0, random_deg = 40.0 }}
-[[systems]]
-name = "lighthouse"
-kind = "trackers"
-rate_hz = {rate_hz:.1}
-latency_ms = {latency_ms:.1}
-jitter_ms = 0.5
-position_noise_mm = 0.3
-rotation_noise_deg = 0.05
-base = {{ random = true }}
 "#
     );
-    for (name, segment) in sensors {
+    let offset = "{ random_mm = 40.0, random_deg = 90.0 }";
+    let sensors: Vec<_> = sensors.iter().map(|&(n, s)| (n, s, offset)).collect();
+    text += &lighthouse_system(rate_hz, latency_ms, &sensors);
+    Scenario::parse(&text, &shared().join("scenarios/body-trackers.toml")).unwrap()
+}
+
+/// A Lighthouse-class tracker system (0.3 mm, 0.05°, jitter 0.5 ms, a random base) at
+/// `rate_hz`, `latency_ms` late, as scenario text: `sensors` are (name, segment, offset table).
+fn lighthouse_system(rate_hz: f64, latency_ms: f64, sensors: &[(&str, &str, &str)]) -> String {
+    let mut text = format!(
+        "[[systems]]\nname = \"lighthouse\"\nkind = \"trackers\"\nrate_hz = {rate_hz:.1}\n\
+         latency_ms = {latency_ms:.1}\njitter_ms = 0.5\nposition_noise_mm = 0.3\n\
+         rotation_noise_deg = 0.05\nbase = {{ random = true }}\n"
+    );
+    for (name, segment, offset) in sensors {
         text += &format!(
             "[[systems.sensors]]\nname = \"{name}\"\nsegment = \"{segment}\"\n\
-             offset = {{ random_mm = 40.0, random_deg = 90.0 }}\n"
+             offset = {offset}\n"
         );
     }
-    Scenario::parse(&text, &shared().join("scenarios/body-trackers.toml")).unwrap()
+    text
 }
 
 /// Foot trackers are output anchors: on a clip none of the shared scenarios uses, the fused
@@ -1103,23 +1108,22 @@ fn trackers_added_to_a_skeleton_make_it_better() {
     use crate::sim::NoHooks;
     let path = shared().join("scenarios/kinect-skeleton.toml");
     let kinect = std::fs::read_to_string(&path).unwrap();
-    let mut lighthouse = "\n[[systems]]\nname = \"lighthouse\"\nkind = \"trackers\"\n\
-        rate_hz = 120.0\nlatency_ms = 18.0\njitter_ms = 0.5\nposition_noise_mm = 0.3\n\
-        rotation_noise_deg = 0.05\nbase = { random = true }\n\
-        [[systems.sensors]]\nname = \"0\"\nsegment = \"head\"\n\
-        offset = { translation = [0.0, 0.17, 0.02], rotation_deg = [0.0, 90.0, 0.0] }\n"
-        .to_string();
-    for (n, seg, mm) in [
-        ("1", "left_hand", 60.0),
-        ("2", "hips", 80.0),
-        ("3", "left_foot", 50.0),
-        ("4", "right_foot", 50.0),
-    ] {
-        lighthouse += &format!(
-            "[[systems.sensors]]\nname = \"{n}\"\nsegment = \"{seg}\"\n\
-             offset = {{ random_mm = {mm:.1}, random_deg = 90.0 }}\n"
+    let lighthouse = "\n".to_string()
+        + &lighthouse_system(
+            120.0,
+            18.0,
+            &[
+                (
+                    "0",
+                    "head",
+                    "{ translation = [0.0, 0.17, 0.02], rotation_deg = [0.0, 90.0, 0.0] }",
+                ),
+                ("1", "left_hand", "{ random_mm = 60.0, random_deg = 90.0 }"),
+                ("2", "hips", "{ random_mm = 80.0, random_deg = 90.0 }"),
+                ("3", "left_foot", "{ random_mm = 50.0, random_deg = 90.0 }"),
+                ("4", "right_foot", "{ random_mm = 50.0, random_deg = 90.0 }"),
+            ],
         );
-    }
     let mean_error = |text: &str, seed: u64| {
         let sc = Scenario::parse(text, &path).unwrap();
         let report = Simulation::new(&sc, seed).unwrap().run(Stages::standard(), &mut NoHooks);
