@@ -75,7 +75,7 @@
 //! neighbour from the rigid stream (a neck's positions), so a neighbour sampled more often
 //! would hold the device. Likewise a
 //! pair whose rotation fails the consistency check below while another stream's pair on the
-//! same device passes it (both on at least half of `min_scored` rotation samples) counts at most
+//! same device passes it (both on at least `min_rotation_scored` rotation samples) counts at most
 //! zero: it cannot be the rigid stream, and its positions must not hold the device off one that
 //! can (kinect-skeleton seed 35: a Neck at χ̄ 2.3 over 9 rotation samples, ahead on raw
 //! evidence from positions, held the Head at χ̄ 0.8 off for 2 s). A committed link's own pair is
@@ -89,7 +89,7 @@
 //! spread over at least `min_scored_span` (one fast swing is one relative pose of the body,
 //! however many samples it yields), have residuals consistent with its noise model per
 //! invariant (3σ of the mean χ²), and, for a pose stream, its rotation must have been tested
-//! (position alone does not tell co-moving body points apart). A committed link stays while the
+//! on `min_rotation_scored` samples (position alone does not tell co-moving body points apart). A committed link stays while the
 //! assignment still gives it and its evidence stays above `keep_llr`; in the assignment another
 //! stream's pair on its device counts at most the link's own evidence unless it is decisively
 //! better on equal data (hysteresis: a lead on raw sums alone does not displace it). A committed
@@ -1310,10 +1310,15 @@ impl Identifier {
                 // body carries an elbow and the head alike, and the lever arm is unobservable
                 // while the device hardly turns): its rotation must have been tested too.
                 let rotation_tested =
-                    |p: &Pair| e.kind != StreamKind::Pose || p.chi_w >= 0.5 * cfg.min_scored as f64;
+                    |p: &Pair| e.kind != StreamKind::Pose || p.chi_w >= cfg.min_rotation_scored;
+                let min_span = if e.kind == StreamKind::Orientation {
+                    cfg.min_orientation_span
+                } else {
+                    cfg.min_scored_span
+                };
                 let committable = |p: &Pair| {
                     p.scored >= cfg.min_scored
-                        && p.scored_span.is_some_and(|s| s.1 - s.0 >= cfg.min_scored_span)
+                        && p.scored_span.is_some_and(|s| s.1 - s.0 >= min_span)
                         && rotation_tested(p)
                         && consistent(p.chi, p.chi_w)
                         && consistent(p.chi_pos, p.chi_pos_w)
@@ -1452,7 +1457,7 @@ impl Identifier {
                 let j = (*a)?;
                 let lead = &self.ext[idx[k]].pairs[j];
                 let per_sample = if lead.w > 0.0 { (lead.llr / lead.w).max(0.0) } else { 0.0 };
-                let min_n = 0.5 * self.cfg.min_scored as f64;
+                let min_n = self.cfg.min_rotation_scored;
                 let mut s = scores.to_vec();
                 for (k2, &i2) in idx.iter().enumerate() {
                     if k2 == k {
@@ -1631,7 +1636,7 @@ fn consistent_mean(chi: f64, w: f64, sigmas: f64) -> bool {
 /// stream there, however much position evidence (which does not tell co-moving body points
 /// apart) it gathered, so it must not hold the device against `lead` in the assignment.
 fn rotation_misfit_against(cfg: &CorrelationConfig, lead: &Pair, other: &Pair) -> bool {
-    let min_n = 0.5 * cfg.min_scored as f64;
+    let min_n = cfg.min_rotation_scored;
     !lead.vetoed
         && lead.chi_w >= min_n
         && other.chi_w >= min_n
@@ -1669,7 +1674,7 @@ fn decisive_lead(cfg: &CorrelationConfig, lead: &Pair, other: &Pair, prior: f64)
     if lead.vetoed || other.vetoed {
         return None;
     }
-    let (t, sd) = paired_term(lead, other, 0.5 * cfg.min_scored as f64)?;
+    let (t, sd) = paired_term(lead, other, cfg.min_rotation_scored)?;
     Some(t + prior - cfg.paired_sigmas * sd).filter(|&t| t >= cfg.commit_margin)
 }
 
@@ -2133,6 +2138,50 @@ mod tests {
         let id = decide(head, neck);
         assert_eq!(id.ext[1].link.device, Some(StreamId(100)), "{:?}", id.ext[1].link);
         assert_eq!(id.ext[0].linked, None);
+    }
+
+    /// kinect-skeleton seed 4 at 5.0 s: the Head, alone on the headset, has 6 rotation samples
+    /// at χ̄ 0.95 and a margin past `commit_margin`; it is committed then (at 8 samples it waited
+    /// until 5.5 s, 5.4 s from the first motion). On one sample fewer it is not.
+    #[test]
+    fn a_clear_pair_is_committed_on_min_scored_samples() {
+        let cfg = CorrelationConfig::default();
+        let head = |n| steady_pair(&cfg, (n, 0.95), (0, 0.0));
+        let id = decide_on(&cfg, vec![ext_stream(0, vec![head(cfg.min_scored as usize)])]);
+        assert_eq!(id.ext[0].linked, Some(StreamId(100)), "{:?}", id.ext[0].link);
+        let id = decide_on(&cfg, vec![ext_stream(0, vec![head(cfg.min_scored as usize - 1)])]);
+        assert_eq!(id.ext[0].linked, None, "{:?}", id.ext[0].link);
+        assert!(
+            cfg.min_scored <= 6,
+            "a 30 Hz head that turns little needs 6 samples to link by 5 s"
+        );
+    }
+
+    /// An unnamed suit's upper arm turning with its hand through one swing: 24 rotation samples
+    /// that fit the controller over 0.3 s. A pose stream's pair would be committed on them; an
+    /// orientation-only stream's waits until its samples span `min_orientation_span`.
+    #[test]
+    fn an_orientation_stream_is_not_committed_on_one_swing() {
+        let cfg = CorrelationConfig::default();
+        let pair = |dt: f64| {
+            let mut pair = Pair::new(StreamId(100));
+            let s2 = 2.0 * 3f64.to_radians().powi(2);
+            for i in 0..24 {
+                let l = pair.score_rotation(&cfg, s2, s2, true);
+                pair.record(l, Timestamp::from_secs_f64(dt * i as f64), cfg.forgetting);
+            }
+            pair
+        };
+        let decide = |kind, dt| {
+            let stream = ExtStream::new(StreamId(0), SystemId(0), kind, vec![pair(dt)]);
+            decide_on(&cfg, vec![stream]).ext[0].linked
+        };
+        let swing = 0.3 / 23.0;
+        assert!(cfg.min_scored_span.as_secs_f64() < 0.3);
+        assert_eq!(decide(StreamKind::Pose, swing), Some(StreamId(100)));
+        assert_eq!(decide(StreamKind::Orientation, swing), None);
+        let spread = 1.2 * cfg.min_orientation_span.as_secs_f64() / 23.0;
+        assert_eq!(decide(StreamKind::Orientation, spread), Some(StreamId(100)));
     }
 
     #[test]

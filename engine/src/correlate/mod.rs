@@ -121,13 +121,25 @@ pub struct CorrelationConfig {
     /// fitting is a moved sensor and is dropped then.
     pub base_move_links: usize,
     pub base_move_window: Duration,
-    /// Positive evidence of a pair counts once it has scored this many samples.
+    /// A pair is committed only once it has scored this many samples (6: at 8 a 30 Hz
+    /// skeleton's head, which turns little early on, waited 0.5-0.6 s for its last two samples
+    /// with its margin already past `commit_margin`; 6 links every Kinect head of seeds 1-20
+    /// within 4.8 s and no scenario, clip or variant links a wrong stream).
     pub min_scored: u32,
+    /// ... of which, for a pose stream, at least this many tested its rotation (and the same
+    /// count of rotation samples is what the neighbour checks compare pairs on): a position
+    /// alone does not tell co-moving body points apart.
+    pub min_rotation_scored: f64,
     /// ... spread over at least this much time: one fast swing yields many informative samples
     /// in a few frames, but they all see one relative pose of the body, so a neighbour that
     /// follows the device through that swing (an upper arm beside the hand) looks rigid on
     /// them. The joint angles that tell it apart change over a movement's duration, not a frame.
     pub min_scored_span: Duration,
+    /// ... and at least this much for an orientation-only stream: rotation is all it offers,
+    /// and an upper arm turning with its hand through one swing fits the controller's rotation
+    /// as well as a rigid sensor for a few hundred milliseconds (unnamed suit sensors were
+    /// linked to a controller at 16 samples over 0.2 s, their χ̄ at 1.45 and climbing).
+    pub min_orientation_span: Duration,
     /// Identification waits until the system's latency is known at least this well.
     pub max_latency_sigma: Duration,
     /// Stage A: a pair whose `‖ω‖` correlation at the system's latency is below this times the
@@ -196,8 +208,10 @@ impl Default for CorrelationConfig {
             stale_chi: 6.0,
             base_move_links: 2,
             base_move_window: Duration::from_millis(500),
-            min_scored: 8,
+            min_scored: 6,
+            min_rotation_scored: 4.0,
             min_scored_span: Duration::from_millis(250),
+            min_orientation_span: Duration::from_millis(1000),
             max_latency_sigma: Duration::from_millis(15),
             gate_min_correlation: 0.2,
             decision_period: Duration::from_millis(100),
