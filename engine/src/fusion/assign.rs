@@ -21,7 +21,9 @@
 //! candidate is committed when it beats [`NOT_ON_BODY_COST`] (a tracker that is not near the
 //! body point it would need, e.g. a decoy on a table or on another person, stays unassigned)
 //! and the runner-up by [`COMMIT_MARGIN`]. The cost keeps being followed, so a tracker moved to
-//! another body part is reassigned, and one taken off the body is dropped.
+//! another body part is reassigned (once the new segment has been the clear best for
+//! [`REASSIGN_HOLD_S`]: a belt's height dips onto the thighs for a moment when the user
+//! crouches), and one taken off the body is dropped.
 
 use nalgebra::Vector3;
 
@@ -50,9 +52,13 @@ const SIGMA: Vector3<f64> = Vector3::new(0.06, 0.08, 0.15);
 /// Expected spread (m) of a worn tracker's horizontal offset from the headset (a foot in a
 /// stride).
 const SWING_SIGMA_M: f64 = 0.25;
-/// How far above their joint trackers are worn (template m): the belt above the hip joint, the
-/// strap on top of the foot above the ankle.
+/// How far above their joint trackers are worn (template m): the strap on top of the foot above
+/// the ankle, a knee tracker above the knee.
 const WORN_ABOVE_JOINT_M: f64 = 0.05;
+/// How far above the template's hips joint a belt tracker is worn (template m): at the waist,
+/// between the hip bones and the navel. At 5 cm a belt strapped a few cm high on a clip whose
+/// hips joint sits high on the pelvis (tracker-moved seeds 2 and 7) went to the chest for 6-20 s.
+const BELT_ABOVE_HIPS_M: f64 = 0.10;
 /// The quantile of the height that is compared with the nominal height.
 pub const HEIGHT_QUANTILE: f64 = 0.2;
 /// Rate (template m/s) at which the height quantile follows: slow against a stride (a foot
@@ -81,6 +87,8 @@ const MIN_FOOT_EVIDENCE_S: f64 = 1.0;
 pub const NOT_ON_BODY_COST: f64 = 16.0;
 /// How much lower the committed candidate's cost must be than the runner-up's.
 pub const COMMIT_MARGIN: f64 = 3.0;
+/// How long (s) another candidate must stay the clear best before a placed tracker moves to it.
+pub const REASSIGN_HOLD_S: f64 = 1.0;
 /// How far above [`NOT_ON_BODY_COST`] the current assignment's cost must rise to be dropped.
 pub const DROP_MARGIN: f64 = 8.0;
 
@@ -104,6 +112,7 @@ fn nominal_points() -> [Nominal; CANDIDATES.len()] {
             (_, Some(c)) => 0.5 * (joint[s.index()] + joint[c.index()]),
             // The sternum, not the chest segment's joint at the bottom of the ribs.
             (Segment::Chest, None) => joint[Segment::UpperChest.index()],
+            (Segment::Hips, None) => joint[s.index()] + Vector3::y() * BELT_ABOVE_HIPS_M,
             _ => joint[s.index()] + Vector3::y() * WORN_ABOVE_JOINT_M,
         };
         let hand = match s {
@@ -145,6 +154,8 @@ pub struct Assigner {
     samples: u64,
     last_t: Option<f64>,
     assigned: Option<Segment>,
+    /// A candidate clearly better than the assigned one, and since when (s).
+    challenger: Option<(usize, f64)>,
 }
 
 impl Default for Assigner {
@@ -158,6 +169,7 @@ impl Default for Assigner {
             samples: 0,
             last_t: None,
             assigned: None,
+            challenger: None,
         }
     }
 }
@@ -248,8 +260,26 @@ impl Assigner {
             self.assigned = None;
         }
         let clear = cost[best] < NOT_ON_BODY_COST && cost[second] - cost[best] >= COMMIT_MARGIN;
-        if clear && current != Some(best) {
+        // A placed tracker moves to another segment only once that one has been the clear
+        // best for `REASSIGN_HOLD_S`: a belt's height quantile dips when the user crouches
+        // (lighthouse seed 2: onto a thigh for 0.5 s at each of the clip's crouches), a moved
+        // tracker stays moved.
+        let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
+        if !clear || current == Some(best) {
+            self.challenger = None;
+        } else if current.is_none() {
             self.assigned = Some(CANDIDATES[best]);
+            self.challenger = None;
+        } else {
+            let since = match self.challenger {
+                Some((c, since)) if c == best => since,
+                _ => t_s,
+            };
+            self.challenger = Some((best, since));
+            if t_s - since >= REASSIGN_HOLD_S {
+                self.assigned = Some(CANDIDATES[best]);
+                self.challenger = None;
+            }
         }
         self.assigned
     }
@@ -391,5 +421,42 @@ mod tests {
         // Moved from the left foot to the belt.
         run(&mut a, 10.0, 25.0, |t| vec![Walk::trackers(t)[0]]);
         assert_eq!(a[0].assigned(), Some(Segment::Hips));
+    }
+
+    /// A belt worn 12 cm higher than this walk's (tracker-moved seed 2's strap offset on a clip
+    /// whose hips joint sits high on the pelvis): it is on the hips, not the chest.
+    #[test]
+    fn a_belt_worn_high_is_on_the_hips() {
+        let mut a = vec![Assigner::default()];
+        run(&mut a, 0.0, 10.0, |t| vec![Walk::trackers(t)[0] + Vector3::new(0.0, 0.12, 0.0)]);
+        assert_eq!(a[0].assigned(), Some(Segment::Hips));
+        let c = a[0].costs();
+        assert!(c[1] - c[0] > COMMIT_MARGIN, "hips {} chest {}", c[0], c[1]);
+    }
+
+    /// A belt worn low whose height dips for half a second each time the user crouches
+    /// (lighthouse seed 2: a thigh was the clear best for 0.5 s at each crouch) stays on the
+    /// hips; a dip that lasts is followed.
+    #[test]
+    fn a_placed_belt_stays_through_a_crouch() {
+        let low = |t: f64| Walk::trackers(t)[0] - Vector3::new(0.0, 0.05, 0.0);
+        let mut a = vec![Assigner::default()];
+        run(&mut a, 0.0, 10.0, |t| vec![low(t)]);
+        assert_eq!(a[0].assigned(), Some(Segment::Hips));
+        let crouch = |t: f64| low(t) - Vector3::new(0.0, 0.3, 0.0);
+        let mut moved_for: f64 = 0.0;
+        let mut t = 10.0;
+        while t < 10.6 {
+            run(&mut a, t, t + 1.0 / 90.0, |t| vec![crouch(t)]);
+            t += 1.0 / 90.0;
+            let best = (0..CANDIDATES.len())
+                .min_by(|&i, &j| a[0].costs()[i].total_cmp(&a[0].costs()[j]))
+                .unwrap();
+            moved_for += f64::from(u8::from(CANDIDATES[best] != Segment::Hips)) / 90.0;
+            assert_eq!(a[0].assigned(), Some(Segment::Hips), "at {t}");
+        }
+        assert!(moved_for > 0.1, "the dip made another candidate the best for {moved_for} s");
+        run(&mut a, 10.6, 20.0, |t| vec![crouch(t)]);
+        assert_ne!(a[0].assigned(), Some(Segment::Hips));
     }
 }
