@@ -2018,16 +2018,22 @@ mod tests {
     /// A pair on device 100 scored on `n_rot` rotation samples and then `n_pos` position ones,
     /// 0.1 s apart, every sample's normalised residual at its invariant's mean `m` exactly
     /// (the means themselves, without their noise; 3° and 15 mm of noise).
-    fn steady_pair(
+    fn steady_pair(cfg: &CorrelationConfig, rot: (usize, f64), pos: (usize, f64)) -> Pair {
+        steady_pair_every(cfg, rot, pos, 0.1)
+    }
+
+    /// [`steady_pair`] with its samples `dt_s` apart.
+    fn steady_pair_every(
         cfg: &CorrelationConfig,
         (n_rot, m_rot): (usize, f64),
         (n_pos, m_pos): (usize, f64),
+        dt_s: f64,
     ) -> Pair {
         let mut pair = Pair::new(StreamId(100));
         let s2 = 2.0 * 3f64.to_radians().powi(2);
         let s2_pos = 2.0 * 0.015f64.powi(2);
         for i in 0..n_rot + n_pos {
-            let t = Timestamp::from_secs_f64(0.1 * i as f64);
+            let t = Timestamp::from_secs_f64(dt_s * i as f64);
             let l = if i < n_rot {
                 pair.score_rotation(cfg, m_rot * s2, s2, true)
             } else {
@@ -2163,17 +2169,9 @@ mod tests {
     #[test]
     fn an_orientation_stream_is_not_committed_on_one_swing() {
         let cfg = CorrelationConfig::default();
-        let pair = |dt: f64| {
-            let mut pair = Pair::new(StreamId(100));
-            let s2 = 2.0 * 3f64.to_radians().powi(2);
-            for i in 0..24 {
-                let l = pair.score_rotation(&cfg, s2, s2, true);
-                pair.record(l, Timestamp::from_secs_f64(dt * i as f64), cfg.forgetting);
-            }
-            pair
-        };
         let decide = |kind, dt| {
-            let stream = ExtStream::new(StreamId(0), SystemId(0), kind, vec![pair(dt)]);
+            let pair = steady_pair_every(&cfg, (24, 1.0), (0, 0.0), dt);
+            let stream = ExtStream::new(StreamId(0), SystemId(0), kind, vec![pair]);
             decide_on(&cfg, vec![stream]).ext[0].linked
         };
         let swing = 0.3 / 23.0;

@@ -251,20 +251,20 @@ impl Assigner {
         if !foot && self.evidence_s < MIN_EVIDENCE_S.min(EVIDENCE_TAU_S) {
             return self.assigned;
         }
-        let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
+        let mut current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
         // Dropped only when clearly off the body: a foot's cost comes near the "not on the
         // body" cost in a stride, and each drop restarts the mount's learning. (A margin against
         // reassignment as well kept a belt tracker that first looked like a chest one on the
         // chest for good.)
         if current.is_some_and(|c| cost[c] > NOT_ON_BODY_COST + DROP_MARGIN) {
             self.assigned = None;
+            current = None;
         }
         let clear = cost[best] < NOT_ON_BODY_COST && cost[second] - cost[best] >= COMMIT_MARGIN;
         // A placed tracker moves to another segment only once that one has been the clear
         // best for `REASSIGN_HOLD_S`: a belt's height quantile dips when the user crouches
         // (lighthouse seed 2: onto a thigh for 0.5 s at each of the clip's crouches), a moved
         // tracker stays moved.
-        let current = self.assigned.and_then(|s| CANDIDATES.iter().position(|c| *c == s));
         if !clear || current == Some(best) {
             self.challenger = None;
         } else if current.is_none() {
@@ -449,9 +449,8 @@ mod tests {
         while t < 10.6 {
             run(&mut a, t, t + 1.0 / 90.0, |t| vec![crouch(t)]);
             t += 1.0 / 90.0;
-            let best = (0..CANDIDATES.len())
-                .min_by(|&i, &j| a[0].costs()[i].total_cmp(&a[0].costs()[j]))
-                .unwrap();
+            let c = a[0].costs();
+            let best = (0..CANDIDATES.len()).min_by(|&i, &j| c[i].total_cmp(&c[j])).unwrap();
             moved_for += f64::from(u8::from(CANDIDATES[best] != Segment::Hips)) / 90.0;
             assert_eq!(a[0].assigned(), Some(Segment::Hips), "at {t}");
         }

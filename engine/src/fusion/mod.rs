@@ -1216,9 +1216,9 @@ impl SkeletonFusion {
             pos_cov += Matrix3::identity() * (1.0 * late_s).powi(2);
             rot_cov += Matrix3::identity() * (3.0 * late_s).powi(2);
         }
-        // The sensor's own noise (what makes a tracker precise enough to anchor), before any
-        // model uncertainty is added below.
-        let sensor_pos_cov = pos_cov;
+        // Judged on the sensor's own noise (what makes a tracker precise enough to anchor),
+        // before any model uncertainty is added below.
+        let precise = pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
         let mut sensor_on_segment = Isometry3::identity();
         let mut mount_pending = false;
         match src.semantics {
@@ -1402,7 +1402,7 @@ impl SkeletonFusion {
         }
         let regate = cfg.regate_after;
         if let Some(s) = source_in(&mut self.sources, &mut self.native_sources, m.from) {
-            s.precise = sensor_pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
+            s.precise = precise;
             if gated {
                 s.gated_in_a_row += 1;
                 s.rejected += 1;
@@ -1446,7 +1446,6 @@ impl SkeletonFusion {
             if leg_ik {
                 // The knee and the hip joint's rotation were placed too, and the toes move
                 // with the foot.
-                let precise = sensor_pos_cov.trace() / 3.0 < PRECISE_SIGMA_M.powi(2);
                 let mut placed = vec![k];
                 let mut p = body.bones[k].parent;
                 for _ in 0..2 {
